@@ -1,0 +1,36 @@
+# ibl_dr — the two commands (see README):
+#   make demo   set everything up, then run the main job on the embedded default scene
+#   make test   set everything up, then lint and run the tests
+SHELL := /bin/bash
+VENV := .venv
+BIN := $(VENV)/bin
+SCENE ?= scenes/courtyard
+OUT ?= results/preview
+
+.PHONY: setup demo test unit lint format scenes clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	$(BIN)/ibl-dr preview $(SCENE) --out $(OUT)
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: lint
+	$(BIN)/python -m pytest
+
+unit: setup
+	$(BIN)/python -m pytest -m "not mitsuba and not gl"
+
+format: setup
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+scenes: setup
+	$(BIN)/python scripts/build_scenes.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,173 @@
+"""``ibl-dr`` command line.
+
+    ibl-dr [--variant V] [--debug] COMMAND ...
+
+Commands: ``env`` (back ends in use), ``info SCENE`` (validate a scene and summarise it),
+``solar`` (sun position for a site and time), ``preview SCENE --out DIR`` (the current main job:
+G-buffers of the env map and the camera, a path-traced view of the scene under its capture
+lighting, a contact sheet and ``preview.json``).
+
+Errors in the input exit with status 2 and one line naming the file/key; ``--debug`` shows the
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+import ibl_dr
+from ibl_dr import backend
+
+log = logging.getLogger("ibl_dr")
+
+
+def _cmd_env(args) -> int:
+    mi = backend.mitsuba(args.variant)
+    import drjit as dr
+
+    info = {
+        "ibl_dr": ibl_dr.__version__,
+        "mitsuba": mi.__version__,
+        "drjit": dr.__version__,
+        "variant": backend.active_variant(),
+        "DRJIT_LIBLLVM_PATH": os.environ.get("DRJIT_LIBLLVM_PATH"),
+        "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM"),
+        "cuda_usable": bool(dr.has_backend(dr.JitBackend.CUDA)),
+        "threads": dr.thread_count(),
+    }
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from ibl_dr.io import exr_info
+    from ibl_dr.scene import load_scene
+    from ibl_dr.sun import sun_position
+
+    s = load_scene(args.scene)
+    sp = sun_position(s.site, s.capture.time)
+    cap = exr_info(s.capture.file)
+    out = {
+        "name": s.name,
+        "file": str(s.file),
+        "site": {
+            "latitude_deg": s.site.latitude_deg,
+            "longitude_deg": s.site.longitude_deg,
+            "timezone": s.site.timezone,
+        },
+        "capture": {
+            "file": str(s.capture.file),
+            "width": cap["width"],
+            "height": cap["height"],
+            "time_utc": s.capture.time.isoformat(),
+            "sun_elevation_deg": round(sp.elevation_deg, 3),
+            "sun_azimuth_deg": round(sp.azimuth_deg, 3),
+            "sun_above_horizon": sp.above_horizon,
+        },
+        "camera": {
+            "resolution": list(s.camera.resolution),
+            "vfov_deg": round(s.camera.vfov_deg, 3),
+        },
+        "surfaces": [
+            {
+                "name": x.name,
+                "diffuse": x.diffuse,
+                "geometry": x.primitive.kind if x.primitive else str(x.mesh_file.name),
+            }
+            for x in s.surfaces
+        ],
+        "virtual_objects": [v.name for v in s.virtual_objects],
+        "probe_grid": list(s.probes.grid_shape()),
+    }
+    if s.capture.resolution and tuple(s.capture.resolution) != (cap["width"], cap["height"]):
+        raise ValueError(
+            f"{s.file}: capture.resolution {list(s.capture.resolution)} does not "
+            f"match {s.capture.file.name} ({cap['width']}×{cap['height']})"
+        )
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def _cmd_solar(args) -> int:
+    from ibl_dr.sun import Site, sun_position
+
+    site = Site(latitude_deg=args.lat, longitude_deg=args.lon, timezone=args.timezone)
+    sp = sun_position(site, args.time)
+    out = {
+        "time_utc": sp.time_utc.isoformat(),
+        "elevation_deg": sp.elevation_deg,
+        "apparent_elevation_deg": sp.apparent_elevation_deg,
+        "azimuth_deg": sp.azimuth_deg,
+        "above_horizon": sp.above_horizon,
+        "direction": sp.direction.tolist() if sp.above_horizon else None,
+    }
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def _cmd_preview(args) -> int:
+    from ibl_dr.preview import run_preview
+
+    summary = run_preview(Path(args.scene), Path(args.out), spp=args.spp, progress=not args.quiet)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ibl-dr", description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--variant",
+        choices=backend.SUPPORTED_VARIANTS,
+        help=f"Mitsuba variant (default: cuda_ad_rgb with a GPU, else llvm_ad_rgb; "
+        f"also ${backend.VARIANT_ENV})",
+    )
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.add_argument("-v", "--verbose", action="store_true")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("env", help="show the back ends in use").set_defaults(func=_cmd_env)
+
+    sp = sub.add_parser("info", help="validate a scene and summarise it")
+    sp.add_argument("scene")
+    sp.set_defaults(func=_cmd_info)
+
+    sp = sub.add_parser("solar", help="sun position (NREL SPA) for a site and time")
+    sp.add_argument("--lat", type=float, required=True, help="latitude, degrees north")
+    sp.add_argument("--lon", type=float, required=True, help="longitude, degrees east")
+    sp.add_argument("--timezone", default="UTC", help="IANA zone for times without an offset")
+    sp.add_argument("--time", required=True, help="ISO 8601 time")
+    sp.set_defaults(func=_cmd_solar)
+
+    sp = sub.add_parser("preview", help="G-buffers, a path-traced view and a contact sheet")
+    sp.add_argument("scene")
+    sp.add_argument("--out", required=True)
+    sp.add_argument("--spp", type=int, default=64, help="samples per pixel of the camera view")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=_cmd_preview)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if args.variant:
+        os.environ[backend.VARIANT_ENV] = args.variant
+    try:
+        return args.func(args)
+    except (ValueError, OSError, backend.BackendError, KeyError) as exc:
+        if args.debug:
+            raise
+        print(f"ibl-dr {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,163 @@
+"""Build Mitsuba scenes from :class:`ibl_dr.scene.Scene` specs: meshes, albedo, sky, cameras.
+
+The only place (with :mod:`ibl_dr.reference`) that writes Mitsuba dictionaries. Surfaces become
+in-memory ``mi.Mesh`` shapes whose ``id()`` is the surface's name (virtual objects:
+``virtual:<name>``), with a ``diffuse`` BSDF of their *true* albedo — this builder is used to
+synthesise captures and references, never by the estimation pipeline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ibl_dr import reference as R
+from ibl_dr.conventions import MITSUBA_FROM_GL_CAMERA
+from ibl_dr.geometry import TriangleMesh
+from ibl_dr.scene import Albedo, Camera, Scene, surface_mesh, virtual_mesh
+from ibl_dr.sun import SUNSKY_TO_WORLD, sunsky_local_from_world
+
+VIRTUAL_PREFIX = "virtual:"
+
+
+def albedo_texture_dict(albedo: Albedo | None, fallback=(0.5, 0.5, 0.5)) -> dict:
+    """Mitsuba reflectance for an :class:`Albedo`: an ``rgb`` value or a repeating ``bitmap``
+    texture read as linear (``raw``) values."""
+    if albedo is None:
+        return {"type": "rgb", "value": [float(x) for x in fallback]}
+    if albedo.value is not None:
+        return {"type": "rgb", "value": [float(x) for x in albedo.value]}
+    return {
+        "type": "bitmap",
+        "filename": str(albedo.texture),
+        "raw": True,
+        "wrap_mode": "repeat",
+        "filter_type": "bilinear",
+    }
+
+
+def mesh_shape(mesh: TriangleMesh, name: str, bsdf: dict):
+    """An in-memory ``mi.Mesh`` with id ``name`` (positions, faces, normals, uv)."""
+    mi = R.mi()
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict(bsdf)
+    shape = mi.Mesh(
+        name,
+        len(mesh.vertices),
+        len(mesh.faces),
+        props=props,
+        has_vertex_normals=mesh.normals is not None,
+        has_vertex_texcoords=mesh.uv is not None,
+    )
+    p = mi.traverse(shape)
+    p["vertex_positions"] = mi.Float(np.asarray(mesh.vertices, np.float32).ravel())
+    p["faces"] = mi.UInt32(np.asarray(mesh.faces, np.uint32).ravel())
+    if mesh.normals is not None:
+        p["vertex_normals"] = mi.Float(np.asarray(mesh.normals, np.float32).ravel())
+    if mesh.uv is not None:
+        # Mitsuba's bitmap lookup has v pointing down the image; flip so v grows upward.
+        uv = np.asarray(mesh.uv, np.float64).copy()
+        uv[:, 1] = -uv[:, 1]
+        p["vertex_texcoords"] = mi.Float(uv.astype(np.float32).ravel())
+    p.update()
+    return shape
+
+
+def surface_shapes(scene: Scene, *, include_virtual: bool = False) -> dict:
+    """``{id: mi.Mesh}`` for the real surfaces (and the virtual objects when asked)."""
+    shapes = {}
+    for s in scene.surfaces:
+        shapes[s.name] = mesh_shape(
+            surface_mesh(s),
+            s.name,
+            {
+                "type": "diffuse",
+                "reflectance": albedo_texture_dict(
+                    s.albedo_truth, s.albedo_prior or (0.5, 0.5, 0.5)
+                ),
+            },
+        )
+    if include_virtual:
+        for v in scene.virtual_objects:
+            name = VIRTUAL_PREFIX + v.name
+            shapes[name] = mesh_shape(
+                virtual_mesh(v),
+                name,
+                {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(v.albedo)}},
+            )
+    return shapes
+
+
+def sunsky_dict(
+    sun_direction_world,
+    *,
+    turbidity: float = 3.0,
+    ground_albedo: float = 0.2,
+    sun_scale: float = 1.0,
+    sky_scale: float = 1.0,
+) -> dict:
+    """Mitsuba's Hosek–Wilkie ``sunsky`` emitter with its sun at ``sun_direction_world`` (unit,
+    our Y-up world frame), its Z-up local frame rotated by :data:`SUNSKY_TO_WORLD`.
+
+    Mitsuba 3.9.1 takes ``sun_direction`` in *world* coordinates and applies ``to_world⁻¹``
+    itself (measured: ``tests/test_sun.py``)."""
+    mi = R.mi()
+    d = np.asarray(sun_direction_world, dtype=np.float64)
+    if sunsky_local_from_world(d)[2] <= 0:
+        raise ValueError(f"sunsky_dict: sun direction {d.tolist()} is below the horizon")
+    return {
+        "type": "sunsky",
+        "sun_direction": [float(x) for x in d / np.linalg.norm(d)],
+        "turbidity": float(turbidity),
+        "albedo": float(ground_albedo),
+        "sun_scale": float(sun_scale),
+        "sky_scale": float(sky_scale),
+        "to_world": mi.ScalarTransform4f(np.asarray(SUNSKY_TO_WORLD, dtype=np.float64)),
+    }
+
+
+def perspective_sensor_dict(camera: Camera, *, spp: int = 64) -> dict:
+    """Mitsuba ``perspective`` sensor for a :class:`Camera` (vertical FOV, principal point)."""
+    mi = R.mi()
+    w, h = camera.resolution
+    to_world = np.asarray(camera.world_from_camera) @ MITSUBA_FROM_GL_CAMERA
+    return {
+        "type": "perspective",
+        "fov_axis": "y",
+        "fov": camera.vfov_deg,
+        # Mitsuba shifts the film by these fractions of its size, toward image left / up
+        # (its camera +X is the image's left): the signs below were measured, see
+        # tests/test_mitsuba_scene.py.
+        "principal_point_offset_x": (w / 2 - camera.cx) / w,
+        "principal_point_offset_y": (h / 2 - camera.cy) / h,
+        "near_clip": 0.01,
+        "far_clip": 10000.0,
+        "to_world": mi.ScalarTransform4f(to_world),
+        "film": {
+            "type": "hdrfilm",
+            "width": int(w),
+            "height": int(h),
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+        },
+        "sampler": {"type": "independent", "sample_count": int(spp)},
+    }
+
+
+def build(
+    scene: Scene,
+    *,
+    emitter: dict | None = None,
+    sensors: dict | None = None,
+    integrator: dict | None = None,
+    include_virtual: bool = False,
+):
+    """Load a Mitsuba scene of the real surfaces (+ virtual objects), one emitter and sensors."""
+    mi = R.mi()
+    d = {"type": "scene"}
+    d.update(surface_shapes(scene, include_virtual=include_virtual))
+    if emitter is not None:
+        d["sky"] = emitter
+    for k, s in (sensors or {}).items():
+        d[k] = s
+    d["integrator"] = integrator or {"type": "path", "max_depth": 8}
+    return mi.load_dict(d)

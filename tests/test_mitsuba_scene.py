@@ -1,0 +1,115 @@
+"""Mitsuba scene building: cameras, G-buffers and the equirect sensor agree with our geometry."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ibl_dr.conventions import look_at
+from ibl_dr.scene import Camera, load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.mitsuba
+
+
+@pytest.fixture(scope="module")
+def courtyard():
+    return load_scene(ROOT / "scenes" / "courtyard")
+
+
+def _mitsuba_pixel_rays(camera: Camera, pixels):
+    import drjit as dr
+
+    from ibl_dr import mitsuba_scene as MS
+    from ibl_dr import reference as R
+
+    mi = R.mi()
+    sensor = mi.load_dict(MS.perspective_sensor_dict(camera))
+    w, h = camera.resolution
+    pos = np.array([[(j + 0.5) / w, (i + 0.5) / h] for i, j in pixels], dtype=np.float32)
+    n = len(pixels)
+    ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(pos[:, 0], pos[:, 1]), dr.zeros(mi.Point2f, n))
+    return R.to_numpy(ray.o), R.to_numpy(ray.d)
+
+
+@pytest.mark.parametrize("principal", [None, (40.0, 20.0)])
+def test_camera_rays_match_mitsuba_perspective_sensor(principal):
+    from ibl_dr.offline import camera_rays
+
+    w, h = 96, 64
+    fy = h / (2 * np.tan(np.radians(50) / 2))
+    cx, cy = principal or (w / 2, h / 2)
+    cam = Camera(
+        resolution=(w, h),
+        fx=fy,
+        fy=fy,
+        cx=cx,
+        cy=cy,
+        world_from_camera=look_at([3, 1.6, 4], [0, 0.5, 0]),
+    )
+    pixels = [(0, 0), (0, w - 1), (h - 1, 0), (h - 1, w - 1), (h // 2, w // 2), (10, 70)]
+    o_mi, d_mi = _mitsuba_pixel_rays(cam, pixels)
+    o, d = camera_rays(cam)
+    idx = [i * w + j for i, j in pixels]
+    # Mitsuba starts its rays at the near clip plane: the origin lies on our ray.
+    off = np.cross(o_mi - o[idx], d[idx])
+    assert np.abs(off).max() < 1e-5
+    u = d_mi / np.linalg.norm(d_mi, axis=1, keepdims=True)
+    sin_angle = np.linalg.norm(np.cross(u, d[idx]), axis=1)  # arccos loses float32 precision
+    assert np.all(np.sum(u * d[idx], axis=1) > 0)
+    assert np.degrees(np.arcsin(sin_angle)).max() < 1e-3
+
+
+def test_envmap_gbuffer_sees_the_ground_below_and_sky_above(courtyard):
+    from ibl_dr.offline import envmap_gbuffer
+
+    g = envmap_gbuffer(courtyard, height=64, width=128)
+    ground = courtyard.surfaces[0].name
+    k = g.surface_names.index(ground)
+    # Straight down (last row): the pavement, 1.5 m below, normal up.
+    assert np.all(g.surface_id[-1] == k)
+    np.testing.assert_allclose(g.distance[-1], courtyard.capture.position_m[1], rtol=1e-4)
+    np.testing.assert_allclose(g.normal[-1], np.tile([0, 1, 0], (128, 1)), atol=1e-5)
+    # Straight up: open sky over the courtyard.
+    assert np.all(g.sky[0]) and np.all(g.surface_id[0] == -1) and np.all(np.isinf(g.distance[0]))
+    # Positions lie at distance along the texel directions.
+    from ibl_dr.conventions import pixel_directions
+
+    d = pixel_directions(64, 128)
+    hit = ~g.sky
+    p = np.asarray(courtyard.capture.position_m) + d[hit] * g.distance[hit][:, None]
+    np.testing.assert_allclose(g.position[hit], p, atol=2e-3)
+
+
+def test_camera_gbuffer_normals_face_the_camera(courtyard):
+    from ibl_dr.offline import camera_gbuffer, camera_rays
+
+    g = camera_gbuffer(courtyard)
+    w, h = courtyard.camera.resolution
+    assert g.shape == (h, w)
+    _, d = camera_rays(courtyard.camera)
+    hit = ~g.sky.reshape(-1)
+    assert np.all(np.sum(g.normal.reshape(-1, 3)[hit] * d[hit], axis=1) <= 1e-6)
+    assert hit.mean() > 0.5
+
+
+def test_sunsky_below_horizon_is_refused():
+    from ibl_dr import mitsuba_scene as MS
+
+    with pytest.raises(ValueError, match="below the horizon"):
+        MS.sunsky_dict([0.3, -0.1, 0.9])
+
+
+def test_capture_sun_is_where_the_sun_model_puts_it(courtyard):
+    """The embedded capture (path-traced by scripts/build_scenes.py) has its brightest texel
+    within one texel of the solar position for the capture time."""
+    from ibl_dr.conventions import pixel_directions
+    from ibl_dr.preview import read_capture
+    from ibl_dr.sun import sun_position
+
+    L, _ = read_capture(courtyard)
+    H, W, _ = L.shape
+    i, j = np.unravel_index(np.argmax(L.sum(-1)), (H, W))
+    sp = sun_position(courtyard.site, courtyard.capture.time)
+    ang = np.degrees(np.arccos(np.clip(pixel_directions(H, W)[i, j] @ sp.direction, -1, 1)))
+    assert ang < 180.0 / (H - 1)
