@@ -51,10 +51,12 @@ PY
 }
 if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && ! have_llvm; then need_pkgs+=(libllvm19); fi
 
-# 3. Headless OpenGL: libEGL + Mesa (llvmpipe).
-if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1'; then need_pkgs+=(libegl1); fi
-if ! ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so.0'; then need_pkgs+=(libegl-mesa0); fi
-if ! ldconfig -p 2>/dev/null | grep -q 'libGL.so.1'; then need_pkgs+=(libgl1); fi
+# 3. Headless OpenGL: libEGL + Mesa (llvmpipe). ldconfig lives in /sbin, off a user's PATH.
+LDCONFIG="$(command -v ldconfig || echo /sbin/ldconfig)"
+have_lib() { "$LDCONFIG" -p 2>/dev/null | grep -q "$1"; }
+if ! have_lib 'libEGL.so.1'; then need_pkgs+=(libegl1); fi
+if ! have_lib 'libEGL_mesa.so.0'; then need_pkgs+=(libegl-mesa0); fi
+if ! have_lib 'libGL.so.1'; then need_pkgs+=(libgl1); fi
 if ! ls /usr/lib/*/dri/swrast_dri.so /usr/lib/dri/swrast_dri.so >/dev/null 2>&1; then
   need_pkgs+=(libgl1-mesa-dri)
 fi

@@ -16,14 +16,10 @@ import trimesh
 
 from ibl_dr import io
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-if not DATA.is_dir():  # the checkout may sit elsewhere; the shared data lives in /work/shared
-    DATA = Path("/work/shared/data")
-PARK = DATA / "hdri" / "park.exr"
-BUNNY = DATA / "models" / "bunny.glb"
-SUZI = DATA / "models" / "suzi.glb"
-
-needs_data = pytest.mark.skipif(not PARK.is_file(), reason="shared/data not available")
+ROOT = Path(__file__).resolve().parents[1]
+PARK = ROOT / "tests" / "data" / "hdri" / "park.exr"
+BUNNY = ROOT / "scenes" / "courtyard" / "models" / "bunny.glb"
+SUZI = ROOT / "scenes" / "parking" / "models" / "suzi.glb"
 
 
 def _image(shape: tuple[int, ...], seed: int = 0) -> np.ndarray:
@@ -240,7 +236,6 @@ def test_negative_policy_synthetic(tmp_path: Path) -> None:
     assert report.min == -0.5
 
 
-@needs_data
 def test_real_hdri_negative_pixels_detected_and_repaired(caplog: pytest.LogCaptureFixture) -> None:
     kept, kept_report = io.read_exr_with_report(PARK, negative="keep")
     expected = int((kept < 0).sum())
@@ -265,7 +260,6 @@ def test_real_hdri_negative_pixels_detected_and_repaired(caplog: pytest.LogCaptu
     assert any(f"clamped {expected} negative" in r.getMessage() for r in caplog.records)
 
 
-@needs_data
 def test_real_hdri_info_without_pixels() -> None:
     info = io.exr_info(PARK)
     assert (info["width"], info["height"], info["parts"]) == (512, 256, 1)
@@ -400,7 +394,6 @@ def test_write_json_atomic_refuses_nan_and_keeps_old(tmp_path: Path, bad: float)
 # ------------------------------------------------------------------------------------------
 
 
-@needs_data
 def test_load_real_meshes() -> None:
     bunny = io.load_mesh(BUNNY)
     assert isinstance(bunny, trimesh.Trimesh)
@@ -410,7 +403,6 @@ def test_load_real_meshes() -> None:
     assert suzi.n_faces == 14842 and not suzi.watertight
 
 
-@needs_data
 def test_glb_without_dracopy_is_mesh_error(monkeypatch: pytest.MonkeyPatch) -> None:
     # `import DracoPy` now raises ImportError inside trimesh's Draco handler, exactly as when
     # DracoPy is not installed: trimesh logs a warning and returns placeholder geometry.
