@@ -42,12 +42,9 @@ fi
 
 # 2. libLLVM >= 17 (Dr.Jit 1.5 aborts on 14-16). Same search as ibl_dr.backend.
 have_llvm() {
-  "$PYTHON" - <<'PY' 2>/dev/null
-import importlib.util, sys
-spec = importlib.util.spec_from_file_location("b", "ibl_dr/backend.py")
-b = importlib.util.module_from_spec(spec); spec.loader.exec_module(b)
-sys.exit(0 if b.find_libllvm() else 1)
-PY
+  # ibl_dr.backend needs only the standard library, so this runs before any install.
+  "$PYTHON" -c 'import sys; sys.path.insert(0, "."); from ibl_dr.backend import find_libllvm
+sys.exit(0 if find_libllvm() else 1)'
 }
 if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && ! have_llvm; then need_pkgs+=(libllvm19); fi
 
@@ -57,9 +54,11 @@ have_lib() { "$LDCONFIG" -p 2>/dev/null | grep -q "$1"; }
 if ! have_lib 'libEGL.so.1'; then need_pkgs+=(libegl1); fi
 if ! have_lib 'libEGL_mesa.so.0'; then need_pkgs+=(libegl-mesa0); fi
 if ! have_lib 'libGL.so.1'; then need_pkgs+=(libgl1); fi
-if ! ls /usr/lib/*/dri/swrast_dri.so /usr/lib/dri/swrast_dri.so >/dev/null 2>&1; then
-  need_pkgs+=(libgl1-mesa-dri)
-fi
+have_swrast=0
+for f in /usr/lib/*/dri/swrast_dri.so /usr/lib/dri/swrast_dri.so; do
+  [ -e "$f" ] && have_swrast=1
+done
+if [ "$have_swrast" -eq 0 ]; then need_pkgs+=(libgl1-mesa-dri); fi
 
 if [ "${#need_pkgs[@]}" -gt 0 ]; then
   say "installing system packages: ${need_pkgs[*]}"
