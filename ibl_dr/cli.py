@@ -118,6 +118,42 @@ def _cmd_preview(args) -> int:
     return 0
 
 
+def _cmd_offline(args) -> int:
+    from ibl_dr.offline_job import run_offline
+
+    rep = run_offline(
+        Path(args.scene),
+        Path(args.out) if args.out else None,
+        profile="quick" if args.quick else "full",
+        progress=not args.quiet,
+        use_cache=not args.no_cache,
+        results_dir=Path(args.results) if args.results else None,
+    )
+    keys = (
+        "scene",
+        "profile",
+        "cached",
+        "sun",
+        "sky",
+        "albedo",
+        "sky_weight",
+        "normals",
+        "timings_s",
+    )
+    short = {k: rep[k] for k in keys if k in rep}
+    if "albedo" in short and "history" in short["albedo"].get("inverse_gi", {}):
+        short["albedo"] = json.loads(json.dumps(short["albedo"]))
+        short["albedo"]["inverse_gi"].pop("history")
+    print(json.dumps(short, indent=2))
+    return 0
+
+
+def _cmd_sun(args) -> int:
+    from ibl_dr.hdri_sun import sun_command
+
+    return sun_command(args.hdri, args.json)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ibl-dr", description=__doc__.splitlines()[0])
     p.add_argument(
@@ -142,6 +178,20 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--timezone", default="UTC", help="IANA zone for times without an offset")
     sp.add_argument("--time", required=True, help="ISO 8601 time")
     sp.set_defaults(func=_cmd_solar)
+
+    sp = sub.add_parser("offline", help="all offline maps of a scene (EXR, contact sheet, JSON)")
+    sp.add_argument("scene")
+    sp.add_argument("--out", help="output folder (default results/offline/<scene>)")
+    sp.add_argument("--quick", action="store_true", help="low sample counts (tests, CI)")
+    sp.add_argument("--no-cache", action="store_true", help="recompute even if cached")
+    sp.add_argument("--results", help="also write the albedo convergence curve here")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=_cmd_offline)
+
+    sp = sub.add_parser("sun", help="detect the sun in an HDR equirect capture")
+    sp.add_argument("hdri")
+    sp.add_argument("--json", action="store_true")
+    sp.set_defaults(func=_cmd_sun)
 
     sp = sub.add_parser("preview", help="G-buffers, a path-traced view and a contact sheet")
     sp.add_argument("scene")

@@ -35,11 +35,12 @@ def albedo_texture_dict(albedo: Albedo | None, fallback=(0.5, 0.5, 0.5)) -> dict
     }
 
 
-def mesh_shape(mesh: TriangleMesh, name: str, bsdf: dict):
-    """An in-memory ``mi.Mesh`` with id ``name`` (positions, faces, normals, uv)."""
+def mesh_shape(mesh: TriangleMesh, name: str, bsdf):
+    """An in-memory ``mi.Mesh`` with id ``name`` (positions, faces, normals, uv); ``bsdf`` is a
+    dict or an already-loaded ``mi.BSDF`` (which may be shared between shapes)."""
     mi = R.mi()
     props = mi.Properties()
-    props["bsdf"] = mi.load_dict(bsdf)
+    props["bsdf"] = mi.load_dict(bsdf) if isinstance(bsdf, dict) else bsdf
     shape = mi.Mesh(
         name,
         len(mesh.vertices),
@@ -62,19 +63,21 @@ def mesh_shape(mesh: TriangleMesh, name: str, bsdf: dict):
     return shape
 
 
-def surface_shapes(scene: Scene, *, include_virtual: bool = False) -> dict:
-    """``{id: mi.Mesh}`` for the real surfaces (and the virtual objects when asked)."""
+def surface_shapes(
+    scene: Scene, *, include_virtual: bool = False, albedo: dict | None = None
+) -> dict:
+    """``{id: mi.Mesh}`` for the real surfaces (and the virtual objects when asked).
+
+    ``albedo``: ``{surface name: RGB}`` constant albedos to use instead of the true ones (the
+    pipeline's estimates); surfaces it leaves out (or maps to None) keep their truth/prior."""
     shapes = {}
     for s in scene.surfaces:
+        if albedo is not None and albedo.get(s.name) is not None:
+            refl = {"type": "rgb", "value": [float(x) for x in albedo[s.name]]}
+        else:
+            refl = albedo_texture_dict(s.albedo_truth, s.albedo_prior or (0.5, 0.5, 0.5))
         shapes[s.name] = mesh_shape(
-            surface_mesh(s),
-            s.name,
-            {
-                "type": "diffuse",
-                "reflectance": albedo_texture_dict(
-                    s.albedo_truth, s.albedo_prior or (0.5, 0.5, 0.5)
-                ),
-            },
+            surface_mesh(s), s.name, {"type": "diffuse", "reflectance": refl}
         )
     if include_virtual:
         for v in scene.virtual_objects:
@@ -150,11 +153,13 @@ def build(
     sensors: dict | None = None,
     integrator: dict | None = None,
     include_virtual: bool = False,
+    albedo: dict | None = None,
 ):
-    """Load a Mitsuba scene of the real surfaces (+ virtual objects), one emitter and sensors."""
+    """Load a Mitsuba scene of the real surfaces (+ virtual objects), one emitter and sensors
+    (``albedo``: per-surface constant albedos, see :func:`surface_shapes`)."""
     mi = R.mi()
     d = {"type": "scene"}
-    d.update(surface_shapes(scene, include_virtual=include_virtual))
+    d.update(surface_shapes(scene, include_virtual=include_virtual, albedo=albedo))
     if emitter is not None:
         d["sky"] = emitter
     for k, s in (sensors or {}).items():

@@ -14,6 +14,7 @@ import numpy as np
 
 from ibl_dr import mitsuba_scene as MS
 from ibl_dr import reference as R
+from ibl_dr.conventions import pixel_directions, pixel_from_direction
 from ibl_dr.scene import Camera, Scene
 
 
@@ -52,6 +53,18 @@ def _gbuffer(mscene, scene: Scene, origins, directions, hw) -> GBuffer:
     )
 
 
+def non_edge_mask(labels: np.ndarray) -> np.ndarray:
+    """True where a texel and its 8 neighbours (rows clamped, columns wrapped around in
+    longitude) share a label (e.g. ``surface_id``, −1 for sky)."""
+    h, _ = labels.shape
+    ok = np.ones(labels.shape, dtype=bool)
+    for di in (-1, 0, 1):
+        rows = labels[np.clip(np.arange(h) + di, 0, h - 1)]
+        for dj in (-1, 0, 1):
+            ok &= np.roll(rows, -dj, axis=1) == labels
+    return ok
+
+
 def real_scene(scene: Scene):
     """Mitsuba scene of the real surfaces only (no emitter, no sensor) for ray casting."""
     return MS.build(scene)
@@ -84,3 +97,343 @@ def camera_gbuffer(scene: Scene, *, mscene=None) -> GBuffer:
     o, d = camera_rays(scene.camera)
     w, h = scene.camera.resolution
     return _gbuffer(mscene, scene, o, d, (h, w))
+
+
+def footprint_distance_range(
+    scene: Scene, *, height: int, width: int, sub: int = 4, mscene=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest hit distance (m) over each texel's footprint, ``(H, W)`` each, from
+    ``sub × sub`` rays spread over the texel's cell (inf where a sub-ray escapes to the sky).
+
+    At grazing angles a texel's footprint spans a long stretch of ground, so the centre ray's
+    distance alone cannot tell whether a point is seen through that texel."""
+    from ibl_dr.conventions import direction_from_uv, row_theta_bounds
+
+    mscene = mscene or real_scene(scene)
+    lo, hi = row_theta_bounds(height)
+    f = (np.arange(sub) + 0.5) / sub
+    i, j, a, b = np.meshgrid(np.arange(height), np.arange(width), f, f, indexing="ij")
+    u = (j + a) / width
+    cos_t = np.cos(lo)[i] + b * (np.cos(hi)[i] - np.cos(lo)[i])
+    v = np.arccos(np.clip(cos_t, -1, 1)) / np.pi
+    d = direction_from_uv(u, v).reshape(-1, 3)
+    hits = R.cast_rays(
+        mscene, np.broadcast_to(np.asarray(scene.capture.position_m, float), d.shape), d
+    )
+    t = hits.distance.reshape(height, width, sub * sub)
+    return t.min(axis=-1), t.max(axis=-1)
+
+
+# --------------------------------------------------------------------------- lighting maps
+
+
+def _points(g: GBuffer, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return (g.position[mask].astype(np.float64), g.normal[mask].astype(np.float64))
+
+
+def shadow_map(mscene, g: GBuffer, l: np.ndarray, *, disc_rays: int = 1) -> np.ndarray:
+    """Sun visibility ``s(l)`` ``(H, W)`` (0 on sky) by shadow rays toward the sun ``l``: binary
+    with one ray (the paper's), fractional over the solar disc with ``disc_rays > 1``."""
+    s = np.zeros(g.shape)
+    m = ~g.sky
+    p, n = _points(g, m)
+    s[m] = R.sun_visibility(mscene, p, n, l, disc_rays=disc_rays)
+    return s
+
+
+def normalised_sky(L_sky: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(L_sky / Pa, Pa)``: the sky's shape scaled so an open horizontal surface receives 1."""
+    from ibl_dr.sky import horizontal_sky_irradiance
+
+    Pa = horizontal_sky_irradiance(L_sky)
+    if np.any(Pa <= 0):
+        raise ValueError(f"sky map has no irradiance on a horizontal surface (Pa = {Pa})")
+    return L_sky / Pa, Pa
+
+
+def uniform_sky(height: int, width: int) -> np.ndarray:
+    """Uniform sky above the horizon, radiance 1/π (horizontal irradiance 1), zero below."""
+    d = pixel_directions(height, width)
+    return np.where(d[..., 1:2] > 0, 1.0 / np.pi, 0.0) * np.ones(3)
+
+
+def sky_visibility(
+    mscene,
+    g: GBuffer,
+    *,
+    sky_shape: np.ndarray | None = None,
+    rays: int = 256,
+    seed: int = 0,
+    chunk: int = 16384,
+) -> np.ndarray:
+    """Sky weight without interreflection ``(H, W, 3)``: ``π·mean over cosine rays of
+    L̂(ω)·[ray escapes]``, ``L̂`` the normalised sky shape (uniform 1/π above the horizon by
+    default, the paper's; looked up at the nearest texel)."""
+    H, W = g.shape
+    shape = uniform_sky(H, W) if sky_shape is None else sky_shape
+    out = np.zeros((H, W, 3))
+    m = ~g.sky
+    p, n = _points(g, m)
+    vals = np.zeros((len(p), 3))
+    for a in range(0, len(p), chunk):
+        d, esc = R.hemisphere_escape(
+            mscene, p[a : a + chunk], n[a : a + chunk], spp=rays, seed=seed + a
+        )
+        row, col = pixel_from_direction(d, H, W)
+        r = np.clip(np.round(row), 0, H - 1).astype(int)
+        c = np.mod(np.round(col), W).astype(int)
+        Lhat = shape[r, c] * esc[..., None]
+        vals[a : a + chunk] = np.pi * Lhat.mean(axis=1)
+    out[m] = vals
+    return out
+
+
+def surface_albedo_means(scene: Scene, g: GBuffer, rho_env: np.ndarray) -> dict:
+    """``{surface: RGB}``: median of the albedo env map over each surface's texels (None for
+    surfaces no texel shows; :func:`mitsuba_scene.build` then keeps their prior/truth)."""
+    out = {}
+    for k, s in enumerate(scene.surfaces):
+        sel = (g.surface_id == k) & np.all(np.isfinite(rho_env), axis=-1)
+        if sel.any():
+            out[s.name] = np.median(rho_env[sel], axis=0).tolist()
+        else:
+            out[s.name] = list(s.albedo_prior) if s.albedo_prior else [0.5, 0.5, 0.5]
+    return out
+
+
+def _irradiance_at(
+    scene: Scene, g: GBuffer, albedo: dict, emitter: dict, *, spp: int, max_depth: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    from ibl_dr import mitsuba_scene as MS
+
+    ms = MS.build(scene, emitter=emitter, albedo=albedo)
+    m = ~g.sky
+    p, n = _points(g, m)
+    E, se = R.hemisphere_irradiance(ms, p, n, spp=spp, seed=seed, max_depth=max_depth)
+    out = np.zeros((*g.shape, 3))
+    err = np.zeros((*g.shape, 3))
+    out[m], err[m] = E, se
+    return out, err
+
+
+def sky_weight_path_traced(
+    scene: Scene,
+    g: GBuffer,
+    albedo: dict,
+    *,
+    sky_shape: np.ndarray | None = None,
+    spp: int = 1024,
+    max_depth: int = 8,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sky weight ``c`` with interreflection ``(H, W, 3)`` and its standard error: irradiance
+    at each texel's point from the normalised sky (uniform by default, as in the paper's
+    radiosity suggestion; or a sky shape), the real surfaces carrying the per-surface albedos
+    ``albedo`` ({name: RGB}), by Mitsuba path tracing."""
+    H, W = g.shape
+    shape = uniform_sky(H, W) if sky_shape is None else sky_shape
+    return _irradiance_at(
+        scene,
+        g,
+        albedo,
+        R.envmap_emitter_dict(shape.astype(np.float32)),
+        spp=spp,
+        max_depth=max_depth,
+        seed=seed,
+    )
+
+
+def sun_bounce_basis(
+    scene: Scene,
+    g: GBuffer,
+    albedo: dict,
+    l: np.ndarray,
+    *,
+    spp: int = 256,
+    max_depth: int = 8,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sun-bounce basis ``b(l)`` ``(H, W, 3)`` and its standard error: irradiance reaching each
+    texel's point by interreflection of a sun of unit normal irradiance from ``l`` (the direct
+    sun excluded: a hemisphere ray never hits the delta light), by Mitsuba path tracing with the
+    per-surface albedos ``albedo``."""
+    from ibl_dr.albedo import sun_emitter_dict
+
+    return _irradiance_at(
+        scene,
+        g,
+        albedo,
+        sun_emitter_dict(l, (1.0, 1.0, 1.0)),
+        spp=spp,
+        max_depth=max_depth,
+        seed=seed,
+    )
+
+
+def texel_of_points(scene: Scene, points: np.ndarray, far: np.ndarray) -> np.ndarray:
+    """Index ``row·W + col`` of the env-map texel through which the capture point sees each point
+    ``(N, 3)``, or −1 where the point is hidden from it (farther than the farthest hit over that
+    texel's footprint, ``far`` ``(H, W)``)."""
+    H, W = far.shape
+    v = np.asarray(points, dtype=np.float64) - np.asarray(scene.capture.position_m, float)
+    dist = np.linalg.norm(v, axis=1)
+    ok = np.isfinite(dist) & (dist > 0)
+    rr, cc = pixel_from_direction(np.where(ok[:, None], v, 1.0), H, W)
+    ri = np.clip(np.round(rr), 0, H - 1).astype(int)
+    ci = np.mod(np.round(cc), W).astype(int)
+    seen = ok & (dist <= far[ri, ci] * 1.01 + 0.01)
+    return np.where(seen, ri * W + ci, -1)
+
+
+def lookup_envmap_at(
+    scene: Scene, g_query: GBuffer, env_map: np.ndarray, far: np.ndarray, fallback: np.ndarray
+) -> np.ndarray:
+    """Per-pixel values ``(H', W', C)`` of an env-map quantity (albedo, c, …) at the points of
+    another G-buffer (the camera's): the env-map texel that shows the point, or the point's
+    surface's ``fallback`` ``(n_surfaces, C)`` where the capture point does not see it."""
+    m = ~g_query.sky
+    tex = texel_of_points(scene, g_query.position[m], far)
+    flat = env_map.reshape(-1, env_map.shape[-1])
+    vals = np.where(
+        (tex >= 0)[:, None],
+        flat[np.maximum(tex, 0)],
+        fallback[np.maximum(g_query.surface_id[m], 0)],
+    )
+    out = np.zeros((*g_query.shape, env_map.shape[-1]))
+    out[m] = vals
+    return out
+
+
+def _gather_rays(mscene, scene: Scene, p, n, far, shape, rays: int, seed: int):
+    """Cast ``rays`` cosine rays per point once: returns the sky term ``π·mean L̂·[escaped]``
+    ``(N, 3)``, the env-map texel showing each hit (−1: hidden or sky) and the hit surface
+    (−1: sky), each ``(N, rays)``."""
+    H, W = far.shape
+    names = [s.name for s in scene.surfaces]
+    remap = np.array([names.index(i) for i in R.shape_ids(mscene)] + [-1])
+    sky_term = np.zeros((len(p), 3))
+    hit_tex = np.full((len(p), rays), -1, dtype=np.int64)
+    hit_srf = np.full((len(p), rays), -1, dtype=np.int64)
+    for a in range(0, len(p), 8192):
+        b = min(len(p), a + 8192)
+        ray, _ = R._cosine_rays(p[a:b], n[a:b], rays, seed + a)
+        d = R.to_numpy(ray.d).astype(np.float64)
+        hits = R.cast_rays(mscene, R.to_numpy(ray.o).astype(np.float64), d)
+        row, col = pixel_from_direction(d, H, W)
+        r = np.clip(np.round(row), 0, H - 1).astype(int)
+        c = np.mod(np.round(col), W).astype(int)
+        esc = ~hits.valid
+        sky_term[a:b] = np.pi * (shape[r, c] * esc[:, None]).reshape(b - a, rays, 3).mean(axis=1)
+        tex = texel_of_points(scene, np.where(hits.valid[:, None], hits.position, 0.0), far)
+        hit_tex[a:b] = np.where(hits.valid, tex, -1).reshape(b - a, rays)
+        hit_srf[a:b] = np.where(hits.valid, remap[hits.shape_index], -1).reshape(b - a, rays)
+    return sky_term, hit_tex, hit_srf
+
+
+def _bounce_operator(hit_tex, hit_srf, rho_s, n_texels: int):
+    """Sparse linear maps of the gathered rays, per channel: ``c = sky + T·c_texels + S·c̄_srf``
+    with ``T`` ``(N, H·W)`` for hits seen through a texel and ``S`` ``(N, n_surfaces)`` for
+    hits hidden from the capture point (they take their surface's mean), entries ``ρ(y)/rays``."""
+    from scipy.sparse import csr_matrix
+
+    n, rays = hit_tex.shape
+    row = np.repeat(np.arange(n), rays)
+    tex, srf = hit_tex.ravel(), hit_srf.ravel()
+    seen, hidden = tex >= 0, (tex < 0) & (srf >= 0)
+    ops = []
+    for ch in range(3):
+        w = rho_s[np.maximum(srf, 0), ch] / rays
+        T = csr_matrix((w[seen], (row[seen], tex[seen])), shape=(n, n_texels))
+        S = csr_matrix((w[hidden], (row[hidden], srf[hidden])), shape=(n, len(rho_s)))
+        ops.append((T, S))
+    return ops
+
+
+def _bounce(sky_term, ops, c_map_flat, srf_mean):
+    out = sky_term.copy()
+    for ch, (T, S) in enumerate(ops):
+        out[:, ch] += T @ c_map_flat[:, ch] + S @ srf_mean[:, ch]
+    return out
+
+
+def sky_weight_fast(
+    mscene,
+    scene: Scene,
+    g: GBuffer,
+    far: np.ndarray,
+    albedo: dict,
+    *,
+    sky_shape: np.ndarray | None = None,
+    rays: int = 64,
+    bounces: int = 3,
+    smooth_radius: int = 3,
+    seed: int = 0,
+    query: GBuffer | None = None,
+    query_rays: int = 64,
+):
+    """Fast sky weight ``c`` ``(H, W, 3)``: radiosity on the env-map parameterisation.
+
+    ``rays`` cosine rays per texel are cast once; an escaping ray brings the sky shape
+    ``π·L̂(ω)``, a ray hitting point ``y`` brings ``ρ(y)·c(y)`` with ``c(y)`` the current estimate
+    at the texel that shows ``y`` (or that surface's mean ``c`` when ``y`` is hidden from the
+    capture point), iterated ``bounces`` times (Jacobi), then smoothed with the edge-aware
+    filter (:func:`ibl_dr.albedo.smooth_irradiance`) since ``c`` is smooth across a surface.
+    With ``query`` (e.g. the camera G-buffer) also returns ``c`` there, by one gather from the
+    env-map result: ``(c_env, c_query)``."""
+    from ibl_dr.albedo import smooth_irradiance
+
+    H, W = g.shape
+    shape = uniform_sky(H, W) if sky_shape is None else sky_shape
+    m = ~g.sky
+    p, n = _points(g, m)
+    rho_s = np.array([albedo[s.name] for s in scene.surfaces], dtype=np.float64)
+    sky_term, hit_tex, hit_srf = _gather_rays(mscene, scene, p, n, far, shape, rays, seed)
+    sid = g.surface_id[m]
+    c_est = sky_term.copy()
+    c_map = np.zeros((H * W, 3))
+    idx_m = np.flatnonzero(m.ravel())
+
+    def surface_means(c_vals):
+        return np.array(
+            [
+                c_vals[sid == k].mean(axis=0) if np.any(sid == k) else np.zeros(3)
+                for k in range(len(scene.surfaces))
+            ]
+        )
+
+    ops = _bounce_operator(hit_tex, hit_srf, rho_s, H * W)
+    for _ in range(bounces):
+        c_map[idx_m] = c_est
+        c_est = _bounce(sky_term, ops, c_map, surface_means(c_est))
+    out = np.zeros((H, W, 3))
+    out[m] = c_est
+    if smooth_radius > 0:
+        out = smooth_irradiance(
+            out,
+            surface_id=g.surface_id,
+            normal=g.normal,
+            distance=g.distance,
+            s=None,
+            mask=m,
+            radius=smooth_radius,
+        )
+    if query is None:
+        return out
+    mq = ~query.sky
+    pq, nq = _points(query, mq)
+    st, ht, hs = _gather_rays(mscene, scene, pq, nq, far, shape, query_rays, seed + 1)
+    cq = np.zeros((*query.shape, 3))
+    cq[mq] = _bounce(
+        st, _bounce_operator(ht, hs, rho_s, H * W), out.reshape(-1, 3), surface_means(out[m])
+    )
+    if smooth_radius > 0:
+        cq = smooth_irradiance(
+            cq,
+            surface_id=query.surface_id,
+            normal=query.normal,
+            distance=query.distance,
+            s=None,
+            mask=mq,
+            radius=smooth_radius,
+        )
+    return out, cq

@@ -249,3 +249,125 @@ def shape_ids(scene) -> list[str]:
     """``id()`` of every shape in ``scene.shapes()`` order (the order of ``RayHits.shape_index``;
     Mitsuba does not keep the scene dict's order)."""
     return [s.id() for s in scene.shapes()]
+
+
+# --------------------------------------------------------------------------- hemisphere queries
+
+#: Rays per Dr.Jit launch in the hemisphere estimators (bounds memory; ~100 B of state a ray).
+MAX_RAYS_PER_LAUNCH = 1 << 22
+
+
+def _chunks(n_points: int, spp: int):
+    step = max(1, MAX_RAYS_PER_LAUNCH // max(spp, 1))
+    for s in range(0, n_points, step):
+        yield s, min(n_points, s + step)
+
+
+def _cosine_rays(points, normals, spp: int, seed: int, eps: float = 1e-4):
+    """Cosine-weighted hemisphere rays about ``normals`` from ``points`` (each repeated ``spp``
+    times); returns ``(ray, sampler)``."""
+    m = mi()
+    n = len(points)
+    sampler = m.load_dict({"type": "independent"})
+    sampler.seed(seed, n * spp)
+    idx = np.repeat(np.arange(n), spp)
+    nrm = vector3f(normals[idx])
+    frame = m.Frame3f(nrm)
+    d = frame.to_world(m.warp.square_to_cosine_hemisphere(sampler.next_2d()))
+    o = point3f(points[idx] + eps * normals[idx])
+    return m.Ray3f(o, d), sampler
+
+
+def hemisphere_irradiance(
+    scene,
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    spp: int = 256,
+    seed: int = 0,
+    max_depth: int = 8,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Irradiance ``E = π·mean L(ω)`` over cosine-weighted directions (W·m⁻², ``(N, 3)``) and its
+    standard error, by Mitsuba's ``path`` integrator along each ray (emitters seen directly
+    included; delta lights such as the sun only through their bounces, since a sampled ray never
+    hits them). ``max_depth`` counts the hemisphere ray's vertex as 1.
+    """
+    m = mi()
+    dr = _dr()
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    integrator = m.load_dict({"type": "path", "max_depth": int(max_depth)})
+    E = np.zeros((len(pts), 3))
+    se = np.zeros((len(pts), 3))
+    for a, b in _chunks(len(pts), spp):
+        ray, sampler = _cosine_rays(pts[a:b], nrm[a:b], spp, seed * 1_000_003 + a)
+        L, _, _ = integrator.sample(scene, sampler, ray)
+        v = np.pi * to_numpy(L).astype(np.float64).reshape(b - a, spp, 3)
+        dr.sync_thread()
+        E[a:b] = v.mean(axis=1)
+        se[a:b] = v.std(axis=1) / np.sqrt(spp)
+    return E, se
+
+
+def hemisphere_escape(
+    scene, points: np.ndarray, normals: np.ndarray, *, spp: int = 256, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cosine-weighted escaping rays: ``(directions (N, spp, 3), escaped (N, spp) bool, ray)``
+    for sky-visibility estimators. Memory grows with N·spp; chunk the points for large N."""
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    ray, _ = _cosine_rays(pts, nrm, spp, seed)
+    escaped = ~np.array(scene.ray_test(ray), dtype=bool)
+    d = to_numpy(ray.d).astype(np.float64)
+    return d.reshape(len(pts), spp, 3), escaped.reshape(len(pts), spp)
+
+
+def sun_visibility(
+    scene,
+    points: np.ndarray,
+    normals: np.ndarray,
+    l: np.ndarray,
+    *,
+    disc_rays: int = 1,
+    sun_radius_deg: float = 0.2666,
+    seed: int = 0,
+) -> np.ndarray:
+    """Sun visibility ``s`` ``(N,)`` in [0, 1] by shadow rays toward ``l`` (unit, to the sun).
+
+    ``disc_rays = 1``: one ray to the disc centre (binary, the paper's); more: uniform samples over
+    the solar disc of angular radius ``sun_radius_deg`` (fractional penumbrae). Points whose
+    normal faces away from the sun are *not* zeroed here (``max(n·l, 0)`` does that)."""
+    m = mi()
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+    n, k = len(pts), max(1, int(disc_rays))
+    idx = np.repeat(np.arange(n), k)
+    if k == 1:
+        d = np.broadcast_to(l, (n, 3))
+    else:
+        rng = np.random.default_rng(seed)
+        cos_max = np.cos(np.radians(sun_radius_deg))
+        z = 1 - rng.random(n * k) * (1 - cos_max)
+        phi = 2 * np.pi * rng.random(n * k)
+        r = np.sqrt(np.maximum(0, 1 - z * z))
+        local = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+        t = np.cross(l, [0.0, 1.0, 0.0] if abs(l[1]) < 0.9 else [1.0, 0.0, 0.0])
+        t /= np.linalg.norm(t)
+        b = np.cross(l, t)
+        d = local[:, :1] * t + local[:, 1:2] * b + local[:, 2:3] * l
+    o = pts[idx] + 1e-4 * nrm[idx]
+    ray = m.Ray3f(point3f(o), vector3f(np.asarray(d)))
+    blocked = np.array(scene.ray_test(ray), dtype=bool).reshape(n, k)
+    return 1.0 - blocked.mean(axis=1)
+
+
+def directional_emitter_dict(l: np.ndarray, irradiance: float = 1.0) -> dict:
+    """Mitsuba ``directional`` emitter: light *from* direction ``l`` (unit, to the light) with the
+    given irradiance at normal incidence (per RGB channel)."""
+    l = np.asarray(l, dtype=np.float64)
+    return {
+        "type": "directional",
+        "direction": [float(-x) for x in l / np.linalg.norm(l)],
+        "irradiance": {"type": "rgb", "value": [float(irradiance)] * 3},
+    }

@@ -1,0 +1,539 @@
+"""``ibl-dr offline SCENE``: every offline map of a scene (Jensen et al. 2006, sec. 4, and ours).
+
+Steps, each timed (``timings_s.<step>`` in ``offline.json``) and cached by a key of its inputs:
+
+1. ``gbuffers`` — env-map and camera G-buffers by Mitsuba ray casting; footprint depth range.
+2. ``sun`` — solar position at the capture time; the sun detected in the capture (direction,
+   clipped?, irradiance Pd); when it is clipped, Pd from the capture's lit and shadowed texels.
+3. ``sky`` — the sky with the sun removed, completed where the scene hides it (fitted
+   Hosek–Wilkie), its horizontal irradiance Pa and its normalised shape.
+4. ``shadow`` — sun visibility s(l): binary (the paper's) and fractional, env map and camera.
+5. ``albedo_naive`` — the paper's division; ``albedo_inverse_gi`` — inverse GI with Dr.Jit.
+6. ``sky_weight`` — sky visibility (no interreflection), c path-traced (reference) and fast,
+   for the uniform dome (the paper's) and for the capture's own sky shape.
+7. ``sun_bounce`` — the sun-bounce basis b(l).
+8. ``normals`` — the paper's two-pass OpenGL normal map, checked against the ray-cast normals.
+
+Outputs (EXR unless noted) go to ``DIR`` (default ``results/offline/<scene>``); ground-truth
+scores appear only when the scene has ``albedo_truth``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ibl_dr import __version__, backend
+from ibl_dr import offline as O
+from ibl_dr.albedo import inverse_gi, naive_albedo, smooth_irradiance
+from ibl_dr.hdri_sun import detect_sun, remove_sun
+from ibl_dr.io import read_exr, write_bytes_atomic, write_exr, write_json_atomic
+from ibl_dr.preview import _contact_sheet, _png_bytes, read_capture
+from ibl_dr.scene import Scene, load_scene
+from ibl_dr.sky import complete_sky, fit_sky, horizontal_sky_irradiance
+from ibl_dr.sun import sun_position
+
+log = logging.getLogger(__name__)
+
+#: Settings of a full run and of ``--quick`` (tests, CI).
+PROFILES = {
+    "full": dict(
+        inverse_spp=32,
+        inverse_iterations=8,
+        inverse_budget_s=60.0,
+        c_gt_spp=1024,
+        c_fast_rays=64,
+        b_spp=256,
+        b_camera_spp=64,
+        truth_spp=1024,
+        truth_passes=4,
+        disc_rays=8,
+    ),
+    "quick": dict(
+        inverse_spp=8,
+        inverse_iterations=3,
+        inverse_budget_s=20.0,
+        c_gt_spp=64,
+        c_fast_rays=16,
+        b_spp=32,
+        b_camera_spp=8,
+        truth_spp=64,
+        truth_passes=1,
+        disc_rays=4,
+    ),
+}
+
+
+def _file_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def cache_key(scene: Scene, profile: str) -> str:
+    """Hash of everything the maps depend on: scene file, capture, meshes/textures, settings,
+    package version."""
+    h = hashlib.sha256()
+    h.update(scene.file.read_bytes())
+    for p in sorted(scene.root.rglob("*")):
+        if p.is_file() and p.suffix.lower() in (".exr", ".png", ".glb", ".gltf", ".obj", ".ply"):
+            h.update(p.name.encode())
+            h.update(_file_hash(p).encode())
+    h.update(json.dumps(PROFILES[profile], sort_keys=True).encode())
+    h.update(__version__.encode())
+    return h.hexdigest()[:20]
+
+
+def pd_from_shadows(L, *, s, n_dot_l, c, Pa, surface_id, mask, min_texels=200):
+    """Sun irradiance Pd (RGB) from lit and shadowed texels of the same surface, for a capture
+    whose sun is clipped: per surface, least squares of ``L = α·c·Pa + β·s·max(n·l, 0)`` over
+    its texels (α = ρ̄/π, β = ρ̄·Pd/π), ``Pd = β/α``; the surface with the most lit *and*
+    shadowed texels wins. Interreflection read as sky makes this an underestimate."""
+    best = None
+    for k in np.unique(surface_id[mask]):
+        sel = mask & (surface_id == k)
+        lit = sel & (s > 0.99) & (n_dot_l > 0.2)
+        shd = sel & (s < 0.01)
+        n_min = min(int(lit.sum()), int(shd.sum()))
+        if n_min < min_texels or (best and n_min <= best[0]):
+            continue
+        use = lit | shd
+        X = np.stack([np.ones(use.sum()), (s * np.maximum(n_dot_l, 0))[use]], axis=1)
+        Pd = np.empty(3)
+        for ch in range(3):
+            A = X * np.stack([c[use, ch] * Pa[ch], np.ones(use.sum())], axis=1)
+            coef, *_ = np.linalg.lstsq(A, L[use, ch], rcond=None)
+            Pd[ch] = coef[1] / coef[0] if coef[0] > 0 else np.nan
+        best = (n_min, int(k), Pd)
+    if best is None or not np.all(np.isfinite(best[2])):
+        return None, None
+    return np.maximum(best[2], 0.0), best[1]
+
+
+class _Steps:
+    def __init__(self, progress: bool, total: int):
+        from tqdm import tqdm
+
+        self.timings: dict[str, float] = {}
+        self.bar = tqdm(total=total, desc="offline", unit="step", disable=not progress)
+
+    def __call__(self, name, fn):
+        self.bar.set_postfix_str(name)
+        t0 = time.perf_counter()
+        r = fn()
+        self.timings[name] = round(time.perf_counter() - t0, 3)
+        self.bar.update()
+        return r
+
+    def close(self):
+        self.bar.close()
+
+
+def _save(out: Path, name: str, img: np.ndarray) -> None:
+    write_exr(out / f"{name}.exr", np.nan_to_num(np.asarray(img, np.float32), nan=0.0))
+
+
+def run_offline(
+    scene_path: Path,
+    out: Path | None = None,
+    *,
+    profile: str = "full",
+    progress: bool = True,
+    use_cache: bool = True,
+    results_dir: Path | None = None,
+) -> dict:
+    """Compute and write every offline map of a scene; returns the ``offline.json`` dict."""
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}: choose {', '.join(PROFILES)}")
+    P = PROFILES[profile]
+    scene = load_scene(scene_path)
+    out = Path(out) if out else Path("results") / "offline" / scene.name
+    out.mkdir(parents=True, exist_ok=True)
+    key = cache_key(scene, profile)
+    cached = out / "offline.json"
+    if use_cache and cached.is_file():
+        prev = json.loads(cached.read_text())
+        if prev.get("cache_key") == key and all((out / f).is_file() for f in prev["outputs"]):
+            prev["cached"] = True
+            return prev
+    st = _Steps(progress, total=9)
+    report: dict = {
+        "scene": scene.name,
+        "profile": profile,
+        "cache_key": key,
+        "variant": None,
+        "settings": P,
+    }
+
+    L, pix = st("read_capture", lambda: read_capture(scene))
+    L = L.astype(np.float64)
+    H, W = L.shape[:2]
+    mscene = O.real_scene(scene)
+    report["variant"] = backend.active_variant()
+
+    def gbuffers():
+        g = O.envmap_gbuffer(scene, height=H, width=W, mscene=mscene)
+        gc = O.camera_gbuffer(scene, mscene=mscene)
+        near, far = O.footprint_distance_range(scene, height=H, width=W, mscene=mscene)
+        return g, gc, near, far
+
+    g, gc, _near, far = st("gbuffers", gbuffers)
+    diffuse = np.array([s.diffuse for s in scene.surfaces] + [False])
+    env_diffuse = (~g.sky) & diffuse[g.surface_id]
+    cam_diffuse = (~gc.sky) & diffuse[gc.surface_id]
+
+    # ---- sun
+    def sun():
+        sp = sun_position(scene.site, scene.capture.time)
+        det = detect_sun(L.astype(np.float32), name=str(scene.capture.file))
+        return sp, det
+
+    sp, det = st("sun", sun)
+    if not sp.above_horizon:
+        raise ValueError(
+            f"{scene.file}: the sun is below the horizon at the capture time "
+            f"(elevation {sp.elevation_deg:.2f}°); offline maps need a daylight "
+            "capture"
+        )
+    l = sp.direction
+    sun_rep = {
+        "model_direction": l.tolist(),
+        "model_elevation_deg": sp.elevation_deg,
+        "model_azimuth_deg": sp.azimuth_deg,
+        "detection": det.to_json(),
+    }
+    if det.sun_visible and det.direction is not None:
+        sun_rep["detection_vs_model_deg"] = float(
+            np.degrees(np.arccos(np.clip(det.direction @ l, -1, 1)))
+        )
+
+    # ---- sky
+    def sky():
+        L_nosun = remove_sun(L, det) if det.sun_visible else L.copy()
+        fit = fit_sky(L_nosun, g.sky, l)
+        L_sky = complete_sky(L_nosun, g.sky, fit)
+        Pa = horizontal_sky_irradiance(L_sky)
+        return L_nosun, fit, L_sky, Pa
+
+    L_nosun, fit, L_sky, Pa = st("sky", sky)
+    shape = L_sky / Pa
+    report["sky"] = {
+        "Pa": Pa.tolist(),
+        "fit_turbidity": fit.turbidity,
+        "fit_scale": fit.scale.tolist(),
+        "fit_log_rms": fit.log_rms,
+        "fit_texels": fit.n_texels,
+    }
+
+    # ---- shadow maps
+    def shadows():
+        return (
+            O.shadow_map(mscene, g, l),
+            O.shadow_map(mscene, g, l, disc_rays=P["disc_rays"]),
+            O.shadow_map(mscene, gc, l),
+            O.shadow_map(mscene, gc, l, disc_rays=P["disc_rays"]),
+        )
+
+    s_env, s_env_frac, s_cam, s_cam_frac = st("shadow", shadows)
+    ndl = np.where(g.sky, 0.0, g.normal @ l)
+
+    # ---- naive albedo (the paper's) — also gives Pd when the sun is clipped
+    V_uniform = O.sky_visibility(mscene, g, rays=max(16, P["c_fast_rays"]))
+    if det.sun_visible and not det.clipped and det.irradiance is not None:
+        Pd, pd_source = np.asarray(det.irradiance, dtype=np.float64), "capture sun disc"
+    else:
+        V_shape = O.sky_visibility(mscene, g, sky_shape=shape, rays=max(16, P["c_fast_rays"]))
+        Pd, k = pd_from_shadows(
+            L, s=s_env, n_dot_l=ndl, c=V_shape, Pa=Pa, surface_id=g.surface_id, mask=env_diffuse
+        )
+        pd_source = (
+            f"lit/shadowed texels of {scene.surfaces[k].name}" if Pd is not None else "unavailable"
+        )
+        if Pd is None:
+            Pd = np.zeros(3)
+    sun_rep.update(Pd=Pd.tolist(), Pd_source=pd_source, clipped=bool(det.clipped))
+    report["sun"] = sun_rep
+
+    nv = st(
+        "albedo_naive",
+        lambda: naive_albedo(
+            L, c=V_uniform[..., 0], s=s_env, n_dot_l=ndl, Pa=Pa, Pd=Pd, valid=env_diffuse
+        ),
+    )
+
+    # ---- ground truth (evaluation only)
+    truth = None
+    if all(s.albedo_truth is not None for s in scene.surfaces):
+        from ibl_dr.evaluate import truth_albedo_envmap
+
+        truth = truth_albedo_envmap(scene, H, W, spp=P["truth_spp"], passes=P["truth_passes"])
+
+    # ---- inverse GI
+    def inverse():
+        return inverse_gi(
+            scene,
+            L,
+            g,
+            fit_mask=~g.sky,
+            score_mask=env_diffuse,
+            rho_init=nv.rho,
+            L_sky=np.maximum(L_sky, 0).astype(np.float32),
+            sun=(l, Pd),
+            sun_visibility=s_env_frac,
+            method="ratio",
+            spp=P["inverse_spp"],
+            iterations=P["inverse_iterations"],
+            time_budget_s=P["inverse_budget_s"],
+            truth=truth,
+        )
+
+    inv = st("albedo_inverse_gi", inverse)
+    rho = inv.rho
+    alb_means = O.surface_albedo_means(
+        scene, g, np.where(env_diffuse[..., None] | ~g.sky[..., None], rho, np.nan)
+    )
+    albedo_rep = {
+        "naive": {"unreliable_texels": int((env_diffuse & ~nv.reliable).sum())},
+        "inverse_gi": {
+            "seconds": round(inv.seconds, 3),
+            "iterations": inv.iterations,
+            "method": inv.method,
+            "unseen_surfaces": inv.unseen,
+            "surface_mean": alb_means,
+        },
+    }
+    if truth is not None:
+        from ibl_dr.evaluate import mean_abs_rel_error
+
+        ok = env_diffuse & nv.reliable
+        albedo_rep["naive"]["mean_abs_rel_error"] = mean_abs_rel_error(nv.rho, truth, ok)
+        rel = np.abs(nv.rho - truth) / np.maximum(truth, 1e-3)
+        albedo_rep["naive"]["median_abs_rel_error"] = float(np.median(rel[ok]))
+        sh = ok & (s_env < 0.5)
+        albedo_rep["naive"]["p90_abs_rel_error_in_shadow"] = (
+            float(np.percentile(rel[sh], 90)) if sh.any() else None
+        )
+        albedo_rep["inverse_gi"]["mean_abs_rel_error"] = mean_abs_rel_error(rho, truth, env_diffuse)
+        albedo_rep["inverse_gi"]["history"] = inv.history
+    report["albedo"] = albedo_rep
+
+    # ---- sky weight
+    def sky_weight():
+        r = {}
+        for name, shp in (("uniform", None), ("sky_shape", shape)):
+            t0 = time.perf_counter()
+            V = O.sky_visibility(mscene, g, sky_shape=shp, rays=P["c_fast_rays"] * 4)
+            tV = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            c_gt, c_se = O.sky_weight_path_traced(
+                scene, g, alb_means, sky_shape=shp, spp=P["c_gt_spp"]
+            )
+            c_gt_s = smooth_irradiance(
+                c_gt,
+                surface_id=g.surface_id,
+                normal=g.normal,
+                distance=g.distance,
+                s=None,
+                mask=~g.sky,
+            )
+            t_gt = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            c_fast, c_cam = O.sky_weight_fast(
+                mscene,
+                scene,
+                g,
+                far,
+                alb_means,
+                sky_shape=shp,
+                rays=P["c_fast_rays"],
+                query=gc,
+                query_rays=P["c_fast_rays"],
+            )
+            t_fast = time.perf_counter() - t0
+            m = ~g.sky
+            r[name] = dict(
+                V=V,
+                gt=c_gt_s,
+                gt_raw=c_gt,
+                fast=c_fast,
+                camera=c_cam,
+                stats={
+                    "visibility_seconds": round(tV, 3),
+                    "gt_seconds": round(t_gt, 3),
+                    "fast_seconds": round(t_fast, 3),
+                    "gt_spp": P["c_gt_spp"],
+                    "gt_standard_error_mean": float(c_se[m].mean()),
+                    "fast_vs_gt_mean_abs_error": float(np.abs(c_fast - c_gt_s)[m].mean()),
+                    "fast_vs_gt_raw_mean_abs_error": float(np.abs(c_fast - c_gt)[m].mean()),
+                    "visibility_vs_gt_mean_abs_error": float(np.abs(V - c_gt_s)[m].mean()),
+                    "mean_c": float(c_gt_s[m].mean()),
+                    "mean_visibility": float(V[m].mean()),
+                },
+            )
+        return r
+
+    cw = st("sky_weight", sky_weight)
+    report["sky_weight"] = {k: v["stats"] for k, v in cw.items()}
+    report["sky_weight"]["fast_vs_gt_mean_abs_error"] = cw["uniform"]["stats"][
+        "fast_vs_gt_mean_abs_error"
+    ]
+
+    # ---- sun bounce basis
+    def bounce():
+        b, se = O.sun_bounce_basis(scene, g, alb_means, l, spp=P["b_spp"])
+        b_s = smooth_irradiance(
+            b,
+            surface_id=g.surface_id,
+            normal=g.normal,
+            distance=g.distance,
+            s=s_env_frac,
+            mask=~g.sky,
+        )
+        bc, _ = O.sun_bounce_basis(scene, gc, alb_means, l, spp=P["b_camera_spp"], seed=5)
+        bc_s = smooth_irradiance(
+            bc,
+            surface_id=gc.surface_id,
+            normal=gc.normal,
+            distance=gc.distance,
+            s=s_cam_frac,
+            mask=~gc.sky,
+        )
+        return b_s, bc_s, float(se[~g.sky].mean())
+
+    b_env, b_cam, b_se = st("sun_bounce", bounce)
+    m = ~g.sky
+    report["sun_bounce"] = {
+        "mean_env": float(b_env[m].mean()),
+        "standard_error_raw": b_se,
+        "spp": P["b_spp"],
+    }
+
+    # ---- normals, the paper's way
+    def normals():
+        from ibl_dr.render.normals import two_pass_normal_envmap
+
+        nm = two_pass_normal_envmap(scene, H, W)
+        ok = O.non_edge_mask(np.where(g.sky, -1, g.surface_id)) & ~g.sky
+        a, b = nm.normal[ok].astype(np.float64), g.normal[ok].astype(np.float64)
+        ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, 1)))
+        return nm, float(ang.mean()), float(ok.mean())
+
+    nm, ang_mean, frac = st("normals", normals)
+    report["normals"] = {
+        "two_pass_mean_angle_deg": ang_mean,
+        "non_edge_fraction": frac,
+        "two_pass_seconds": round(nm.seconds, 3),
+    }
+    st.close()
+
+    # ---- camera maps (for estimation): albedo, c, s, b, normals, diffuse mask
+    fallback = np.array([alb_means[s.name] for s in scene.surfaces])
+    rho_filled = np.where(np.isfinite(rho), rho, fallback[np.maximum(g.surface_id, 0)])
+    rho_cam = O.lookup_envmap_at(scene, gc, rho_filled, far, fallback)
+
+    outputs = {
+        "capture_sky_only": L_nosun,
+        "sky_completed": L_sky,
+        "envmap_position": np.nan_to_num(g.position),
+        "envmap_normal": g.normal,
+        "envmap_normal_two_pass": nm.normal,
+        "envmap_distance": np.where(g.sky, 0, g.distance),
+        "envmap_surface_id": g.surface_id.astype(np.float32),
+        "envmap_shadow": s_env,
+        "envmap_shadow_fractional": s_env_frac,
+        "albedo_naive": np.where(nv.reliable[..., None], nv.rho, 0.0),
+        "albedo_inverse_gi": np.nan_to_num(rho),
+        "sky_visibility": cw["uniform"]["V"],
+        "sky_weight_gt": cw["uniform"]["gt"],
+        "sky_weight_fast": cw["uniform"]["fast"],
+        "sky_weight_shape_gt": cw["sky_shape"]["gt"],
+        "sky_weight_shape_fast": cw["sky_shape"]["fast"],
+        "sun_bounce": b_env,
+        "camera_position": np.nan_to_num(gc.position),
+        "camera_normal": gc.normal,
+        "camera_surface_id": gc.surface_id.astype(np.float32),
+        "camera_diffuse": cam_diffuse.astype(np.float32),
+        "camera_albedo": rho_cam,
+        "camera_sky_weight": cw["uniform"]["camera"],
+        "camera_sky_weight_shape": cw["sky_shape"]["camera"],
+        "camera_shadow": s_cam,
+        "camera_shadow_fractional": s_cam_frac,
+        "camera_sun_bounce": b_cam,
+    }
+    if truth is not None:
+        outputs["albedo_truth"] = truth
+    for name, img in outputs.items():
+        _save(out, name, img)
+    from ibl_dr.display import normals_to_display, to_display
+
+    _contact_sheet(
+        out / "contact_sheet.png",
+        [
+            ("capture", to_display(L)),
+            ("sky only, completed", to_display(L_sky)),
+            ("albedo: naive", to_display(np.nan_to_num(nv.rho), exposure=1.0)),
+            ("albedo: inverse GI", to_display(np.nan_to_num(rho), exposure=1.0)),
+            ("sky weight c (path traced)", cw["uniform"]["gt"][..., 1]),
+            ("sky weight c (fast)", cw["uniform"]["fast"][..., 1]),
+            ("shadow s(l)", s_env),
+            ("sun bounce b(l)", b_env[..., 1]),
+            ("normals (two-pass GL)", normals_to_display(nm.normal)),
+        ],
+        title=f"{scene.name}: offline maps ({profile})",
+    )
+    write_bytes_atomic(out / "camera_albedo.png", _png_bytes(to_display(rho_cam, exposure=1.0)))
+    report["timings_s"] = st.timings
+    report["capture"] = {"negative_values_repaired": pix.n_negative, "shape": [H, W]}
+    report["outputs"] = sorted(
+        p.name for p in out.iterdir() if p.suffix in (".exr", ".png") and not p.name.startswith(".")
+    )
+    report["cached"] = False
+    write_json_atomic(out / "offline.json", report)
+    if results_dir is not None and truth is not None:
+        _write_convergence(results_dir, scene.name, inv.history)
+    return report
+
+
+def _write_convergence(results_dir: Path, name: str, history: list) -> None:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ibl_dr.io import write_text_atomic
+
+    results_dir.mkdir(parents=True, exist_ok=True)
+    rows = ["iteration,seconds,mean_abs_rel_error"] + [
+        f"{h['iteration']},{h['seconds']},{h.get('mean_abs_rel_error', '')}" for h in history
+    ]
+    write_text_atomic(results_dir / f"albedo_convergence_{name}.csv", "\n".join(rows) + "\n")
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    it = [h["iteration"] for h in history]
+    sec = [h["seconds"] for h in history]
+    err = [100 * h.get("mean_abs_rel_error", np.nan) for h in history]
+    for a, x, lab in ((ax[0], it, "iteration"), (ax[1], sec, "seconds")):
+        a.plot(x, err, "o-")
+        a.axhline(2.0, color="grey", ls="--", lw=1)
+        a.set_xlabel(lab)
+        a.set_ylabel("mean |Δρ|/ρ (%)")
+        a.set_yscale("log")
+    fig.suptitle(f"{name}: inverse GI albedo error (2 % goal dashed)")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    write_bytes_atomic(results_dir / f"albedo_convergence_{name}.png", buf.getvalue())
+
+
+def load_map(out: Path, name: str) -> np.ndarray:
+    """Read back one of the maps ``run_offline`` wrote."""
+    return read_exr(out / f"{name}.exr", negative="keep")

@@ -1,0 +1,264 @@
+"""Offline maps: albedo, sky weight, shadows, sun bounce, the offline job — against closed forms,
+synthetic captures and Mitsuba."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ibl_dr.albedo import naive_albedo, smooth_irradiance
+from ibl_dr.io import read_exr, write_exr
+from ibl_dr.offline_job import pd_from_shadows
+from ibl_dr.scene import load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+
+OPEN_GROUND = """\
+name = "open"
+[site]
+latitude_deg = 57.05
+longitude_deg = 9.92
+timezone = "Europe/Copenhagen"
+[capture]
+file = "cap.exr"
+position_m = [0.0, 1.5, 0.0]
+time = "2026-06-21T14:00:00"
+[camera]
+resolution = [32, 24]
+vfov_deg = 60.0
+look_at = { eye_m = [2.0, 1.6, 2.0], target_m = [0.0, 0.3, 0.0] }
+[[surfaces]]
+name = "ground"
+primitive = { type = "quad", center_m = [0.0, 0.0, 0.0], size_m = [4000.0, 4000.0] }
+albedo_truth = { value = [0.3, 0.3, 0.3] }
+[probes]
+min_m = [-1.0, 0.0, -1.0]
+max_m = [1.0, 1.0, 1.0]
+spacing_m = 0.5
+"""
+
+
+def _open_ground(tmp_path, extra: str = "", shape=(32, 64)):
+    write_exr(tmp_path / "cap.exr", np.ones((*shape, 3), np.float32))
+    (tmp_path / "scene.toml").write_text(OPEN_GROUND + extra)
+    return load_scene(tmp_path)
+
+
+def test_naive_albedo_exact_and_never_divides_by_tiny():
+    H, W = 4, 8
+    rho = np.full((H, W, 3), 0.4)
+    c = np.full((H, W), 0.8)
+    s = np.ones((H, W))
+    s[0] = 0.0
+    ndl = np.full((H, W), 0.5)
+    Pa, Pd = np.array([0.2, 0.25, 0.3]), np.array([1.5, 1.2, 0.9])
+    L = rho / np.pi * (c[..., None] * Pa + (s * ndl)[..., None] * Pd)
+    c[1, 2] = 0.0  # no sky, and sun blocked below: nothing to divide by
+    s[1, 2] = 0.0
+    r = naive_albedo(L, c=c, s=s, n_dot_l=ndl, Pa=Pa, Pd=Pd, valid=np.ones((H, W), bool))
+    assert not r.reliable[1, 2] and np.all(np.isnan(r.rho[1, 2]))
+    ok = r.reliable
+    np.testing.assert_allclose(r.rho[ok], 0.4, rtol=1e-12)
+    assert ok.sum() == H * W - 1
+
+
+def test_smooth_irradiance_keeps_constants_and_edges():
+    H, W = 16, 32
+    E = np.ones((H, W, 3))
+    sid = np.zeros((H, W), int)
+    sid[:, 16:] = 1
+    E[:, 16:] = 3.0
+    s = np.ones((H, W))
+    s[:8, :16] = 0.0
+    E[:8, :16] = 0.2
+    n = np.zeros((H, W, 3))
+    n[..., 1] = 1
+    d = np.full((H, W), 5.0)
+    rng = np.random.default_rng(0)
+    noisy = E * (1 + 0.1 * rng.standard_normal(E.shape))
+    out = smooth_irradiance(
+        noisy, surface_id=sid, normal=n, distance=d, s=s, mask=np.ones((H, W), bool), radius=3
+    )
+    # no mixing across surfaces or shadow edges, and the noise goes down
+    assert np.abs(out - E).mean() < 0.3 * np.abs(noisy - E).mean()
+    assert np.abs(out[:, 14:16] - E[:, 14:16]).max() < 0.1
+    assert np.abs(out[7:9, :16] - E[7:9, :16]).max() < 0.12
+    # an exact constant stays exact
+    out = smooth_irradiance(
+        E, surface_id=sid, normal=n, distance=d, s=s, mask=np.ones((H, W), bool)
+    )
+    np.testing.assert_allclose(out, E, rtol=1e-12)
+
+
+def test_pd_from_shadows_recovers_pd_exactly():
+    rng = np.random.default_rng(1)
+    H, W = 40, 80
+    s = (rng.random((H, W)) > 0.5).astype(float)
+    ndl = rng.uniform(0.3, 1.0, (H, W))
+    c = rng.uniform(0.5, 1.0, (H, W))
+    Pa, Pd = np.array([0.1, 0.14, 0.24]), np.array([1.4, 1.2, 0.9])
+    rho = 0.3
+    L = rho / np.pi * (c[..., None] * Pa + (s * ndl)[..., None] * Pd)
+    got, k = pd_from_shadows(
+        L,
+        s=s,
+        n_dot_l=ndl,
+        c=c[..., None].repeat(3, 2),
+        Pa=Pa,
+        surface_id=np.zeros((H, W), int),
+        mask=np.ones((H, W), bool),
+    )
+    assert k == 0
+    np.testing.assert_allclose(got, Pd, rtol=1e-9)
+
+
+@pytest.mark.mitsuba
+def test_open_ground_sky_weight_is_one_and_bounce_zero(tmp_path):
+    from ibl_dr import offline as O
+
+    scene = _open_ground(tmp_path)
+    g = O.envmap_gbuffer(scene, height=32, width=64)
+    ms = O.real_scene(scene)
+    _, far = O.footprint_distance_range(scene, height=32, width=64, mscene=ms)
+    m = ~g.sky
+    alb = {"ground": [0.3, 0.3, 0.3]}
+    V = O.sky_visibility(ms, g, rays=64)
+    np.testing.assert_allclose(V[m], 1.0, atol=1e-12)
+    c, se = O.sky_weight_path_traced(scene, g, alb, spp=256)
+    # an open horizontal plane under a uniform dome receives exactly its irradiance, 1
+    assert np.all(np.abs(c[m] - 1.0) <= 5 * se[m] + 1e-3)
+    cf = O.sky_weight_fast(ms, scene, g, far, alb, rays=16)
+    np.testing.assert_allclose(cf[m], 1.0, atol=1e-9)
+    sp = np.array([0.3, 0.8, -0.52])
+    sp /= np.linalg.norm(sp)
+    b, _ = O.sun_bounce_basis(scene, g, alb, sp, spp=32)
+    assert np.abs(b[m]).max() < 1e-6  # nothing for the sun to bounce off onto the ground
+    s = O.shadow_map(ms, g, sp)
+    assert np.all(s[m] == 1.0)
+
+
+@pytest.mark.mitsuba
+def test_sky_fit_recovers_turbidity_and_scale():
+    from ibl_dr.sky import complete_sky, fit_sky, sunsky_sky_map
+
+    H, W = 64, 128
+    l = np.array([0.4, 0.6, -0.69])
+    l /= np.linalg.norm(l)
+    L = 2.5 * sunsky_sky_map(l, H, W, turbidity=4.0)
+    sky = np.zeros((H, W), bool)
+    sky[: H // 3] = True  # only the upper sky is seen
+    fit = fit_sky(L, sky, l)
+    assert fit.turbidity == 4.0
+    np.testing.assert_allclose(fit.scale, 2.5, rtol=1e-3)
+    up = np.arange(H)[:, None] < H // 2 - 2
+    full = complete_sky(L, sky, fit)
+    np.testing.assert_allclose(
+        full[np.broadcast_to(up, (H, W))], L[np.broadcast_to(up, (H, W))], rtol=2e-3
+    )
+
+
+@pytest.mark.mitsuba
+def test_inverse_gi_recovers_albedo_of_a_synthetic_capture(tmp_path):
+    """A yard with a wall, rendered by Mitsuba under sunsky at 64×128: inverse GI, given the
+    true sky and sun, recovers the constant albedos to within the capture's noise."""
+    from ibl_dr import mitsuba_scene as MS
+    from ibl_dr import offline as O
+    from ibl_dr import reference as R
+    from ibl_dr.albedo import inverse_gi
+    from ibl_dr.sun import sun_position
+
+    extra = """
+[[surfaces]]
+name = "wall"
+primitive = { type = "box", center_m = [0.0, 2.0, -3.0], size_m = [8.0, 4.0, 1.0] }
+albedo_truth = { value = [0.6, 0.4, 0.3] }
+"""
+    scene = _open_ground(tmp_path, extra, shape=(64, 128))
+    H, W = 64, 128
+    sp = sun_position(scene.site, scene.capture.time)
+    ms = MS.build(
+        scene,
+        emitter=MS.sunsky_dict(sp.direction),
+        sensors={"c": R.equirect_sensor_dict(scene.capture.position_m, H, W)},
+        integrator={"type": "path", "max_depth": 8},
+    )
+    L = R.render(ms, spp=1024, passes=2).astype(np.float64)
+    g = O.envmap_gbuffer(scene, height=H, width=W)
+    truth = np.where(g.surface_id[..., None] == 0, 0.3, np.array([0.6, 0.4, 0.3]))
+    # The true lighting, split as the pipeline splits it: the sky (sun off) as an env map and
+    # the sun as a directional light of its true irradiance (detection is tested elsewhere;
+    # at this coarse resolution it underestimates Pd by ~5 %).
+    from ibl_dr.sky import sunsky_sky_map
+
+    sun_only = R.mi().load_dict({"type": "scene", "e": MS.sunsky_dict(sp.direction, sky_scale=0.0)})
+    Pd, _ = R.emitter_irradiance(
+        sun_only, np.zeros((1, 3)), sp.direction[None], n_samples=1 << 16, test_visibility=False
+    )
+    L_sky = sunsky_sky_map(sp.direction, H, W, turbidity=3.0)
+    res = inverse_gi(
+        scene,
+        L,
+        g,
+        fit_mask=~g.sky,
+        rho_init=np.full((H, W, 3), 0.5),
+        L_sky=L_sky.astype(np.float32),
+        sun=(sp.direction, Pd[0]),
+        method="ratio",
+        spp=64,
+        iterations=5,
+        truth=truth,
+    )
+    err = res.history[-1]["mean_abs_rel_error"]
+    assert err < 0.02, res.history
+    assert res.history[-1]["mean_abs_rel_error"] < res.history[1]["mean_abs_rel_error"]
+    assert not res.unseen
+
+
+def test_sun_command_on_real_hdris():
+    for name, visible in (("city", False), ("venice", True), ("apartment", False)):
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "ibl_dr.cli",
+                "sun",
+                str(ROOT / "tests" / "data" / "hdri" / f"{name}.exr"),
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=ROOT,
+        )
+        assert r.returncode == 0, r.stderr
+        out = json.loads(r.stdout)
+        assert out["sun_visible"] is visible, (name, out)
+        for k in ("direction", "elevation_deg", "azimuth_deg", "clipped", "irradiance"):
+            assert k in out
+
+
+@pytest.mark.mitsuba
+@pytest.mark.gl
+@pytest.mark.slow
+def test_offline_job_quick_writes_finite_maps_and_caches(tmp_path):
+    from ibl_dr.offline_job import run_offline
+
+    out = tmp_path / "off"
+    rep = run_offline(ROOT / "scenes" / "parking", out, profile="quick", progress=False)
+    for key in ("albedo", "sky_weight", "normals", "timings_s", "sun", "sky"):
+        assert key in rep
+    a = rep["albedo"]
+    for k in ("mean_abs_rel_error",):
+        assert np.isfinite(a["naive"][k]) and np.isfinite(a["inverse_gi"][k])
+    assert a["inverse_gi"]["mean_abs_rel_error"] < a["naive"]["mean_abs_rel_error"]
+    assert rep["normals"]["two_pass_mean_angle_deg"] <= 1.0
+    assert np.isfinite(rep["sky_weight"]["fast_vs_gt_mean_abs_error"])
+    for f in rep["outputs"]:
+        if f.endswith(".exr"):
+            assert np.all(np.isfinite(read_exr(out / f, negative="keep"))), f
+    assert not list(out.glob(".*.tmp"))
+    again = run_offline(ROOT / "scenes" / "parking", out, profile="quick", progress=False)
+    assert again["cached"] is True and again["cache_key"] == rep["cache_key"]
