@@ -13,6 +13,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
+	$(BIN)/ibl-dr offline $(SCENE) --out results/offline/$(notdir $(SCENE))
 	$(BIN)/ibl-dr preview $(SCENE) --out $(OUT)
 
 lint: setup

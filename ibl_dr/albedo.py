@@ -399,18 +399,22 @@ def inverse_gi(
             if out_of_time():
                 break
     else:
+        # Adam on the log-albedo θ (ρ = clamp(e^θ, 0, 1)): its steps are relative, so shadowed
+        # texels that start far too bright (naive division) come down as fast as lit ones.
         integrator = mi.load_dict({"type": "prb", "max_depth": max_depth})
         params = [mi.traverse(ms) for ms in mscenes]
         key = next(k for k in params[0].keys() if k.endswith("bsdf.data"))
         opt = mi.ad.Adam(lr=lr)
-        opt[key] = mi.TensorXf(rho.astype(np.float32))
-        for p in params:
-            p.update(opt)
+        opt["theta"] = mi.TensorXf(np.log(np.clip(rho, 1e-3, 1.0)).astype(np.float32))
         m3 = np.repeat(fit_mask[..., None], 3, axis=2)
         w = np.where(m3, 1.0 / np.maximum(target, 1e-4), 0.0) / max(int(m3.sum()), 1)
         ref = mi.TensorXf(target.astype(np.float32))
         wt = mi.TensorXf(np.sqrt(w).astype(np.float32))
         for it in range(1, iterations + 1):
+            rho_t = dr.clip(dr.exp(opt["theta"]), 0.0, 1.0)
+            for p in params:
+                p[key] = rho_t
+                p.update()
             img = sum(
                 mi.render(
                     ms,
@@ -425,10 +429,8 @@ def inverse_gi(
             loss = dr.sum(dr.square((img[..., :3] - ref) * wt), axis=None)
             dr.backward(loss)
             opt.step()
-            opt[key] = dr.clip(opt[key], 0.0, 1.0)
-            for p in params:
-                p.update(opt)
-            rho = np.array(opt[key], dtype=np.float64)
+            opt["theta"] = dr.minimum(opt["theta"], 0.0)  # ρ ≤ 1
+            rho = np.clip(np.exp(np.array(opt["theta"], dtype=np.float64)), 0.0, 1.0)
             bsdf.fallback = mi.Color3f(*[float(x) for x in _fallback(rho, fit_mask)])
             record(it, loss=float(np.array(loss).ravel()[0]))
             if out_of_time():

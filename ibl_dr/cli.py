@@ -128,6 +128,7 @@ def _cmd_offline(args) -> int:
         progress=not args.quiet,
         use_cache=not args.no_cache,
         results_dir=Path(args.results) if args.results else None,
+        compare_adam=args.compare_adam,
     )
     keys = (
         "scene",
@@ -185,6 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--quick", action="store_true", help="low sample counts (tests, CI)")
     sp.add_argument("--no-cache", action="store_true", help="recompute even if cached")
     sp.add_argument("--results", help="also write the albedo convergence curve here")
+    sp.add_argument(
+        "--compare-adam",
+        action="store_true",
+        help="also run prb + Adam inverse GI and report its error curve",
+    )
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_offline)
 

@@ -70,11 +70,37 @@ def real_scene(scene: Scene):
     return MS.build(scene)
 
 
-def envmap_gbuffer(scene: Scene, *, height: int, width: int, mscene=None) -> GBuffer:
-    """G-buffer of the ``(height, width)`` env map at the capture position."""
+def envmap_gbuffer(
+    scene: Scene, *, height: int, width: int, mscene=None, check_inside: bool = True
+) -> GBuffer:
+    """G-buffer of the ``(height, width)`` env map at the capture position.
+
+    Raises ``ValueError`` when the capture position is inside the model (most rays hit the
+    inside of a closed surface, or none escapes)."""
     mscene = mscene or real_scene(scene)
     o, d = R.equirect_rays(scene.capture.position_m, height, width)
-    return _gbuffer(mscene, scene, o, d, (height, width))
+    g = _gbuffer(mscene, scene, o, d, (height, width))
+    if check_inside:
+        inside = inside_fraction(mscene, scene.capture.position_m, d)
+        if inside > 0.5 or g.sky.mean() == 0:
+            raise ValueError(
+                f"{scene.file}: capture.position_m {list(scene.capture.position_m)} lies inside "
+                f"the model ({100 * inside:.0f} % of the env-map rays hit a surface from behind, "
+                f"{100 * g.sky.mean():.1f} % see sky)"
+            )
+    return g
+
+
+def inside_fraction(mscene, origin, directions: np.ndarray) -> float:
+    """Fraction of rays from ``origin`` whose first hit is the back of a surface (its outward
+    normal facing along the ray): ≈ 1 inside a closed, outward-oriented surface."""
+    mi = R.mi()
+    o = np.broadcast_to(np.asarray(origin, dtype=np.float64), directions.shape)
+    si = mscene.ray_intersect(mi.Ray3f(R.point3f(o), R.vector3f(directions)))
+    valid = np.array(si.is_valid(), dtype=bool)
+    n = R.to_numpy(si.n).astype(np.float64)  # geometric normal, not flipped
+    back = valid & (np.sum(n * directions, axis=1) > 0)
+    return float(back.mean())
 
 
 def camera_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
@@ -370,6 +396,7 @@ def sky_weight_fast(
     seed: int = 0,
     query: GBuffer | None = None,
     query_rays: int = 64,
+    visibility: np.ndarray | None = None,
 ):
     """Fast sky weight ``c`` ``(H, W, 3)``: radiosity on the env-map parameterisation.
 
@@ -379,7 +406,8 @@ def sky_weight_fast(
     capture point), iterated ``bounces`` times (Jacobi), then smoothed with the edge-aware
     filter (:func:`ibl_dr.albedo.smooth_irradiance`) since ``c`` is smooth across a surface.
     With ``query`` (e.g. the camera G-buffer) also returns ``c`` there, by one gather from the
-    env-map result: ``(c_env, c_query)``."""
+    env-map result: ``(c_env, c_query)``. ``visibility``: the direct sky term
+    (:func:`sky_visibility`, with more rays) to use instead of the gathered rays' own."""
     from ibl_dr.albedo import smooth_irradiance
 
     H, W = g.shape
@@ -388,6 +416,10 @@ def sky_weight_fast(
     p, n = _points(g, m)
     rho_s = np.array([albedo[s.name] for s in scene.surfaces], dtype=np.float64)
     sky_term, hit_tex, hit_srf = _gather_rays(mscene, scene, p, n, far, shape, rays, seed)
+    if visibility is not None:
+        # the direct sky term from a separate, larger set of rays (peaked sky shapes need it);
+        # the gathered rays then carry only the bounce
+        sky_term = visibility[m].astype(np.float64)
     sid = g.surface_id[m]
     c_est = sky_term.copy()
     c_map = np.zeros((H * W, 3))
@@ -437,3 +469,41 @@ def sky_weight_fast(
             radius=smooth_radius,
         )
     return out, cq
+
+
+# --------------------------------------------------------------------------- sun-dependent cache
+
+
+class SunMapCache:
+    """Maps that depend on the sun direction — shadow maps s(l) and the bounce basis b(l) —
+    recomputed only when the sun has moved more than ``threshold_deg`` (default 0.5°) since
+    they were last computed; ``compute(l)`` returns the maps for direction ``l``.
+
+    ``hits``/``misses`` count reuses and recomputations."""
+
+    def __init__(self, compute, *, threshold_deg: float = 0.5):
+        if not threshold_deg >= 0:
+            raise ValueError(f"threshold_deg must be ≥ 0, got {threshold_deg}")
+        self.compute = compute
+        self.threshold_deg = float(threshold_deg)
+        self.l: np.ndarray | None = None
+        self.maps = None
+        self.hits = 0
+        self.misses = 0
+
+    def moved_deg(self, l) -> float:
+        """Angle (°) between ``l`` and the direction the cached maps were made for (inf if none)."""
+        if self.l is None:
+            return float("inf")
+        l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+        return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(l, self.l)), l @ self.l)))
+
+    def get(self, l):
+        """The maps for sun direction ``l``: cached ones when it moved ≤ the threshold."""
+        if self.moved_deg(l) <= self.threshold_deg:
+            self.hits += 1
+            return self.maps
+        self.misses += 1
+        self.l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+        self.maps = self.compute(self.l)
+        return self.maps

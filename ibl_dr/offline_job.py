@@ -148,8 +148,12 @@ def run_offline(
     progress: bool = True,
     use_cache: bool = True,
     results_dir: Path | None = None,
+    compare_adam: bool = False,
 ) -> dict:
-    """Compute and write every offline map of a scene; returns the ``offline.json`` dict."""
+    """Compute and write every offline map of a scene; returns the ``offline.json`` dict.
+
+    ``compare_adam``: also run the ``prb`` + Adam inverse GI with the same inputs and time
+    budget, and report its error curve beside the default (ratio) one."""
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}: choose {', '.join(PROFILES)}")
     P = PROFILES[profile]
@@ -163,7 +167,7 @@ def run_offline(
         if prev.get("cache_key") == key and all((out / f).is_file() for f in prev["outputs"]):
             prev["cached"] = True
             return prev
-    st = _Steps(progress, total=9)
+    st = _Steps(progress, total=10)
     report: dict = {
         "scene": scene.name,
         "profile": profile,
@@ -276,25 +280,31 @@ def run_offline(
         truth = truth_albedo_envmap(scene, H, W, spp=P["truth_spp"], passes=P["truth_passes"])
 
     # ---- inverse GI
-    def inverse():
-        return inverse_gi(
+    common = dict(
+        fit_mask=~g.sky,
+        score_mask=env_diffuse,
+        rho_init=nv.rho,
+        L_sky=np.maximum(L_sky, 0).astype(np.float32),
+        sun=(l, Pd),
+        time_budget_s=P["inverse_budget_s"],
+        truth=truth,
+    )
+    inv = st(
+        "albedo_inverse_gi",
+        lambda: inverse_gi(
             scene,
             L,
             g,
-            fit_mask=~g.sky,
-            score_mask=env_diffuse,
-            rho_init=nv.rho,
-            L_sky=np.maximum(L_sky, 0).astype(np.float32),
-            sun=(l, Pd),
             sun_visibility=s_env_frac,
             method="ratio",
             spp=P["inverse_spp"],
             iterations=P["inverse_iterations"],
-            time_budget_s=P["inverse_budget_s"],
-            truth=truth,
-        )
-
-    inv = st("albedo_inverse_gi", inverse)
+            **common,
+        ),
+    )
+    adam = None
+    if compare_adam:
+        adam = inverse_gi(scene, L, g, method="adam", spp=8, iterations=200, lr=0.15, **common)
     rho = inv.rho
     alb_means = O.surface_albedo_means(
         scene, g, np.where(env_diffuse[..., None] | ~g.sky[..., None], rho, np.nan)
@@ -322,6 +332,13 @@ def run_offline(
         )
         albedo_rep["inverse_gi"]["mean_abs_rel_error"] = mean_abs_rel_error(rho, truth, env_diffuse)
         albedo_rep["inverse_gi"]["history"] = inv.history
+        if adam is not None:
+            albedo_rep["inverse_gi_adam"] = {
+                "mean_abs_rel_error": mean_abs_rel_error(adam.rho, truth, env_diffuse),
+                "seconds": round(adam.seconds, 3),
+                "iterations": adam.iterations,
+                "history": adam.history,
+            }
     report["albedo"] = albedo_rep
 
     # ---- sky weight
@@ -355,8 +372,9 @@ def run_offline(
                 rays=P["c_fast_rays"],
                 query=gc,
                 query_rays=P["c_fast_rays"],
+                visibility=V,
             )
-            t_fast = time.perf_counter() - t0
+            t_fast = time.perf_counter() - t0 + tV  # the fast method includes its visibility
             m = ~g.sky
             r[name] = dict(
                 V=V,
@@ -495,13 +513,20 @@ def run_offline(
         p.name for p in out.iterdir() if p.suffix in (".exr", ".png") and not p.name.startswith(".")
     )
     report["cached"] = False
+    from ibl_dr.machine import describe
+
+    report["machine"] = describe()
     write_json_atomic(out / "offline.json", report)
     if results_dir is not None and truth is not None:
-        _write_convergence(results_dir, scene.name, inv.history)
+        _write_convergence(
+            results_dir, scene.name, inv.history, adam.history if adam is not None else None
+        )
     return report
 
 
-def _write_convergence(results_dir: Path, name: str, history: list) -> None:
+def _write_convergence(
+    results_dir: Path, name: str, history: list, adam: list | None = None
+) -> None:
     import io
 
     import matplotlib
@@ -510,23 +535,33 @@ def _write_convergence(results_dir: Path, name: str, history: list) -> None:
     import matplotlib.pyplot as plt
 
     from ibl_dr.io import write_text_atomic
+    from ibl_dr.machine import one_line
 
     results_dir.mkdir(parents=True, exist_ok=True)
-    rows = ["iteration,seconds,mean_abs_rel_error"] + [
-        f"{h['iteration']},{h['seconds']},{h.get('mean_abs_rel_error', '')}" for h in history
-    ]
+    rows = ["method,iteration,seconds,mean_abs_rel_error"]
+    for method, hist in (("ratio", history), ("adam", adam or [])):
+        rows += [
+            f"{method},{h['iteration']},{h['seconds']},{h.get('mean_abs_rel_error', '')}"
+            for h in hist
+        ]
     write_text_atomic(results_dir / f"albedo_convergence_{name}.csv", "\n".join(rows) + "\n")
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    it = [h["iteration"] for h in history]
-    sec = [h["seconds"] for h in history]
-    err = [100 * h.get("mean_abs_rel_error", np.nan) for h in history]
-    for a, x, lab in ((ax[0], it, "iteration"), (ax[1], sec, "seconds")):
-        a.plot(x, err, "o-")
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
+    for method, hist, style in (
+        ("inverse radiosity (ratio)", history, "o-"),
+        ("prb + Adam", adam or [], "s--"),
+    ):
+        if not hist:
+            continue
+        err = [100 * h.get("mean_abs_rel_error", np.nan) for h in hist]
+        ax[0].plot([h["iteration"] for h in hist], err, style, label=method, ms=3)
+        ax[1].plot([h["seconds"] for h in hist], err, style, label=method, ms=3)
+    for a, lab in ((ax[0], "iteration"), (ax[1], "seconds")):
         a.axhline(2.0, color="grey", ls="--", lw=1)
         a.set_xlabel(lab)
         a.set_ylabel("mean |Δρ|/ρ (%)")
         a.set_yscale("log")
-    fig.suptitle(f"{name}: inverse GI albedo error (2 % goal dashed)")
+    ax[0].legend(fontsize=8)
+    fig.suptitle(f"{name}: albedo error vs truth (2 % goal dashed) — {one_line()}", fontsize=8)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)

@@ -175,6 +175,15 @@ def test_inverse_gi_recovers_albedo_of_a_synthetic_capture(tmp_path):
 name = "wall"
 primitive = { type = "box", center_m = [0.0, 2.0, -3.0], size_m = [8.0, 4.0, 1.0] }
 albedo_truth = { value = [0.6, 0.4, 0.3] }
+[[surfaces]]
+name = "shed"   # behind the wall: the capture never sees it
+primitive = { type = "box", center_m = [0.0, 1.0, -6.0], size_m = [2.0, 2.0, 2.0] }
+albedo_truth = { value = [0.5, 0.5, 0.5] }
+albedo_prior = [0.25, 0.25, 0.25]
+[[surfaces]]
+name = "tar"   # a zero-albedo patch
+primitive = { type = "quad", center_m = [1.5, 0.01, 1.5], size_m = [1.0, 1.0] }
+albedo_truth = { value = [0.0, 0.0, 0.0] }
 """
     scene = _open_ground(tmp_path, extra, shape=(64, 128))
     H, W = 64, 128
@@ -187,7 +196,11 @@ albedo_truth = { value = [0.6, 0.4, 0.3] }
     )
     L = R.render(ms, spp=1024, passes=2).astype(np.float64)
     g = O.envmap_gbuffer(scene, height=H, width=W)
-    truth = np.where(g.surface_id[..., None] == 0, 0.3, np.array([0.6, 0.4, 0.3]))
+    albedos = np.array([[0.3] * 3, [0.6, 0.4, 0.3], [0.5] * 3, [0.0] * 3])
+    truth = albedos[np.maximum(g.surface_id, 0)]
+    tar = g.surface_id == 3
+    assert tar.sum() > 5
+    scored = ~g.sky & ~tar  # relative error is undefined at ρ = 0
     # The true lighting, split as the pipeline splits it: the sky (sun off) as an env map and
     # the sun as a directional light of its true irradiance (detection is tested elsewhere;
     # at this coarse resolution it underestimates Pd by ~5 %).
@@ -210,11 +223,16 @@ albedo_truth = { value = [0.6, 0.4, 0.3] }
         spp=64,
         iterations=5,
         truth=truth,
+        score_mask=scored,
     )
     err = res.history[-1]["mean_abs_rel_error"]
     assert err < 0.02, res.history
     assert res.history[-1]["mean_abs_rel_error"] < res.history[1]["mean_abs_rel_error"]
-    assert not res.unseen
+    assert res.unseen == ["shed"] and res.surface_mean["shed"] == [0.25, 0.25, 0.25]
+    # the black patch comes out black and finite — no division by its ~0 radiance blows up
+    # (its border texels also see some ground, so only the interior is 0)
+    inner = tar & O.non_edge_mask(np.where(g.sky, -1, g.surface_id))
+    assert np.all(np.isfinite(res.rho[tar])) and inner.any() and res.rho[inner].max() < 0.01
 
 
 def test_sun_command_on_real_hdris():
@@ -262,3 +280,31 @@ def test_offline_job_quick_writes_finite_maps_and_caches(tmp_path):
     assert not list(out.glob(".*.tmp"))
     again = run_offline(ROOT / "scenes" / "parking", out, profile="quick", progress=False)
     assert again["cached"] is True and again["cache_key"] == rep["cache_key"]
+
+
+def test_sun_map_cache_recomputes_only_when_the_sun_moved():
+    from ibl_dr.offline import SunMapCache
+    from ibl_dr.sun import direction_from_angles
+
+    calls = []
+    cache = SunMapCache(lambda l: calls.append(l) or len(calls), threshold_deg=0.5)
+    a = cache.get(direction_from_angles(30.0, 180.0))
+    assert cache.get(direction_from_angles(30.3, 180.2)) == a  # moved ~0.36°
+    b = cache.get(direction_from_angles(30.6, 180.0))  # moved 0.6°
+    assert b != a and (cache.hits, cache.misses) == (1, 2)
+    with pytest.raises(ValueError):
+        SunMapCache(lambda l: 0, threshold_deg=-1)
+
+
+@pytest.mark.mitsuba
+def test_capture_position_inside_geometry_is_an_error(tmp_path):
+    from ibl_dr import offline as O
+
+    extra = """
+[[surfaces]]
+name = "shed"
+primitive = { type = "box", center_m = [0.0, 1.5, 0.0], size_m = [3.0, 3.0, 3.0] }
+"""
+    scene = _open_ground(tmp_path, extra)
+    with pytest.raises(ValueError, match="inside the model"):
+        O.envmap_gbuffer(scene, height=32, width=64)
