@@ -107,7 +107,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from ibl_dr.conventions import pixel_directions, pixel_solid_angles
 from ibl_dr.envmap import check_radiance
-from ibl_dr.io import HALF_MAX, read_exr_with_report
+from ibl_dr.io import HALF_MAX, json_safe, read_exr_with_report
 from ibl_dr.sun import angles_from_direction
 
 __all__ = [
@@ -198,7 +198,7 @@ class SunDetection:
 
     def to_json(self) -> dict:
         """JSON-safe dict (lists, floats, ``None``; no NaN/inf) of every field."""
-        return {k: _json_safe(v) for k, v in asdict(self).items()}
+        return {k: json_safe(v) for k, v in asdict(self).items()}
 
     def summary(self) -> str:
         """A few human-readable lines."""
@@ -227,21 +227,6 @@ class SunDetection:
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _json_safe(v):
-    if isinstance(v, np.ndarray):
-        return [_json_safe(x) for x in v.tolist()]
-    if isinstance(v, list | tuple):
-        return [_json_safe(x) for x in v]
-    if isinstance(v, bool | np.bool_):
-        return bool(v)
-    if isinstance(v, int | np.integer):
-        return int(v)
-    if isinstance(v, float | np.floating):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    return v
 
 
 def _fmt(x) -> str:

@@ -60,6 +60,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import secrets
 import struct
@@ -770,3 +771,22 @@ def load_mesh(path: str | os.PathLike[str]) -> trimesh.Trimesh:
     mesh = _as_trimesh(loaded, p)
     _check_geometry(mesh, p)
     return mesh
+
+
+def json_safe(v):
+    """``v`` with numpy scalars/arrays turned into Python ones and non-finite floats into
+    ``None`` (strict JSON: NaN never lands in a file silently)."""
+    if isinstance(v, np.ndarray):
+        return [json_safe(x) for x in v.tolist()]
+    if isinstance(v, dict):
+        return {str(k): json_safe(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [json_safe(x) for x in v]
+    if isinstance(v, bool | np.bool_):
+        return bool(v)
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    return v
