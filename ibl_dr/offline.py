@@ -507,3 +507,29 @@ class SunMapCache:
         self.l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
         self.maps = self.compute(self.l)
         return self.maps
+
+
+def footprint_sun_visibility(
+    scene: Scene, l: np.ndarray, *, height: int, width: int, sub: int = 4, mscene=None
+) -> np.ndarray:
+    """Fraction of each texel's footprint that sees the sun ``(H, W)`` (0 on sky): ``sub × sub``
+    rays over the texel's cell, each followed by a shadow ray toward ``l`` from where it hits.
+
+    A texel on a shadow edge is partly lit; its centre ray alone would call it lit or dark."""
+    from ibl_dr.conventions import direction_from_uv, row_theta_bounds
+
+    mscene = mscene or real_scene(scene)
+    lo, hi = row_theta_bounds(height)
+    f = (np.arange(sub) + 0.5) / sub
+    i, j, a, b = np.meshgrid(np.arange(height), np.arange(width), f, f, indexing="ij")
+    cos_t = np.cos(lo)[i] + b * (np.cos(hi)[i] - np.cos(lo)[i])
+    d = direction_from_uv((j + a) / width, np.arccos(np.clip(cos_t, -1, 1)) / np.pi)
+    d = d.reshape(-1, 3)
+    o = np.broadcast_to(np.asarray(scene.capture.position_m, dtype=np.float64), d.shape)
+    hits = R.cast_rays(mscene, o, d)
+    vis = np.zeros(len(d))
+    ok = hits.valid
+    vis[ok] = R.sun_visibility(mscene, hits.position[ok], hits.normal[ok], l)
+    cnt = ok.reshape(height, width, sub * sub).sum(axis=-1)
+    tot = vis.reshape(height, width, sub * sub).sum(axis=-1)
+    return np.where(cnt > 0, tot / np.maximum(cnt, 1), 0.0)

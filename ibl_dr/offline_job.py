@@ -243,9 +243,10 @@ def run_offline(
             O.shadow_map(mscene, g, l, disc_rays=P["disc_rays"]),
             O.shadow_map(mscene, gc, l),
             O.shadow_map(mscene, gc, l, disc_rays=P["disc_rays"]),
+            O.footprint_sun_visibility(scene, l, height=H, width=W, mscene=mscene),
         )
 
-    s_env, s_env_frac, s_cam, s_cam_frac = st("shadow", shadows)
+    s_env, s_env_frac, s_cam, s_cam_frac, s_env_foot = st("shadow", shadows)
     ndl = np.where(g.sky, 0.0, g.normal @ l)
 
     # ---- naive albedo (the paper's) — also gives Pd when the sun is clipped
@@ -295,7 +296,7 @@ def run_offline(
             scene,
             L,
             g,
-            sun_visibility=s_env_frac,
+            sun_visibility=s_env_foot,
             method="ratio",
             spp=P["inverse_spp"],
             iterations=P["inverse_iterations"],
@@ -466,6 +467,7 @@ def run_offline(
         "envmap_surface_id": g.surface_id.astype(np.float32),
         "envmap_shadow": s_env,
         "envmap_shadow_fractional": s_env_frac,
+        "envmap_shadow_footprint": s_env_foot,
         "albedo_naive": np.where(nv.reliable[..., None], nv.rho, 0.0),
         "albedo_inverse_gi": np.nan_to_num(rho),
         "sky_visibility": cw["uniform"]["V"],
