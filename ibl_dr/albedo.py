@@ -245,42 +245,64 @@ def build_inverse_scenes(scene, gbuffer, L_sky: np.ndarray, *, spp: int, sun=Non
     return albedo_scenes(scene, bsdf, lights, sensor=sensor), bsdf
 
 
-def smooth_irradiance(
-    E: np.ndarray,
-    *,
-    surface_id: np.ndarray,
-    normal: np.ndarray,
-    distance: np.ndarray,
-    s: np.ndarray | None,
-    mask: np.ndarray,
-    radius: int = 3,
-) -> np.ndarray:
-    """Edge-aware box filter of a per-texel irradiance estimate ``E`` ``(H, W, 3)``.
+class EdgeAwareFilter:
+    """Edge-aware box filter of per-texel irradiance estimates ``(H, W, 3)``.
 
     Irradiance is smooth across a surface except at shadow edges, while the albedo carries the
-    texture, so averaging ``E`` over the ``(2r+1)²`` neighbours that show the same surface, face
-    the same way (n·n' > 0.98), lie at a similar distance (±10 %) and have the same sun
-    visibility (|Δs| < 0.05) removes Monte Carlo noise without blurring ρ. The window wraps
-    around in longitude; texels outside ``mask`` neither give nor receive."""
-    H, W, _ = E.shape
-    acc = np.zeros_like(E)
-    cnt = np.zeros((H, W))
-    sid = np.where(mask, surface_id, -2)
-    distance = np.where(np.isfinite(distance), distance, 0.0)
-    for di in range(-radius, radius + 1):
-        rows = np.clip(np.arange(H) + di, 0, H - 1)
-        for dj in range(-radius, radius + 1):
-            E_n = np.roll(E[rows], -dj, axis=1)
-            ok = np.roll(sid[rows], -dj, axis=1) == sid
-            ok &= np.sum(np.roll(normal[rows], -dj, axis=1) * normal, axis=-1) > 0.98
-            dn = np.roll(distance[rows], -dj, axis=1)
-            ok &= np.abs(dn - distance) < 0.1 * np.maximum(distance, 1e-6)
-            if s is not None:
-                ok &= np.abs(np.roll(s[rows], -dj, axis=1) - s) < 0.05
-            ok &= mask
-            acc += np.where(ok[..., None], E_n, 0.0)
-            cnt += ok
-    return np.where(cnt[..., None] > 0, acc / np.maximum(cnt, 1)[..., None], E)
+    texture, so averaging over the ``(2r+1)²`` neighbours that show the same surface, face the
+    same way (n·n' > 0.98), lie at a similar distance (±10 %) and have the same sun visibility
+    (|Δs| < 0.05) removes Monte Carlo noise without blurring ρ. The window wraps around in
+    longitude; texels outside ``mask`` neither give nor receive. The neighbour masks depend only
+    on the guide (``surface_id``, ``normal``, ``distance``, ``s``), so they are built once and
+    the filter is applied to as many estimates as needed."""
+
+    def __init__(self, *, surface_id, normal, distance, s=None, mask, radius: int = 3):
+        H, W = surface_id.shape
+        sid = np.where(mask, surface_id, -2)
+        distance = np.where(np.isfinite(distance), distance, 0.0)
+        self.taps = []  # (rows, dj, ok (H, W))
+        cnt = np.zeros((H, W))
+        for di in range(-radius, radius + 1):
+            rows = np.clip(np.arange(H) + di, 0, H - 1)
+            for dj in range(-radius, radius + 1):
+                ok = np.roll(sid[rows], -dj, axis=1) == sid
+                ok &= np.sum(np.roll(normal[rows], -dj, axis=1) * normal, axis=-1) > 0.98
+                dn = np.roll(distance[rows], -dj, axis=1)
+                ok &= np.abs(dn - distance) < 0.1 * np.maximum(distance, 1e-6)
+                if s is not None:
+                    ok &= np.abs(np.roll(s[rows], -dj, axis=1) - s) < 0.05
+                ok &= mask
+                self.taps.append((rows, dj, ok))
+                cnt += ok
+        self.cnt = cnt
+
+    @classmethod
+    def for_gbuffer(cls, g, *, s=None, mask=None, radius: int = 3):
+        """The filter guided by a G-buffer (:class:`ibl_dr.offline.GBuffer`); ``mask``
+        defaults to its non-sky texels."""
+        return cls(
+            surface_id=g.surface_id,
+            normal=g.normal,
+            distance=g.distance,
+            s=s,
+            mask=~g.sky if mask is None else mask,
+            radius=radius,
+        )
+
+    def __call__(self, E: np.ndarray) -> np.ndarray:
+        acc = np.zeros_like(E)
+        for rows, dj, ok in self.taps:
+            acc += np.where(ok[..., None], np.roll(E[rows], -dj, axis=1), 0.0)
+        return np.where(self.cnt[..., None] > 0, acc / np.maximum(self.cnt, 1)[..., None], E)
+
+
+def smooth_irradiance(
+    E: np.ndarray, *, surface_id, normal, distance, s, mask, radius: int = 3
+) -> np.ndarray:
+    """One application of :class:`EdgeAwareFilter` (see there)."""
+    return EdgeAwareFilter(
+        surface_id=surface_id, normal=normal, distance=distance, s=s, mask=mask, radius=radius
+    )(E)
 
 
 def _fallback(rho, mask):
@@ -363,6 +385,11 @@ def inverse_gi(
         integrator = mi.load_dict({"type": "path", "max_depth": max_depth})
         E_sum = np.zeros_like(rho)
         w_sum = 0.0
+        smooth = None
+        if smooth_radius > 0:
+            smooth = EdgeAwareFilter.for_gbuffer(
+                gbuffer, s=sun_visibility, mask=fit_mask, radius=smooth_radius
+            )
         for it in range(1, iterations + 1):
             img = sum(
                 np.array(
@@ -378,16 +405,8 @@ def inverse_gi(
             E_sum += w * np.where(ok, img / np.maximum(rho, 1e-4), 0.0)
             w_sum += w
             E_bar = E_sum / w_sum
-            if smooth_radius > 0:
-                E_bar = smooth_irradiance(
-                    E_bar,
-                    surface_id=gbuffer.surface_id,
-                    normal=gbuffer.normal,
-                    distance=gbuffer.distance,
-                    s=sun_visibility,
-                    mask=fit_mask,
-                    radius=smooth_radius,
-                )
+            if smooth is not None:
+                E_bar = smooth(E_bar)
             lit = E_bar > 1e-10  # no light reaches these texels: they carry no information
             rho = np.where(
                 fit_mask[..., None] & lit,
@@ -436,7 +455,6 @@ def inverse_gi(
             if out_of_time():
                 break
     out = np.where(fit_mask[..., None], rho, np.nan)
-    n_s = len(scene.surfaces)
     means, unseen = {}, []
     for k, srf in enumerate(scene.surfaces):
         sel = fit_mask & (gbuffer.surface_id == k)
@@ -445,7 +463,6 @@ def inverse_gi(
         else:
             unseen.append(srf.name)
             means[srf.name] = list(srf.albedo_prior) if srf.albedo_prior else None
-    del n_s
     return InverseGIResult(
         rho=out,
         surface_mean=means,

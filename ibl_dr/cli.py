@@ -142,9 +142,10 @@ def _cmd_offline(args) -> int:
         "timings_s",
     )
     short = {k: rep[k] for k in keys if k in rep}
-    if "albedo" in short and "history" in short["albedo"].get("inverse_gi", {}):
-        short["albedo"] = json.loads(json.dumps(short["albedo"]))
-        short["albedo"]["inverse_gi"].pop("history")
+    if "albedo" in short:  # the per-iteration curves stay in offline.json
+        short["albedo"] = {
+            m: {k: v for k, v in r.items() if k != "history"} for m, r in short["albedo"].items()
+        }
     print(json.dumps(short, indent=2))
     return 0
 

@@ -47,3 +47,24 @@ def normals_to_display(n: np.ndarray) -> np.ndarray:
     n = np.asarray(n, dtype=np.float64)
     valid = np.linalg.norm(n, axis=-1, keepdims=True) > 0.5
     return np.round(np.where(valid, (n + 1) / 2, 0) * 255).astype(np.uint8)
+
+
+def contact_sheet(path, panels: list[tuple[str, np.ndarray]], title: str, *, cols: int = 3):
+    """A PNG grid of labelled images (uint8 RGB, or 2-D float maps shown with viridis)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ibl_dr.io import write_figure
+
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.2 * rows))
+    for ax in np.ravel(axes):
+        ax.axis("off")
+    for ax, (name, img) in zip(np.ravel(axes), panels, strict=False):
+        ax.imshow(img, cmap="viridis" if img.ndim == 2 else None, interpolation="nearest")
+        ax.set_title(name, fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    write_figure(path, fig)

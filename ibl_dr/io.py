@@ -790,3 +790,29 @@ def json_safe(v):
         f = float(v)
         return f if math.isfinite(f) else None
     return v
+
+
+def write_png(path: str | os.PathLike[str], img: np.ndarray) -> None:
+    """Write an 8-bit image ``(H, W)`` / ``(H, W, 3|4)`` uint8 as PNG, atomically."""
+    import io as _io
+
+    import imageio.v3 as iio
+
+    a = np.asarray(img)
+    if a.dtype != np.uint8:
+        raise ValueError(f"{path}: write_png needs uint8 pixels, got {a.dtype}")
+    buf = _io.BytesIO()
+    iio.imwrite(buf, a, extension=".png")
+    write_bytes_atomic(path, buf.getvalue())
+
+
+def write_figure(path: str | os.PathLike[str], fig, *, dpi: int = 90) -> None:
+    """Save a matplotlib figure as PNG, atomically, and close it."""
+    import io as _io
+
+    import matplotlib.pyplot as plt
+
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())

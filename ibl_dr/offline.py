@@ -342,7 +342,7 @@ def _gather_rays(mscene, scene: Scene, p, n, far, shape, rays: int, seed: int):
     hit_srf = np.full((len(p), rays), -1, dtype=np.int64)
     for a in range(0, len(p), 8192):
         b = min(len(p), a + 8192)
-        ray, _ = R._cosine_rays(p[a:b], n[a:b], rays, seed + a)
+        ray, _ = R.cosine_rays(p[a:b], n[a:b], rays, seed + a)
         d = R.to_numpy(ray.d).astype(np.float64)
         hits = R.cast_rays(mscene, R.to_numpy(ray.o).astype(np.float64), d)
         row, col = pixel_from_direction(d, H, W)
@@ -397,6 +397,7 @@ def sky_weight_fast(
     query: GBuffer | None = None,
     query_rays: int = 64,
     visibility: np.ndarray | None = None,
+    env_filter=None,
 ):
     """Fast sky weight ``c`` ``(H, W, 3)``: radiosity on the env-map parameterisation.
 
@@ -404,11 +405,12 @@ def sky_weight_fast(
     ``π·L̂(ω)``, a ray hitting point ``y`` brings ``ρ(y)·c(y)`` with ``c(y)`` the current estimate
     at the texel that shows ``y`` (or that surface's mean ``c`` when ``y`` is hidden from the
     capture point), iterated ``bounces`` times (Jacobi), then smoothed with the edge-aware
-    filter (:func:`ibl_dr.albedo.smooth_irradiance`) since ``c`` is smooth across a surface.
+    filter (:class:`ibl_dr.albedo.EdgeAwareFilter`) since ``c`` is smooth across a surface.
     With ``query`` (e.g. the camera G-buffer) also returns ``c`` there, by one gather from the
     env-map result: ``(c_env, c_query)``. ``visibility``: the direct sky term
-    (:func:`sky_visibility`, with more rays) to use instead of the gathered rays' own."""
-    from ibl_dr.albedo import smooth_irradiance
+    (:func:`sky_visibility`, with more rays) to use instead of the gathered rays' own;
+    ``env_filter``: a prebuilt :class:`ibl_dr.albedo.EdgeAwareFilter` for ``g``."""
+    from ibl_dr.albedo import EdgeAwareFilter
 
     H, W = g.shape
     shape = uniform_sky(H, W) if sky_shape is None else sky_shape
@@ -440,15 +442,8 @@ def sky_weight_fast(
     out = np.zeros((H, W, 3))
     out[m] = c_est
     if smooth_radius > 0:
-        out = smooth_irradiance(
-            out,
-            surface_id=g.surface_id,
-            normal=g.normal,
-            distance=g.distance,
-            s=None,
-            mask=m,
-            radius=smooth_radius,
-        )
+        env_filter = env_filter or EdgeAwareFilter.for_gbuffer(g, radius=smooth_radius)
+        out = env_filter(out)
     if query is None:
         return out
     mq = ~query.sky
@@ -459,15 +454,7 @@ def sky_weight_fast(
         st, _bounce_operator(ht, hs, rho_s, H * W), out.reshape(-1, 3), surface_means(out[m])
     )
     if smooth_radius > 0:
-        cq = smooth_irradiance(
-            cq,
-            surface_id=query.surface_id,
-            normal=query.normal,
-            distance=query.distance,
-            s=None,
-            mask=mq,
-            radius=smooth_radius,
-        )
+        cq = EdgeAwareFilter.for_gbuffer(query, radius=smooth_radius)(cq)
     return out, cq
 
 

@@ -30,10 +30,10 @@ import numpy as np
 
 from ibl_dr import __version__, backend
 from ibl_dr import offline as O
-from ibl_dr.albedo import inverse_gi, naive_albedo, smooth_irradiance
+from ibl_dr.albedo import EdgeAwareFilter, inverse_gi, naive_albedo
 from ibl_dr.hdri_sun import detect_sun, remove_sun
-from ibl_dr.io import read_exr, write_bytes_atomic, write_exr, write_json_atomic
-from ibl_dr.preview import _contact_sheet, _png_bytes, read_capture
+from ibl_dr.io import read_exr, write_exr, write_figure, write_json_atomic, write_png
+from ibl_dr.preview import read_capture
 from ibl_dr.scene import Scene, load_scene
 from ibl_dr.sky import complete_sky, fit_sky, horizontal_sky_irradiance
 from ibl_dr.sun import sun_position
@@ -345,6 +345,7 @@ def run_offline(
     # ---- sky weight
     def sky_weight():
         r = {}
+        env_filter = EdgeAwareFilter.for_gbuffer(g)  # one guide for every env-map c estimate
         for name, shp in (("uniform", None), ("sky_shape", shape)):
             t0 = time.perf_counter()
             V = O.sky_visibility(mscene, g, sky_shape=shp, rays=P["c_fast_rays"] * 4)
@@ -353,14 +354,7 @@ def run_offline(
             c_gt, c_se = O.sky_weight_path_traced(
                 scene, g, alb_means, sky_shape=shp, spp=P["c_gt_spp"]
             )
-            c_gt_s = smooth_irradiance(
-                c_gt,
-                surface_id=g.surface_id,
-                normal=g.normal,
-                distance=g.distance,
-                s=None,
-                mask=~g.sky,
-            )
+            c_gt_s = env_filter(c_gt)
             t_gt = time.perf_counter() - t0
             t0 = time.perf_counter()
             c_fast, c_cam = O.sky_weight_fast(
@@ -374,6 +368,7 @@ def run_offline(
                 query=gc,
                 query_rays=P["c_fast_rays"],
                 visibility=V,
+                env_filter=env_filter,
             )
             t_fast = time.perf_counter() - t0 + tV  # the fast method includes its visibility
             m = ~g.sky
@@ -407,23 +402,9 @@ def run_offline(
     # ---- sun bounce basis
     def bounce():
         b, se = O.sun_bounce_basis(scene, g, alb_means, l, spp=P["b_spp"])
-        b_s = smooth_irradiance(
-            b,
-            surface_id=g.surface_id,
-            normal=g.normal,
-            distance=g.distance,
-            s=s_env_frac,
-            mask=~g.sky,
-        )
+        b_s = EdgeAwareFilter.for_gbuffer(g, s=s_env_frac)(b)
         bc, _ = O.sun_bounce_basis(scene, gc, alb_means, l, spp=P["b_camera_spp"], seed=5)
-        bc_s = smooth_irradiance(
-            bc,
-            surface_id=gc.surface_id,
-            normal=gc.normal,
-            distance=gc.distance,
-            s=s_cam_frac,
-            mask=~gc.sky,
-        )
+        bc_s = EdgeAwareFilter.for_gbuffer(gc, s=s_cam_frac)(bc)
         return b_s, bc_s, float(se[~g.sky].mean())
 
     b_env, b_cam, b_se = st("sun_bounce", bounce)
@@ -491,9 +472,9 @@ def run_offline(
         outputs["albedo_truth"] = truth
     for name, img in outputs.items():
         _save(out, name, img)
-    from ibl_dr.display import normals_to_display, to_display
+    from ibl_dr.display import contact_sheet, normals_to_display, to_display
 
-    _contact_sheet(
+    contact_sheet(
         out / "contact_sheet.png",
         [
             ("capture", to_display(L)),
@@ -508,7 +489,7 @@ def run_offline(
         ],
         title=f"{scene.name}: offline maps ({profile})",
     )
-    write_bytes_atomic(out / "camera_albedo.png", _png_bytes(to_display(rho_cam, exposure=1.0)))
+    write_png(out / "camera_albedo.png", to_display(rho_cam, exposure=1.0))
     report["timings_s"] = st.timings
     report["capture"] = {"negative_values_repaired": pix.n_negative, "shape": [H, W]}
     report["outputs"] = sorted(
@@ -529,7 +510,6 @@ def run_offline(
 def _write_convergence(
     results_dir: Path, name: str, history: list, adam: list | None = None
 ) -> None:
-    import io
 
     import matplotlib
 
@@ -565,10 +545,7 @@ def _write_convergence(
     ax[0].legend(fontsize=8)
     fig.suptitle(f"{name}: albedo error vs truth (2 % goal dashed) — {one_line()}", fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    write_bytes_atomic(results_dir / f"albedo_convergence_{name}.png", buf.getvalue())
+    write_figure(results_dir / f"albedo_convergence_{name}.png", fig)
 
 
 def load_map(out: Path, name: str) -> np.ndarray:

@@ -23,21 +23,11 @@ import numpy as np
 from ibl_dr import backend
 from ibl_dr import mitsuba_scene as MS
 from ibl_dr import reference as R
-from ibl_dr.display import normals_to_display, to_display
-from ibl_dr.io import read_exr_with_report, write_bytes_atomic, write_exr, write_json_atomic
+from ibl_dr.display import contact_sheet, normals_to_display, to_display
+from ibl_dr.io import read_exr_with_report, write_exr, write_json_atomic, write_png
 from ibl_dr.offline import GBuffer, camera_gbuffer, envmap_gbuffer, real_scene
 from ibl_dr.scene import Scene, SceneError, load_scene
 from ibl_dr.sun import sun_position
-
-
-def _png_bytes(img: np.ndarray) -> bytes:
-    import io
-
-    import imageio.v3 as iio
-
-    buf = io.BytesIO()
-    iio.imwrite(buf, img, extension=".png")
-    return buf.getvalue()
 
 
 def read_capture(scene: Scene):
@@ -62,10 +52,8 @@ def _write_gbuffer(out: Path, prefix: str, g: GBuffer) -> None:
     write_exr(out / f"{prefix}_position.exr", np.nan_to_num(g.position, nan=0.0))
     write_exr(out / f"{prefix}_normal.exr", g.normal)
     write_exr(out / f"{prefix}_distance.exr", np.where(g.sky, 0.0, g.distance).astype(np.float32))
-    write_bytes_atomic(
-        out / f"{prefix}_surface_id.png", _png_bytes((g.surface_id + 1).astype(np.uint8))
-    )
-    write_bytes_atomic(out / f"{prefix}_sky.png", _png_bytes((g.sky * 255).astype(np.uint8)))
+    write_png(out / f"{prefix}_surface_id.png", (g.surface_id + 1).astype(np.uint8))
+    write_png(out / f"{prefix}_sky.png", (g.sky * 255).astype(np.uint8))
 
 
 def _coverage(g: GBuffer) -> dict:
@@ -74,30 +62,6 @@ def _coverage(g: GBuffer) -> dict:
     for k, name in enumerate(g.surface_names):
         cov[name] = round(float((g.surface_id == k).sum()) / n, 5)
     return cov
-
-
-def _contact_sheet(path: Path, panels: list[tuple[str, np.ndarray]], title: str) -> None:
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cols = 3
-    rows = (len(panels) + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.2 * rows))
-    for ax in np.ravel(axes):
-        ax.axis("off")
-    for ax, (name, img) in zip(np.ravel(axes), panels, strict=False):
-        ax.imshow(img, cmap="viridis" if img.ndim == 2 else None, interpolation="nearest")
-        ax.set_title(name, fontsize=9)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())
 
 
 def _lighting(scene: Scene, L: np.ndarray, sun) -> tuple[dict, str]:
@@ -154,8 +118,8 @@ def run_preview(scene_path: Path, out: Path, *, spp: int = 64, progress: bool = 
     _write_gbuffer(out, "envmap", g_env)
     _write_gbuffer(out, "camera", g_cam)
     write_exr(out / "camera_view.exr", view)
-    write_bytes_atomic(out / "camera_view.png", _png_bytes(to_display(view)))
-    _contact_sheet(
+    write_png(out / "camera_view.png", to_display(view))
+    contact_sheet(
         out / "contact_sheet.png",
         [
             ("capture (tone mapped)", to_display(L)),

@@ -263,7 +263,7 @@ def _chunks(n_points: int, spp: int):
         yield s, min(n_points, s + step)
 
 
-def _cosine_rays(points, normals, spp: int, seed: int, eps: float = 1e-4):
+def cosine_rays(points, normals, spp: int, seed: int, eps: float = 1e-4):
     """Cosine-weighted hemisphere rays about ``normals`` from ``points`` (each repeated ``spp``
     times); returns ``(ray, sampler)``."""
     m = mi()
@@ -300,7 +300,7 @@ def hemisphere_irradiance(
     E = np.zeros((len(pts), 3))
     se = np.zeros((len(pts), 3))
     for a, b in _chunks(len(pts), spp):
-        ray, sampler = _cosine_rays(pts[a:b], nrm[a:b], spp, seed * 1_000_003 + a)
+        ray, sampler = cosine_rays(pts[a:b], nrm[a:b], spp, seed * 1_000_003 + a)
         L, _, _ = integrator.sample(scene, sampler, ray)
         v = np.pi * to_numpy(L).astype(np.float64).reshape(b - a, spp, 3)
         dr.sync_thread()
@@ -316,7 +316,7 @@ def hemisphere_escape(
     for sky-visibility estimators. Memory grows with N·spp; chunk the points for large N."""
     pts = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
-    ray, _ = _cosine_rays(pts, nrm, spp, seed)
+    ray, _ = cosine_rays(pts, nrm, spp, seed)
     escaped = ~np.array(scene.ray_test(ray), dtype=bool)
     d = to_numpy(ray.d).astype(np.float64)
     return d.reshape(len(pts), spp, 3), escaped.reshape(len(pts), spp)

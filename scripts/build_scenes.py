@@ -23,7 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.io import write_bytes_atomic, write_exr, write_text_atomic  # noqa: E402
+from ibl_dr.io import write_exr, write_png, write_text_atomic  # noqa: E402
 
 SHARED_MODELS = ROOT.parent / "shared" / "data" / "models"
 TEX = 256  # texture resolution (px)
@@ -32,15 +32,9 @@ TEX = 256  # texture resolution (px)
 # --------------------------------------------------------------------------- textures
 
 
-def _png_bytes(rgb01: np.ndarray) -> bytes:
-    """Linear albedo in [0, 1] → 8-bit PNG bytes (values stored as round(255·ρ), *not* sRGB)."""
-    import io as _io
-
-    import imageio.v3 as iio
-
-    buf = _io.BytesIO()
-    iio.imwrite(buf, np.round(np.clip(rgb01, 0, 1) * 255).astype(np.uint8), extension=".png")
-    return buf.getvalue()
+def _albedo_png(path: Path, rgb01: np.ndarray) -> None:
+    """Linear albedo in [0, 1] → 8-bit PNG storing round(255·ρ) (*not* sRGB), atomically."""
+    write_png(path, np.round(np.clip(rgb01, 0, 1) * 255).astype(np.uint8))
 
 
 def _noise(rng, n: int, octaves=(4, 16, 64), amp=(0.5, 0.3, 0.2)) -> np.ndarray:
@@ -302,7 +296,7 @@ def build_files(name: str) -> Path:
     (folder / "textures").mkdir(parents=True, exist_ok=True)
     (folder / "models").mkdir(exist_ok=True)
     for tex, make in spec["textures"].items():
-        write_bytes_atomic(folder / "textures" / f"{tex}.png", _png_bytes(make()))
+        _albedo_png(folder / "textures" / f"{tex}.png", make())
     src = SHARED_MODELS / spec["model"]
     if src.is_file():
         shutil.copyfile(src, folder / "models" / spec["model"])
