@@ -3,9 +3,10 @@
     ibl-dr [--variant V] [--debug] COMMAND ...
 
 Commands: ``env`` (back ends in use), ``info SCENE`` (validate a scene and summarise it),
-``solar`` (sun position for a site and time), ``preview SCENE --out DIR`` (the current main job:
-G-buffers of the env map and the camera, a path-traced view of the scene under its capture
-lighting, a contact sheet and ``preview.json``).
+``solar`` (sun position for a site and time), ``offline SCENE`` (the offline maps),
+``estimate SCENE FRAME`` (Pa, Pd of one camera frame), ``sun HDRI`` (the sun in a capture),
+``preview SCENE --out DIR`` (G-buffers of the env map and the camera, a path-traced view of the
+scene under its capture lighting, a contact sheet and ``preview.json``).
 
 Errors in the input exit with status 2 and one line naming the file/key; ``--debug`` shows the
 traceback.
@@ -18,6 +19,7 @@ import json
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 
 import ibl_dr
@@ -150,10 +152,74 @@ def _cmd_offline(args) -> int:
     return 0
 
 
+def _format_rgb(x, sigma) -> str:
+    """``R 0.1234 ± 0.0012  G …  B …`` (an undetermined sigma prints as ``inf``)."""
+    return "  ".join(f"{ch} {v:.5g} ± {s:.2g}" for ch, v, s in zip("RGB", x, sigma, strict=True))
+
+
+def _cmd_estimate(args) -> int:
+    from ibl_dr.frame_io import read_frame
+    from ibl_dr.io import json_safe
+    from ibl_dr.perframe import FrameEstimator
+    from ibl_dr.scene import load_scene
+    from ibl_dr.sun import parse_time
+
+    scene = load_scene(args.scene)
+    offline = Path(args.offline) if args.offline else Path("results") / "offline" / scene.name
+    when = parse_time(args.time, scene.site) if args.time is not None else scene.capture.time
+    w, h = scene.camera.resolution
+    frame = read_frame(args.frame, expect_hw=(h, w))
+    fe = FrameEstimator(
+        scene,
+        offline,
+        n_samples=args.samples,
+        model=args.model,
+        sky=args.sky,
+        seed=args.seed,
+    )
+    r = fe.estimate(frame, when)
+    e = r.estimate
+    if args.json:
+        out = r.to_json()
+        out.update(frame=str(frame.path), frame_source=frame.source, scene=scene.name)
+        out["offline"] = str(offline)
+        print(json.dumps(json_safe(out), indent=2, allow_nan=False))
+        return 0
+    sun = r.sun
+    where = "above" if sun.above_horizon else "below"
+    print(f"scene {scene.name}, frame {frame.path} ({frame.source}), time {r.time_utc.isoformat()}")
+    print(
+        f"sun: elevation {sun.elevation_deg:.3f}°, azimuth {sun.azimuth_deg:.3f}° "
+        f"({where} the horizon)"
+    )
+    print(f"model {e.model}, sky weight {r.sky}, {len(r.rows)} samples, {e.n_used} used")
+    print(f"Pa  {_format_rgb(e.Pa, e.Pa_sigma)}")
+    print(f"Pd  {_format_rgb(e.Pd, e.Pd_sigma)}")
+    print(f"sun_visible {e.sun_visible}")
+    print(f"condition number {e.condition_number:.3g}")
+    print(f"outlier fraction {e.outlier_fraction:.3f}")
+    print(f"reason: {e.reason}")
+    return 0
+
+
 def _cmd_sun(args) -> int:
     from ibl_dr.hdri_sun import sun_command
 
     return sun_command(args.hdri, args.json)
+
+
+def _cmd_bench(args) -> int:
+    from ibl_dr import bench
+
+    t0 = time.perf_counter()
+    figs = bench.run(quick=args.quick)
+    if args.out:
+        bench.write(figs, Path(args.out), quick=args.quick, seconds=time.perf_counter() - t0)
+    if args.json:
+        print(json.dumps([f.to_json() for f in figs], indent=1, allow_nan=False))
+    else:
+        print(bench.markdown(figs))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -199,6 +265,47 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("hdri")
     sp.add_argument("--json", action="store_true")
     sp.set_defaults(func=_cmd_sun)
+
+    sp = sub.add_parser(
+        "estimate",
+        help="Pa and Pd (sky and sun irradiance, RGB) from one camera frame",
+        description="Estimate Pa and Pd from one camera frame of SCENE, using the offline maps "
+        "of `ibl-dr offline SCENE`. FRAME: .exr (linear radiance) or 8-bit sRGB .png/.jpg "
+        "(decoded by the sRGB EOTF; pixels at code 255 in any channel are saturated and not "
+        "used), the camera's resolution.",
+    )
+    sp.add_argument("scene")
+    sp.add_argument("frame", help="camera frame: .exr, or 8-bit sRGB .png/.jpg/.jpeg")
+    sp.add_argument(
+        "--time",
+        help="when the frame was taken, ISO 8601; without an offset, local clock time at the "
+        "site (default: the scene's capture time, capture.time)",
+    )
+    sp.add_argument(
+        "--offline", help="folder of `ibl-dr offline` (default results/offline/<scene>)"
+    )
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.add_argument("--model", choices=("2term", "3term"), default="3term")
+    sp.add_argument(
+        "--sky",
+        choices=("shape", "uniform"),
+        default="shape",
+        help="sky weight c of the current sky shape or of the uniform dome (default shape)",
+    )
+    sp.add_argument("--samples", type=int, default=500, help="pixels per frame (default 500)")
+    sp.add_argument("--seed", type=int, default=0, help="random seed of the pixel choice")
+    sp.set_defaults(func=_cmd_estimate)
+
+    sp = sub.add_parser(
+        "bench",
+        help="per-stage timings (median of repeats) with side-by-side comparisons",
+        description="Benchmarks on the embedded scenes (ibl_dr.bench); --quick: the courtyard "
+        "only, fewer repeats (≤ 2 minutes here).",
+    )
+    sp.add_argument("--json", action="store_true", help="print the figures as a JSON list")
+    sp.add_argument("--quick", action="store_true")
+    sp.add_argument("--out", help="also write bench.json and bench.md to this folder")
+    sp.set_defaults(func=_cmd_bench)
 
     sp = sub.add_parser("preview", help="G-buffers, a path-traced view and a contact sheet")
     sp.add_argument("scene")

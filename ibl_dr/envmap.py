@@ -63,7 +63,9 @@ def sh9_basis(d: np.ndarray) -> np.ndarray:
     """Real SH basis up to l = 2 at unit directions ``d`` ``S + (3,)`` → ``S + (9,)`` float64."""
     d = np.asarray(d, dtype=np.float64)
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    c0, c1, c2, c3, c4 = 0.282095, 0.488603, 1.092548, 0.315392, 0.546274
+    # R&H 2001 print these to 6 digits (0.282095, 0.488603, 1.092548, 0.315392, 0.546274)
+    c0, c1 = 0.5 / np.sqrt(np.pi), np.sqrt(3 / (4 * np.pi))
+    c2, c3, c4 = 0.5 * np.sqrt(15 / np.pi), 0.25 * np.sqrt(5 / np.pi), 0.25 * np.sqrt(15 / np.pi)
     return np.stack(
         [
             np.full_like(x, c0),

@@ -71,8 +71,12 @@ Degenerate designs
   ``inf`` — the data only fix a combination of ``Pa`` and ``Pd``. The sigmas never *vanish* as
   the design degenerates.
 * Fewer than ``min_lit_samples`` directly sunlit samples (``s·max(n·l, 0) > 0``; e.g. all in
-  shadow): the sun is not observed; ``Pd = 0``, ``Pd_sigma = inf``, ``Pa`` from the sky-only
-  fit (in the 3-term model it then also carries the bounce light, said in ``reason``).
+  shadow): in the 2-term model the sun is not observed; ``Pd = 0``, ``Pd_sigma = inf``, ``Pa``
+  from the sky-only fit. The 3-term model still observes the sun through its bounce ``b`` (a low
+  sun lighting only walls the camera does not see): ``Pd`` is fitted on ``g = b`` alone when at
+  least ``min_lit_samples`` samples have ``b > 0`` (said in ``reason``; ``sun_term_mean`` is then
+  the mean ``b``); without bounce either, as the 2-term model (``Pa`` then carries any bounce
+  light, said in ``reason``).
 * ``sun_above_horizon=False``: only ``Pa`` is solved; ``Pd = 0`` exactly with ``Pd_sigma = 0``.
 * The noise scale has a floor ``rel_noise_floor`` (relative; float32 resolution is 6e−8), so
   noise-free data give tiny, not zero, sigmas and a singular design gives ``inf``, not NaN.
@@ -387,10 +391,10 @@ def _hypotheses(D: np.ndarray, direct: np.ndarray, pd_free_any: bool):
         return pa1, np.zeros_like(pa1), np.isfinite(pa1)
     lit = np.flatnonzero(direct)
     n_low = max(n // 2, 1)
-    if lit.size <= n // 4:  # few sunlit pixels: pair with each of them
+    if 0 < lit.size <= n // 4:  # few sunlit pixels: pair with each of them
         order = np.argpartition(G[1] / C[1], n_low - 1)
-        hi_pool = lit if lit.size else order[-1:]
-    else:
+        hi_pool = lit
+    else:  # many sunlit pixels, or none (the sun seen through its bounce only)
         order = np.argpartition(G[1] / C[1], (n_low - 1, n - n // 4))
         hi_pool = order[n - n // 4 :]
     lo = order[(_TABLE[0, :_N_PAIRS] * n_low).astype(np.intp)]
@@ -664,12 +668,20 @@ def _normalise(D, direct, dropped):
     return D, direct, zscale
 
 
-def _sun_observed(direct, *, sun_up: bool, min_lit: int, model: str) -> tuple[bool, str]:
-    """Whether the sun enters the fit, and the note saying why not."""
+def _sun_observed(direct, G, *, sun_up: bool, min_lit: int, model: str) -> tuple[bool, str]:
+    """Whether the sun enters the fit, and the note saying why not (or how)."""
     n_lit = int(np.count_nonzero(direct > 0))
     if not sun_up:
         return False, "sun below the horizon: Pd = 0, only Pa solved"
     if n_lit < min_lit:
+        n_bounce = int(np.count_nonzero(np.all(G > 0, axis=0)))
+        if model == "3term" and n_bounce >= min_lit:
+            # every sample in shadow (a low sun behind the buildings) but lit by the sun's
+            # bounce: Pd is still observed, through b alone
+            return True, (
+                f"sun observed through its bounce light only: {n_lit} directly sunlit samples "
+                f"(< {min_lit}), {n_bounce} with sun bounce"
+            )
         extra = " (Pa includes the sun's bounce light)" if model == "3term" else ""
         return False, (
             f"sun not observed: {n_lit} directly sunlit samples (< {min_lit}); "
@@ -710,7 +722,9 @@ def _solve(
     units of ``zscale`` ``(3,)`` (see :func:`_prepare`, :func:`_normalise`)."""
     n = D.shape[2]
     notes = []
-    observed, note = _sun_observed(direct, sun_up=sun_up, min_lit=min_lit_samples, model=model)
+    observed, note = _sun_observed(
+        direct, D[2], sun_up=sun_up, min_lit=min_lit_samples, model=model
+    )
     if note:
         notes.append(note)
     D_fit = D
@@ -760,7 +774,12 @@ def _solve(
     Pa, Pd = fit.Pa * zscale, fit.Pd * zscale  # back to the capture's unit
     Pa_sigma, Pd_sigma = Pa_sigma * zscale, Pd_sigma * zscale
     lit = direct > 0
-    sun_term_mean = float(direct[lit].mean()) if lit.any() else 0.0
+    if lit.any():
+        sun_term_mean = float(direct[lit].mean())
+    elif observed:  # through the bounce alone: what the sun adds where it is seen, b
+        sun_term_mean = float(D[2].mean())
+    else:
+        sun_term_mean = 0.0
     visible = False
     if observed:
         visible, why = sun_visible_rule(

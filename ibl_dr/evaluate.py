@@ -30,3 +30,29 @@ def mean_abs_rel_error(estimate: np.ndarray, truth: np.ndarray, mask: np.ndarray
     """Mean over ``mask`` texels and channels of ``|est − truth| / truth``."""
     e, t = estimate[mask], truth[mask]
     return float(np.mean(np.abs(e - t) / np.maximum(t, 1e-3)))
+
+
+def secondary_irradiance_truth(
+    scene: Scene, state, points: np.ndarray, normals: np.ndarray, *, spp: int = 1024, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth irradiance ``(N, 3)`` (and standard error) at ``points`` for ``normals`` of
+    the light an irradiance probe holds: the sky and the sun and sky reflected by the real scene
+    (true albedo, no virtual objects), the direct sun excluded.
+
+    Two Mitsuba path-traced hemisphere integrals (emitter sampling plus cosine rays, not the
+    ``irradiancemeter``, which misses the sun's bounce): the ``sunsky`` sky alone, plus
+    ``Pd ×`` the interreflection of a ``directional`` sun of unit irradiance — a hemisphere ray
+    never hits a delta light, so the direct sun stays out. ``state``: a
+    :class:`ibl_dr.frames.SkyState`; ``Pd`` from :func:`ibl_dr.frames.true_lighting`."""
+    from ibl_dr.albedo import sun_emitter_dict
+    from ibl_dr.frames import true_lighting
+
+    sky_scene = MS.build(scene, emitter=state.emitter(sun=False))
+    E, se = R.hemisphere_irradiance(sky_scene, points, normals, spp=spp, seed=seed)
+    if state.sun_scale > 0:
+        Pd = true_lighting(state)["Pd"]
+        sun_scene = MS.build(scene, emitter=sun_emitter_dict(np.asarray(state.l), (1.0, 1.0, 1.0)))
+        Eb, seb = R.hemisphere_irradiance(sun_scene, points, normals, spp=spp, seed=seed + 1)
+        E = E + Pd * Eb
+        se = np.sqrt(se**2 + (Pd * seb) ** 2)
+    return E, se

@@ -473,6 +473,7 @@ class SunMapCache:
             raise ValueError(f"threshold_deg must be ≥ 0, got {threshold_deg}")
         self.compute = compute
         self.threshold_deg = float(threshold_deg)
+        self._cos_threshold = float(np.cos(np.radians(threshold_deg)))
         self.l: np.ndarray | None = None
         self.maps = None
         self.hits = 0
@@ -487,9 +488,12 @@ class SunMapCache:
 
     def get(self, l):
         """The maps for sun direction ``l``: cached ones when it moved ≤ the threshold."""
-        if self.moved_deg(l) <= self.threshold_deg:
-            self.hits += 1
-            return self.maps
+        if self.l is not None:
+            l = np.asarray(l, dtype=np.float64)
+            # cos of the angle against cos of the threshold (per frame: no trigonometry)
+            if l @ self.l >= self._cos_threshold * np.sqrt(l @ l):
+                self.hits += 1
+                return self.maps
         self.misses += 1
         self.l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
         self.maps = self.compute(self.l)

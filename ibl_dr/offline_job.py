@@ -46,6 +46,7 @@ PROFILES = {
         inverse_spp=32,
         inverse_iterations=8,
         inverse_budget_s=60.0,
+        inverse_max_depth=12,
         c_gt_spp=1024,
         c_fast_rays=64,
         b_spp=256,
@@ -58,6 +59,7 @@ PROFILES = {
         inverse_spp=8,
         inverse_iterations=3,
         inverse_budget_s=20.0,
+        inverse_max_depth=6,
         c_gt_spp=64,
         c_fast_rays=16,
         b_spp=32,
@@ -289,6 +291,9 @@ def run_offline(
         sun=(l, Pd),
         time_budget_s=P["inverse_budget_s"],
         truth=truth,
+        # the captures are path-traced to depth 12: at depth 4 the shadowed texels lose their
+        # 3rd+ bounces and come out 7–12 % too bright in R (red brick) in the courtyard
+        max_depth=P["inverse_max_depth"],
     )
     inv = st(
         "albedo_inverse_gi",
@@ -551,3 +556,17 @@ def _write_convergence(
 def load_map(out: Path, name: str) -> np.ndarray:
     """Read back one of the maps ``run_offline`` wrote."""
     return read_exr(out / f"{name}.exr", negative="keep")
+
+
+def ensure_offline(scene: Scene, out: Path, *, profile: str = "full") -> Path:
+    """``out`` holding this scene's current offline maps: as they are when complete and made
+    from the current scene and package (:func:`ibl_dr.perframe.check_offline_dir`), else
+    (re)made by :func:`run_offline` with ``profile``."""
+    from ibl_dr.perframe import check_offline_dir
+
+    out = Path(out)
+    try:
+        check_offline_dir(scene, out)
+    except (FileNotFoundError, ValueError):
+        run_offline(scene.root, out, profile=profile, progress=False)
+    return out

@@ -113,3 +113,97 @@ def sample_basis(
         n_dot_l=n @ l,
         b=b,
     )
+
+
+@dataclass(frozen=True)
+class FootprintGroups:
+    """Camera pixels grouped by the env-map texel through which the capture point sees them.
+
+    The albedo env map holds each texel's albedo *averaged over its footprint*; a single camera
+    pixel (5–10× finer here) sees one brick or one mortar line of it, a texture-dependent error
+    of ±20 % per sample that a robust fit does not average away without bias. The mean radiance
+    over the camera pixels of one footprint matches the footprint's mean albedo (the lighting
+    is smooth across it; the sun visibility is averaged over the same pixels).
+
+    ``texel`` ``(G,)`` flat env-map index; ``pixels`` ``(G, k)`` flat camera-pixel indices, −1
+    padding; ``count`` ``(G,)``; ``rows``, ``cols`` ``(G,)`` the representative pixel of each
+    group (nearest its centroid), where the smooth terms (``c``, ``b``, ``n``) are evaluated."""
+
+    texel: np.ndarray
+    pixels: np.ndarray
+    count: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+
+    def mean(self, X: np.ndarray, groups: np.ndarray | None = None) -> np.ndarray:
+        """Per-group mean ``(G', C)`` of a camera-resolution map ``X`` ``(H, W, C)`` over the
+        groups ``groups`` (all by default)."""
+        sel = slice(None) if groups is None else groups
+        w = (self.pixels[sel] >= 0) / self.count[sel][:, None]  # 1/count, 0 on padding
+        vals = X.reshape(-1, X.shape[-1])[np.maximum(self.pixels[sel], 0)]
+        return np.matmul(w[:, None, :], vals)[:, 0, :]
+
+    def any(self, M: np.ndarray) -> np.ndarray:
+        """Per-group OR ``(G,)`` of a camera-resolution mask ``M`` ``(H, W)``."""
+        return np.any(M.ravel()[np.maximum(self.pixels, 0)] & (self.pixels >= 0), axis=1)
+
+
+def footprint_groups(
+    scene,
+    maps: CameraMaps,
+    far: np.ndarray,
+    *,
+    n: int = 4096,
+    min_pixels: int = 3,
+    max_pixels: int = 12,
+    seed: int = 0,
+) -> FootprintGroups:
+    """Up to ``n`` random :class:`FootprintGroups` of diffuse camera pixels, each of at least
+    ``min_pixels`` pixels of one surface; ``far`` ``(H_env, W_env)`` the footprint's farthest hit
+    (:func:`ibl_dr.offline.footprint_distance_range`). A footprint larger than ``max_pixels``
+    keeps the ``max_pixels`` nearest its centroid (a frame's cost is ``O(n_samples·max_pixels)``;
+    near the camera a texel covers hundreds of pixels)."""
+    from ibl_dr.offline import texel_of_points
+
+    w = maps.diffuse.shape[1]
+    sid = maps.surface_id.ravel()
+    tex = texel_of_points(scene, maps.position.reshape(-1, 3), far)
+    tex = np.where(maps.diffuse.ravel(), tex, -1)
+    ok = np.flatnonzero(tex >= 0)
+    order = ok[np.argsort(tex[ok], kind="stable")]
+    t_sorted = tex[order]
+    uniq, start, count = np.unique(t_sorted, return_index=True, return_counts=True)
+    one_surface = np.minimum.reduceat(sid[order], start) == np.maximum.reduceat(sid[order], start)
+    keep = np.flatnonzero((count >= min_pixels) & one_surface)
+    if len(keep) == 0:
+        raise ValueError(
+            f"{scene.file}: no env-map texel footprint covers ≥ {min_pixels} diffuse camera pixels"
+        )
+    keep = np.sort(np.random.default_rng(seed).choice(keep, size=min(n, len(keep)), replace=False))
+    k = int(count[keep].max())
+    pixels = np.full((len(keep), k), -1, dtype=np.int64)
+    for g, u in enumerate(keep):
+        pixels[g, : count[u]] = order[start[u] : start[u] + count[u]]
+    pos = maps.position.reshape(-1, 3)
+    valid = pixels >= 0
+    P = pos[np.maximum(pixels, 0)]
+    centroid = (P * valid[..., None]).sum(axis=1) / count[keep][:, None]
+    d2 = np.where(valid, ((P - centroid[:, None]) ** 2).sum(-1), np.inf)
+    near = np.argsort(d2, axis=1, kind="stable")[:, :max_pixels]
+    pixels = np.take_along_axis(pixels, near, axis=1)
+    cnt = np.minimum(count[keep], max_pixels)
+    rep = pixels[:, 0]
+    return FootprintGroups(texel=uniq[keep], pixels=pixels, count=cnt, rows=rep // w, cols=rep % w)
+
+
+def group_sun_visibility(scene, maps: CameraMaps, groups: FootprintGroups, l) -> np.ndarray:
+    """Share of each group's pixels that see the sun ``l`` ``(G,)`` (one shadow ray each)."""
+    from ibl_dr import mitsuba_scene as MS
+
+    valid = groups.pixels >= 0
+    px = groups.pixels[valid]
+    p = maps.position.reshape(-1, 3)[px]
+    n = maps.normal.reshape(-1, 3)[px]
+    s = np.zeros(groups.pixels.shape)
+    s[valid] = R.sun_visibility(MS.build(scene), p, n, np.asarray(l, dtype=np.float64))
+    return s.sum(axis=1) / groups.count

@@ -239,16 +239,22 @@ def test_overcast_constant_sun_column_pd_zero_truth():
 def test_all_shadow(bounce):
     d, _ = samples(seed=60, lit=0.0, bounce=bounce, noise=0.01)
     e = estimate(**d)
-    assert not e.sun_visible
-    np.testing.assert_array_equal(e.Pd, 0.0)
-    assert np.all(np.isinf(e.Pd_sigma))
     assert np.all(np.isfinite(e.Pa_sigma)) and np.all(e.Pa_sigma > 0)
-    assert "sun not observed" in e.reason
     if not bounce:
+        assert not e.sun_visible
+        np.testing.assert_array_equal(e.Pd, 0.0)
+        assert np.all(np.isinf(e.Pd_sigma))
+        assert "sun not observed" in e.reason
         assert rel_err(e.Pa, PA) < 0.01
         assert math.isinf(e.condition_number)
-    else:  # the bounce light is read as sky (said in the reason)
-        assert np.all(e.Pa > PA) and "bounce" in e.reason
+    else:  # the 3-term model still sees the sun through its bounce light
+        assert "through its bounce light only" in e.reason
+        assert np.all(np.isfinite(e.Pd_sigma))
+        assert np.all(np.abs(e.Pd - PD) <= 4 * e.Pd_sigma)
+        assert np.all(np.abs(e.Pa - PA) <= 4 * e.Pa_sigma)
+        # the same samples under the 2-term model: sun not observed, bounce read as sky
+        e2 = estimate(**{**d, "model": "2term"})
+        assert "sun not observed" in e2.reason and np.all(e2.Pa > PA)
 
 
 def test_all_lit_separable_through_n_dot_l_and_c():

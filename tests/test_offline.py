@@ -8,43 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import open_ground
 
 from ibl_dr.albedo import naive_albedo, smooth_irradiance
-from ibl_dr.io import read_exr, write_exr
+from ibl_dr.io import read_exr
 from ibl_dr.offline_job import pd_from_shadows
-from ibl_dr.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
-
-OPEN_GROUND = """\
-name = "open"
-[site]
-latitude_deg = 57.05
-longitude_deg = 9.92
-timezone = "Europe/Copenhagen"
-[capture]
-file = "cap.exr"
-position_m = [0.0, 1.5, 0.0]
-time = "2026-06-21T14:00:00"
-[camera]
-resolution = [32, 24]
-vfov_deg = 60.0
-look_at = { eye_m = [2.0, 1.6, 2.0], target_m = [0.0, 0.3, 0.0] }
-[[surfaces]]
-name = "ground"
-primitive = { type = "quad", center_m = [0.0, 0.0, 0.0], size_m = [4000.0, 4000.0] }
-albedo_truth = { value = [0.3, 0.3, 0.3] }
-[probes]
-min_m = [-1.0, 0.0, -1.0]
-max_m = [1.0, 1.0, 1.0]
-spacing_m = 0.5
-"""
-
-
-def _open_ground(tmp_path, extra: str = "", shape=(32, 64)):
-    write_exr(tmp_path / "cap.exr", np.ones((*shape, 3), np.float32))
-    (tmp_path / "scene.toml").write_text(OPEN_GROUND + extra)
-    return load_scene(tmp_path)
 
 
 def test_naive_albedo_exact_and_never_divides_by_tiny():
@@ -119,7 +89,7 @@ def test_pd_from_shadows_recovers_pd_exactly():
 def test_open_ground_sky_weight_is_one_and_bounce_zero(tmp_path):
     from ibl_dr import offline as O
 
-    scene = _open_ground(tmp_path)
+    scene = open_ground(tmp_path)
     g = O.envmap_gbuffer(scene, height=32, width=64)
     ms = O.real_scene(scene)
     _, far = O.footprint_distance_range(scene, height=32, width=64, mscene=ms)
@@ -185,7 +155,7 @@ name = "tar"   # a zero-albedo patch
 primitive = { type = "quad", center_m = [1.5, 0.01, 1.5], size_m = [1.0, 1.0] }
 albedo_truth = { value = [0.0, 0.0, 0.0] }
 """
-    scene = _open_ground(tmp_path, extra, shape=(64, 128))
+    scene = open_ground(tmp_path, extra, shape=(64, 128))
     H, W = 64, 128
     sp = sun_position(scene.site, scene.capture.time)
     ms = MS.build(
@@ -305,6 +275,6 @@ def test_capture_position_inside_geometry_is_an_error(tmp_path):
 name = "shed"
 primitive = { type = "box", center_m = [0.0, 1.5, 0.0], size_m = [3.0, 3.0, 3.0] }
 """
-    scene = _open_ground(tmp_path, extra)
+    scene = open_ground(tmp_path, extra)
     with pytest.raises(ValueError, match="inside the model"):
         O.envmap_gbuffer(scene, height=32, width=64)

@@ -1,0 +1,346 @@
+"""The per-frame estimate of ``Pa`` and ``Pd`` from a camera frame (Jensen et al. 2006, sec. 5).
+
+A :class:`FrameEstimator` is made once per scene from the offline maps (``ibl-dr offline``): it
+picks ``n_candidates`` random camera pixels of diffuse surfaces once, and keeps the per-sun model
+inputs at them (:class:`ibl_dr.samples.SampleBasis`: ``rho``, ``c``, ``s``, ``n·l``, ``b``) in a
+:class:`ibl_dr.offline.SunMapCache`, recomputed only when the sun has moved more than
+``threshold_deg`` since they were made. Each frame then costs a sun position, ``n_samples``
+random candidates (saturated ones excluded first) and one call of
+:func:`ibl_dr.estimate.estimate` on the model::
+
+    I = ρ/π · (c·Pa + Pd·(s·max(n·l, 0) + b))      (3-term; 2-term: without b)
+
+``c`` is the sky weight of the current sky *shape* (``sky="shape"``, a Hosek–Wilkie sky of the
+offline fit's turbidity for the current sun) or of the paper's uniform dome (``"uniform"``).
+With the sun below the horizon only ``Pa`` is solved (``Pd = 0``) on the uniform-dome ``c``:
+no sun direction is used and no basis is computed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ibl_dr.estimate import MODELS, Estimate, estimate
+from ibl_dr.frame_io import Frame
+from ibl_dr.io import json_safe
+from ibl_dr.offline import SunMapCache
+from ibl_dr.samples import (
+    CameraMaps,
+    FootprintGroups,
+    SampleBasis,
+    candidate_pixels,
+    footprint_groups,
+    group_sun_visibility,
+    load_camera_maps,
+    sample_basis,
+)
+from ibl_dr.scene import Scene, load_scene
+from ibl_dr.sun import SunPosition, sun_position
+
+__all__ = ["SKIES", "FrameEstimator", "FrameResult", "check_offline_dir"]
+
+SKIES = ("shape", "uniform")
+SAMPLINGS = ("footprint", "pixel")
+#: What :func:`ibl_dr.samples.load_camera_maps` reads from an offline folder.
+OFFLINE_FILES = (
+    "offline.json",
+    "camera_position.exr",
+    "camera_normal.exr",
+    "camera_surface_id.exr",
+    "camera_diffuse.exr",
+    "camera_albedo.exr",
+    "camera_sky_weight.exr",
+)
+#: Fewer unsaturated candidates than this in a frame is an error (``estimate``'s default
+#: ``min_samples``).
+_MIN_SAMPLES = 10
+
+
+def _run_offline_hint(scene: Scene, offline_dir: Path) -> str:
+    return f"run `ibl-dr offline {scene.root} --out {offline_dir}` first"
+
+
+def check_offline_dir(scene: Scene, offline_dir, *, check_cache_key: bool = True) -> dict:
+    """The ``offline.json`` of ``offline_dir`` after checking that the folder holds every map
+    the estimate reads (:data:`OFFLINE_FILES`) and was made for ``scene``.
+
+    A missing folder or file raises :class:`FileNotFoundError` naming it and saying to run
+    ``ibl-dr offline``; maps of another scene (``offline.json: scene``) or of an older version
+    of this one (``cache_key``: scene file, capture, meshes, textures, settings, package
+    version) raise :class:`ValueError`."""
+    d = Path(offline_dir)
+    hint = _run_offline_hint(scene, d)
+    if not d.is_dir():
+        raise FileNotFoundError(f"{d}: no offline maps (no such folder); {hint}")
+    missing = [f for f in OFFLINE_FILES if not (d / f).is_file()]
+    if missing:
+        raise FileNotFoundError(
+            f"{d}: offline maps incomplete, missing {', '.join(missing)}; {hint}"
+        )
+    try:
+        rep = json.loads((d / "offline.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{d / 'offline.json'}: unreadable ({exc}); {hint}") from exc
+    if not isinstance(rep, dict):
+        raise ValueError(f"{d / 'offline.json'}: not a JSON object; {hint}")
+    if rep.get("scene") != scene.name:
+        raise ValueError(
+            f"{d}: offline maps of scene {rep.get('scene')!r}, not {scene.name!r}; {hint}"
+        )
+    if check_cache_key and "cache_key" in rep and rep.get("profile"):
+        from ibl_dr.offline_job import PROFILES, cache_key
+
+        if rep["profile"] in PROFILES and rep["cache_key"] != cache_key(scene, rep["profile"]):
+            raise ValueError(
+                f"{d}: offline maps are stale (cache key {rep['cache_key']} ≠ "
+                f"{cache_key(scene, rep['profile'])}: {scene.file}, its files or the package "
+                f"changed since); {hint}"
+            )
+    return rep
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What :meth:`FrameEstimator.estimate` found for one frame.
+
+    ``estimate``: the :class:`ibl_dr.estimate.Estimate` (``Pa``, ``Pd``, sigmas, …).
+    ``sun``: the solar position at ``time_utc`` (true elevation, azimuth, direction).
+    ``l`` ``(3,)``: the sun direction the model inputs were computed for (the cached basis's,
+    within ``threshold_deg`` of ``sun.direction``); ``None`` with the sun below the horizon.
+    ``basis_recomputed``: whether this frame recomputed the per-sun basis. ``sky``: the ``c``
+    used (``"shape"`` | ``"uniform"``; always ``"uniform"`` at night). ``rows``, ``cols``
+    ``(n,)``: the sampled pixels. ``n_saturated``: candidates excluded as saturated."""
+
+    estimate: Estimate
+    sun: SunPosition
+    l: np.ndarray | None
+    time_utc: pd.Timestamp
+    basis_recomputed: bool
+    sky: str
+    rows: np.ndarray
+    cols: np.ndarray
+    n_saturated: int
+
+    def to_json(self) -> dict:
+        """``estimate.to_json()`` plus ``sun`` {``elevation_deg``, ``azimuth_deg``,
+        ``above_horizon``, ``direction`` (``None`` at night)}, ``l``, ``time`` (UTC ISO 8601),
+        ``sky``, ``basis_recomputed``, ``n_samples``, ``n_saturated_candidates``; JSON-safe."""
+        out = self.estimate.to_json()
+        out.update(
+            sun={
+                "elevation_deg": self.sun.elevation_deg,
+                "apparent_elevation_deg": self.sun.apparent_elevation_deg,
+                "azimuth_deg": self.sun.azimuth_deg,
+                "above_horizon": self.sun.above_horizon,
+                "direction": self.sun.direction if self.sun.above_horizon else None,
+            },
+            l=self.l,
+            time=self.time_utc.isoformat(),
+            sky=self.sky,
+            basis_recomputed=self.basis_recomputed,
+            n_samples=len(self.rows),
+            n_saturated_candidates=self.n_saturated,
+        )
+        return json_safe(out)
+
+
+class FrameEstimator:
+    """``Pa``, ``Pd`` per camera frame of ``scene`` from its offline maps (module docstring).
+
+    Parameters
+    ----------
+    scene : :class:`ibl_dr.scene.Scene` or a scene folder / ``scene.toml`` path.
+    offline_dir : the folder ``ibl-dr offline SCENE --out DIR`` wrote (checked by
+        :func:`check_offline_dir`).
+    n_candidates : camera pixels of diffuse surfaces at which the basis is computed (once per
+        sun position); ``n_samples`` of them are drawn per frame.
+    model : ``"3term"`` (with the sun bounce ``b``) or ``"2term"`` (the paper's).
+    sky : ``"shape"`` or ``"uniform"`` — which sky weight ``c`` (module docstring).
+    seed : picks the candidates and seeds the per-frame draws (a generator that advances from
+        frame to frame: the same sequence of calls gives the same results).
+    threshold_deg : the sun moves this far (degrees) before the basis is recomputed.
+    spp, disc_rays : Mitsuba settings of :func:`ibl_dr.samples.sample_basis`.
+    check_cache_key : refuse offline maps made from another version of the scene.
+    """
+
+    def __init__(
+        self,
+        scene: Scene | str | Path,
+        offline_dir,
+        *,
+        n_candidates: int = 4096,
+        n_samples: int = 500,
+        model: str = "3term",
+        sky: str = "shape",
+        seed: int = 0,
+        threshold_deg: float = 0.5,
+        spp: int = 512,
+        disc_rays: int = 1,
+        check_cache_key: bool = True,
+        sampling: str = "footprint",
+    ):
+        if model not in MODELS:
+            raise ValueError(f"FrameEstimator: model must be one of {MODELS}, got {model!r}")
+        if sampling not in SAMPLINGS:
+            raise ValueError(
+                f"FrameEstimator: sampling must be one of {SAMPLINGS}, got {sampling!r}"
+            )
+        if sky not in SKIES:
+            raise ValueError(f"FrameEstimator: sky must be one of {SKIES}, got {sky!r}")
+        for name, v in (("n_candidates", n_candidates), ("n_samples", n_samples), ("spp", spp)):
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+                raise ValueError(f"FrameEstimator: {name} must be a positive int, got {v!r}")
+        self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self.offline_dir = Path(offline_dir)
+        self.report = check_offline_dir(
+            self.scene, self.offline_dir, check_cache_key=check_cache_key
+        )
+        try:
+            self.maps: CameraMaps = load_camera_maps(self.offline_dir)
+        except KeyError as exc:
+            raise ValueError(
+                f"{self.offline_dir / 'offline.json'}: no {exc} entry; "
+                f"{_run_offline_hint(self.scene, self.offline_dir)}"
+            ) from exc
+        w, h = self.scene.camera.resolution
+        if self.maps.albedo.shape[:2] != (h, w):
+            raise ValueError(
+                f"{self.offline_dir}: camera maps are {self.maps.albedo.shape[1]}×"
+                f"{self.maps.albedo.shape[0]} px, the camera of {self.scene.file} is {w}×{h}; "
+                f"{_run_offline_hint(self.scene, self.offline_dir)}"
+            )
+        self.model, self.sky, self.n_samples = model, sky, int(n_samples)
+        self.spp, self.disc_rays, self.seed = int(spp), int(disc_rays), int(seed)
+        self.sampling = sampling
+        self.groups: FootprintGroups | None = None
+        if sampling == "footprint":
+            from ibl_dr.offline import footprint_distance_range
+
+            W_env, H_env = self.scene.capture.resolution
+            _, far = footprint_distance_range(self.scene, height=H_env, width=W_env)
+            self.groups = footprint_groups(
+                self.scene, self.maps, far, n=int(n_candidates), seed=seed
+            )
+            self.rows, self.cols = self.groups.rows, self.groups.cols
+        else:
+            self.rows, self.cols = candidate_pixels(
+                self.maps.diffuse, n=int(n_candidates), seed=seed
+            )
+        self.cache = SunMapCache(self._compute_basis, threshold_deg=threshold_deg)
+        self.rng = np.random.default_rng((int(seed), 1))
+
+    @property
+    def hw(self) -> tuple[int, int]:
+        """The camera's ``(H, W)``: the size every frame must have."""
+        w, h = self.scene.camera.resolution
+        return h, w
+
+    def _compute_basis(self, l: np.ndarray) -> SampleBasis:
+        B = sample_basis(
+            self.scene,
+            self.maps,
+            self.rows,
+            self.cols,
+            l,
+            spp=self.spp,
+            disc_rays=self.disc_rays,
+            seed=self.seed,
+        )
+        if self.groups is not None:  # sun visibility averaged over each footprint's pixels
+            B = dataclasses.replace(
+                B, s=group_sun_visibility(self.scene, self.maps, self.groups, B.l)
+            )
+        return B
+
+    def sun_at(self, when: str | _dt.datetime) -> SunPosition:
+        """The solar position at the site at ``when`` (ISO 8601 or datetime; a time without an
+        offset is local clock time at the site, :func:`ibl_dr.sun.parse_time`)."""
+        return sun_position(self.scene.site, when)
+
+    def basis(self, l) -> tuple[SampleBasis, bool]:
+        """``(basis, recomputed)``: the :class:`SampleBasis` for sun direction ``l`` ``(3,)``
+        from the cache (recomputed when ``l`` is more than ``threshold_deg`` from the cached
+        one)."""
+        misses = self.cache.misses
+        b = self.cache.get(np.asarray(l, dtype=np.float64))
+        return b, self.cache.misses > misses
+
+    def _inputs(self, sun: SunPosition):
+        """Model inputs at every candidate: ``(rho, c, s, n_dot_l, b, l, recomputed, sky)``,
+        ``(K, 3)`` / ``(K,)``; at night the uniform-dome ``c`` and no sun terms."""
+        if not sun.above_horizon:
+            r, q = self.rows, self.cols
+            K = len(r)
+            zeros = np.zeros(K)
+            rho, c = self.maps.albedo[r, q], self.maps.c_uniform[r, q]
+            return rho, c, zeros, zeros, np.zeros((K, 3)), None, False, "uniform"
+        B, recomputed = self.basis(sun.direction)
+        c = B.c_shape if self.sky == "shape" else B.c_uniform
+        return B.rho, c, B.s, B.n_dot_l, B.b, B.l.copy(), recomputed, self.sky
+
+    def estimate(
+        self, frame: Frame | np.ndarray, when: str | _dt.datetime | SunPosition
+    ) -> FrameResult:
+        """Estimate ``Pa`` and ``Pd`` from ``frame`` (a :class:`Frame` or an ``(H, W, 3)``
+        linear-radiance array) taken at ``when`` (see :meth:`sun_at`; or the solar position
+        itself, as replay computes a sequence's positions at once).
+
+        Draws ``n_samples`` of the candidates that are not saturated in ``frame`` (all of them
+        if fewer) and fits the model; raises :class:`ValueError` for a frame of the wrong size
+        or one with fewer than 10 unsaturated candidates."""
+        if not isinstance(frame, Frame):
+            frame = Frame.from_array(frame)
+        if frame.hw != self.hw:
+            (h, w), (eh, ew) = frame.hw, self.hw
+            raise ValueError(
+                f"{frame.name}: frame is {w}×{h} px, the camera of {self.scene.file} is {ew}×{eh}"
+            )
+        sun = when if isinstance(when, SunPosition) else self.sun_at(when)
+        rho, c, s, n_dot_l, b, l, recomputed, sky = self._inputs(sun)
+        if self.groups is None:
+            sat = frame.saturated[self.rows, self.cols]
+        elif frame.saturated.any():
+            sat = self.groups.any(frame.saturated)
+        else:
+            sat = np.zeros(len(self.rows), dtype=bool)
+        usable = np.flatnonzero(~sat)
+        if usable.size < _MIN_SAMPLES:
+            raise ValueError(
+                f"{frame.name}: {int(sat.sum())} of {sat.size} candidate pixels are saturated; "
+                f"fewer than {_MIN_SAMPLES} left to estimate from"
+            )
+        k = self.rng.choice(usable, size=min(self.n_samples, usable.size), replace=False)
+        r, q = self.rows[k], self.cols[k]
+        if self.groups is None:
+            I_k = frame.I[r, q]
+        else:
+            I_k = self.groups.mean(frame.I, k)
+        est = estimate(
+            I_k,
+            rho[k],
+            c[k],
+            s[k],
+            n_dot_l[k],
+            b[k] if self.model == "3term" else None,
+            model=self.model,
+            sun_above_horizon=sun.above_horizon,
+            saturated=sat[k],  # all False (excluded above); kept so the estimate sees the mask
+        )
+        return FrameResult(
+            estimate=est,
+            sun=sun,
+            l=l,
+            time_utc=sun.time_utc,
+            basis_recomputed=recomputed,
+            sky=sky,
+            rows=r,
+            cols=q,
+            n_saturated=int(sat.sum()),
+        )

@@ -1,0 +1,278 @@
+"""Env-map relighting: the capture re-lit for a frame's estimated ``Pa``, ``Pd`` and sun ``l``.
+
+Reference: T. Jensen, M. S. Andersen and C. B. Madsen, GRAPP 2006 — every surface texel of the
+albedo env map is re-shaded with the frame's lighting,
+
+    paper:  P = ρ/π · (c·Pa + s·Pd·max(n·l, 0))
+    ours:   P = ρ/π · (c·Pa + Pd·(s·max(n·l, 0) + b(l)))      (the sun bounce, DESIGN.md)
+
+and the sky texels are set from ``Pa``: ``L̂·Pa`` with ``L̂`` the normalised sky shape (horizontal
+irradiance 1): the uniform dome ``1/π`` above the horizon (the paper's) or the offline sky's
+shape. Everything is linear in ``(Pa, Pd)``, so a relit map is ``a·Pa + d·Pd`` with two per-texel
+bases (:class:`RelightBasis`) that depend only on the sun direction; they are rebuilt when the
+sun moved more than a threshold (:class:`ibl_dr.offline.SunMapCache`).
+
+Shapes: maps ``(H, W, 3)`` float, radiance in the capture's unit per unit ``Pa`` (``a``) or per
+unit ``Pd`` (``d``); ``Pa``, ``Pd`` ``(3,)`` RGB irradiance.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ibl_dr.io import read_exr
+
+MODELS = ("2term", "3term")
+
+
+@dataclass(frozen=True)
+class RelightBasis:
+    """Per-texel bases of a relit env map for one sun direction ``l``.
+
+    ``a`` ``(H, W, 3)``: radiance per unit ``Pa`` — ``ρ/π·c`` on surfaces, the sky shape ``L̂`` on
+    sky texels. ``d`` ``(H, W, 3)``: radiance per unit ``Pd`` — ``ρ/π·(s·max(n·l, 0) [+ b])`` on
+    surfaces, 0 on sky. ``sky`` ``(H, W, 3)``: ``L̂`` in every direction (completed behind the
+    scene; what a probe sees where the capture point saw a building). ``surface`` ``(H, W)``:
+    texels showing a surface. ``model``: ``"2term"`` (paper) or ``"3term"`` (with ``b``)."""
+
+    a: np.ndarray
+    d: np.ndarray
+    sky: np.ndarray
+    surface: np.ndarray
+    l: np.ndarray
+    model: str
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.surface.shape
+
+    @functools.cached_property
+    def packed(self) -> np.ndarray:
+        """``[a_r a_g a_b d_r d_g d_b]`` per texel ``(H·W, 6)``: a relit map is then one
+        ``(H·W × 6)·(6 × 3)`` matrix product (4× faster than two broadcast passes here)."""
+        H, W = self.shape
+        return np.ascontiguousarray(np.concatenate([self.a, self.d], axis=2).reshape(H * W, 6))
+
+
+def relight_basis(
+    rho: np.ndarray,
+    c: np.ndarray,
+    s: np.ndarray,
+    normal: np.ndarray,
+    l: np.ndarray,
+    sky_shape: np.ndarray,
+    surface: np.ndarray,
+    *,
+    b: np.ndarray | None = None,
+    model: str = "3term",
+) -> RelightBasis:
+    """Build the :class:`RelightBasis` from the offline env maps.
+
+    ``rho`` ``(H, W, 3)`` albedo; ``c`` ``(H, W, 3)`` or ``(H, W)`` sky weight for the sky shape
+    used; ``s`` ``(H, W)`` sun visibility in [0, 1] (binary, the paper's, or fractional over the
+    texel's footprint); ``normal`` ``(H, W, 3)`` unit; ``l`` ``(3,)`` toward the sun;
+    ``sky_shape`` ``(H, W, 3)`` normalised sky ``L̂``; ``surface`` ``(H, W)`` bool; ``b``
+    ``(H, W, 3)`` sun-bounce basis (required for ``"3term"``)."""
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+    H, W = surface.shape
+    for name, x in (("rho", rho), ("normal", normal), ("sky_shape", sky_shape)):
+        if np.shape(x) != (H, W, 3):
+            raise ValueError(f"{name}: expected shape {(H, W, 3)}, got {np.shape(x)}")
+    c = np.asarray(c, dtype=np.float64)
+    c = c[..., None] if c.shape == (H, W) else c
+    if c.shape != (H, W, 3) or np.shape(s) != (H, W):
+        raise ValueError(f"c / s: expected {(H, W, 3)} / {(H, W)}, got {c.shape} / {np.shape(s)}")
+    if model == "3term":
+        if b is None or np.shape(b) != (H, W, 3):
+            raise ValueError(f"b: the 3-term model needs shape {(H, W, 3)}, got {np.shape(b)}")
+    l = np.asarray(l, dtype=np.float64)
+    l = l / np.linalg.norm(l)
+    srf = surface[..., None]
+    rho_pi = np.asarray(rho, dtype=np.float64) / np.pi
+    g = np.asarray(s, dtype=np.float64) * np.maximum(np.asarray(normal) @ l, 0.0)
+    direct = g[..., None] + (np.asarray(b, dtype=np.float64) if model == "3term" else 0.0)
+    sky = np.asarray(sky_shape, dtype=np.float64)
+    a = np.where(srf, rho_pi * c, sky)
+    d = np.where(srf, rho_pi * direct, 0.0)
+    return RelightBasis(a=a, d=d, sky=sky, surface=surface, l=l, model=model)
+
+
+def relight(basis: RelightBasis, Pa, Pd, *, out: np.ndarray | None = None) -> np.ndarray:
+    """The relit env map ``P = a·Pa + d·Pd`` ``(H, W, 3)`` (the paper's equation when the basis
+    is 2-term). ``out``: an ``(H, W, 3)`` array to write into (no allocation per frame)."""
+    Pa = np.asarray(Pa, dtype=np.float64).reshape(3)
+    Pd = np.asarray(Pd, dtype=np.float64).reshape(3)
+    H, W = basis.shape
+    if out is None:
+        out = np.empty((H, W, 3))
+    elif out.shape != (H, W, 3) or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out: expected a C-contiguous float64 {(H, W, 3)} array")
+    D = np.concatenate([np.diag(Pa), np.diag(Pd)], axis=0)  # (6, 3)
+    np.matmul(basis.packed, D, out=out.reshape(H * W, 3))
+    return out
+
+
+# --------------------------------------------------------------------------- offline inputs
+
+
+@dataclass(frozen=True)
+class EnvMaps:
+    """The offline env maps relighting needs (read by :func:`load_envmaps`), ``(H, W, …)``:
+    albedo ``rho``, ``normal``, ``position`` (m), ``surface_id`` (−1 sky), ``surface`` mask,
+    the completed sky ``L_sky`` and its shape ``sky_shape`` (horizontal irradiance 1), and —
+    for the capture's own sun ``l_capture`` — the sky weights ``c_uniform`` / ``c_shape``, the
+    footprint sun visibility ``s`` and the bounce basis ``b``."""
+
+    rho: np.ndarray
+    normal: np.ndarray
+    position: np.ndarray
+    surface_id: np.ndarray
+    surface: np.ndarray
+    L_sky: np.ndarray
+    sky_shape: np.ndarray
+    c_uniform: np.ndarray
+    c_shape: np.ndarray
+    s: np.ndarray
+    b: np.ndarray
+    distance: np.ndarray
+    l_capture: np.ndarray
+    surface_albedo: dict
+    sky_turbidity: float
+
+
+def load_envmaps(offline_dir: str | Path) -> EnvMaps:
+    """Read the env maps written by ``ibl-dr offline`` into ``offline_dir``; a missing file is a
+    ``FileNotFoundError`` naming it and the command that makes it."""
+    import json
+
+    from ibl_dr.offline import normalised_sky
+
+    d = Path(offline_dir)
+
+    def m(name: str) -> np.ndarray:
+        f = d / f"{name}.exr"
+        if not f.is_file():
+            raise FileNotFoundError(
+                f"{f}: missing offline map; run `ibl-dr offline SCENE --out {d}`"
+            )
+        return read_exr(f, negative="keep").astype(np.float64)
+
+    def m1(name: str) -> np.ndarray:  # one-channel maps
+        x = m(name)
+        return x if x.ndim == 2 else x[..., 0]
+
+    rep_file = d / "offline.json"
+    if not rep_file.is_file():
+        raise FileNotFoundError(f"{rep_file}: missing; run `ibl-dr offline SCENE --out {d}`")
+    rep = json.loads(rep_file.read_text())
+    sid = np.round(m1("envmap_surface_id")).astype(int)
+    L_sky = m("sky_completed")
+    shape, _ = normalised_sky(L_sky)
+    return EnvMaps(
+        rho=m("albedo_inverse_gi"),
+        normal=m("envmap_normal"),
+        position=m("envmap_position"),
+        surface_id=sid,
+        surface=sid >= 0,
+        L_sky=L_sky,
+        sky_shape=shape,
+        c_uniform=m("sky_weight_fast"),
+        c_shape=m("sky_weight_shape_fast"),
+        s=m1("envmap_shadow_footprint"),
+        b=m("sun_bounce"),
+        distance=m1("envmap_distance"),
+        l_capture=np.asarray(rep["sun"]["model_direction"], dtype=np.float64),
+        surface_albedo=rep["albedo"]["inverse_gi"]["surface_mean"],
+        sky_turbidity=float(rep["sky"]["fit_turbidity"]),
+    )
+
+
+def capture_basis(maps: EnvMaps, *, sky: str = "shape", model: str = "3term") -> RelightBasis:
+    """The :class:`RelightBasis` for the capture's own sun, from the offline maps alone."""
+    from ibl_dr.offline import uniform_sky
+
+    if sky not in ("shape", "uniform"):
+        raise ValueError(f"sky must be 'shape' or 'uniform', got {sky!r}")
+    H, W = maps.surface.shape
+    shape = maps.sky_shape if sky == "shape" else uniform_sky(H, W)
+    c = maps.c_shape if sky == "shape" else maps.c_uniform
+    return relight_basis(
+        maps.rho, c, maps.s, maps.normal, maps.l_capture, shape, maps.surface, b=maps.b, model=model
+    )
+
+
+class SunRelighter:
+    """Relight bases for any sun direction, regenerated only when the sun moved more than
+    ``threshold_deg`` (:class:`ibl_dr.offline.SunMapCache`).
+
+    Per new sun ``l``: the footprint sun visibility ``s(l)`` (shadow rays from ``sub²`` points per
+    texel; binary per ray as in the paper, averaged over the footprint), the bounce basis ``b(l)``
+    (Mitsuba path tracing, ``b_spp`` per texel, edge-aware smoothing) and, for ``sky="shape"``,
+    the sky shape of the fitted sky model for ``l`` with its sky weight ``c`` (the fast radiosity,
+    :func:`ibl_dr.offline.sky_weight_fast`). The capture's own sun reuses the offline maps."""
+
+    def __init__(
+        self,
+        scene,
+        maps: EnvMaps,
+        *,
+        sky: str = "shape",
+        model: str = "3term",
+        threshold_deg: float = 0.5,
+        b_spp: int = 64,
+        c_rays: int = 32,
+        sub: int = 2,
+    ):
+        from ibl_dr import offline as O
+
+        if sky not in ("shape", "uniform"):
+            raise ValueError(f"sky must be 'shape' or 'uniform', got {sky!r}")
+        self.scene, self.maps, self.sky, self.model = scene, maps, sky, model
+        self.b_spp, self.c_rays, self.sub = b_spp, c_rays, sub
+        H, W = maps.surface.shape
+        self.mscene = O.real_scene(scene)
+        self.g = O.envmap_gbuffer(scene, height=H, width=W, mscene=self.mscene)
+        _, self.far = O.footprint_distance_range(scene, height=H, width=W, mscene=self.mscene)
+        self.cache = O.SunMapCache(self._compute, threshold_deg=threshold_deg)
+
+    def basis(self, l) -> RelightBasis:
+        """The relight basis for sun direction ``l`` (cached while the sun moves ≤ threshold)."""
+        return self.cache.get(l)
+
+    def _compute(self, l: np.ndarray) -> RelightBasis:
+        from ibl_dr import offline as O
+        from ibl_dr.albedo import EdgeAwareFilter
+        from ibl_dr.sky import sunsky_sky_map
+
+        m = self.maps
+        if np.degrees(np.arccos(np.clip(l @ m.l_capture, -1, 1))) <= self.cache.threshold_deg:
+            return capture_basis(m, sky=self.sky, model=self.model)
+        H, W = m.surface.shape
+        s = O.footprint_sun_visibility(
+            self.scene, l, height=H, width=W, sub=self.sub, mscene=self.mscene
+        )
+        b = None
+        if self.model == "3term":
+            b, _ = O.sun_bounce_basis(self.scene, self.g, m.surface_albedo, l, spp=self.b_spp)
+            b = EdgeAwareFilter.for_gbuffer(self.g, s=s)(b)
+        if self.sky == "shape":
+            shape, _ = O.normalised_sky(sunsky_sky_map(l, H, W, turbidity=m.sky_turbidity))
+            V = O.sky_visibility(self.mscene, self.g, sky_shape=shape, rays=4 * self.c_rays)
+            c = O.sky_weight_fast(
+                self.mscene,
+                self.scene,
+                self.g,
+                self.far,
+                m.surface_albedo,
+                sky_shape=shape,
+                rays=self.c_rays,
+                visibility=V,
+            )
+        else:
+            shape, c = O.uniform_sky(H, W), m.c_uniform
+        return relight_basis(m.rho, c, s, m.normal, l, shape, m.surface, b=b, model=self.model)

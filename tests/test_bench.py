@@ -1,0 +1,30 @@
+"""``ibl-dr bench``'s figures: the JSON schema the benchmark issue asks for (the timings
+themselves are benchmarks, not tests)."""
+
+import json
+
+from ibl_dr import bench
+
+
+def test_figures_have_the_json_schema_and_a_markdown_table():
+    figs = bench.env_relight(sizes=((8, 16),), repeats=2)
+    assert [f.name for f in figs] == [
+        "env_relight_16x8",
+        "env_copy_16x8",
+        "env_relight_over_copy_16x8",
+    ]
+    rows = json.loads(json.dumps([f.to_json() for f in figs], allow_nan=False))
+    for r in rows:
+        assert {"name", "value", "unit", "goal", "meets_goal"} <= set(r)
+        assert r["value"] > 0
+    ratio = rows[2]
+    assert isinstance(ratio["meets_goal"], bool) and ratio["goal"]
+    assert ratio["value"] == figs[0].value / figs[1].value
+    md = bench.markdown(figs)
+    assert all(f"| {f.name} |" in md for f in figs)
+
+
+def test_median_time_runs_warmup_and_repeats():
+    calls = []
+    t = bench.median_time(lambda: calls.append(1), repeats=5, warmup=2)
+    assert len(calls) == 7 and t >= 0
