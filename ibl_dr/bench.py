@@ -16,6 +16,13 @@ them with the machine described. Figures so far:
   copy of the same bytes (the memory-bandwidth bound); goal ≤ 2× the copy.
 - ``sun_move``: regeneration of the per-sun maps when the sun moved (env-map relight basis:
   footprint shadows, bounce basis, shaped-sky c; sample basis at the estimate's candidates).
+- ``object_ambient``: the volume lookup at 1e3…1e5 vertices (scaling with the vertex count).
+- ``mitsuba_wrapper_overhead``: a camera render through :func:`ibl_dr.reference.render` against
+  raw ``mi.render``; goal ≤ 10 %.
+- offline: inverse GI seconds to ≤ 2 % albedo error, sky weight path-traced and fast (from the
+  offline run's own ``offline.json``).
+
+``write`` also draws ``bench_scaling.png``: per-frame cost against probes and vertices, log-log.
 
 The sun position of a frame is not part of the per-frame figure: replay computes the positions
 of a whole sequence in one vectorised call.
@@ -216,6 +223,88 @@ def sun_move(scene, off: Path) -> list[Figure]:
     ]
 
 
+def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 5) -> list[Figure]:
+    """A Mitsuba render of the scene's camera view through :func:`ibl_dr.reference.render`
+    against raw ``mi.render`` + the same conversion to numpy; goal ≤ 10 % overhead."""
+    from ibl_dr import mitsuba_scene as MS
+    from ibl_dr import reference as R
+    from ibl_dr.frames import SkyState
+    from ibl_dr.sun import sun_position
+
+    mi = R.mi()
+    l = sun_position(scene.site, scene.capture.time).direction
+    ms = MS.build(
+        scene,
+        emitter=SkyState(tuple(l)).emitter(),
+        sensors={"camera": MS.perspective_sensor_dict(scene.camera, spp=spp)},
+    )
+
+    def raw():
+        np.asarray(mi.render(ms, spp=spp, seed=1), dtype=np.float32)
+
+    t_ours = median_time(lambda: R.render(ms, spp=spp, seed=1), repeats=repeats, warmup=1)
+    t_raw = median_time(raw, repeats=repeats, warmup=1)
+    w, h = scene.camera.resolution
+    return [
+        Figure("mitsuba_render_ours", t_ours, "s", detail={"spp": spp, "size": [w, h]}),
+        Figure("mitsuba_render_raw", t_raw, "s"),
+        Figure(
+            "mitsuba_wrapper_overhead",
+            100 * (t_ours / t_raw - 1),
+            "%",
+            "≤ 10 %",
+            t_ours / t_raw - 1 <= 0.10,
+        ),
+    ]
+
+
+def offline_figures(off: Path) -> list[Figure]:
+    """The offline stage's own timings (``offline.json`` of the run in ``off``): inverse GI to
+    ≤ 2 % albedo error, sky weight path-traced vs fast."""
+    import json
+
+    rep = json.loads((off / "offline.json").read_text())
+    out = []
+    hist = rep["albedo"]["inverse_gi"].get("history", [])
+    reach = [h["seconds"] for h in hist if (h.get("mean_abs_rel_error") or 1.0) <= 0.02]
+    if reach:
+        out.append(
+            Figure("albedo_inverse_gi_seconds_to_2pct", reach[0], "s", "≤ 60 s", reach[0] <= 60)
+        )
+    for name, st in rep["sky_weight"].items():
+        if isinstance(st, dict):
+            out.append(Figure(f"sky_weight_{name}_path_traced", st["gt_seconds"], "s"))
+            out.append(Figure(f"sky_weight_{name}_fast", st["fast_seconds"], "s"))
+    return out
+
+
+def object_ambient(scene, off: Path, *, vertices=(1000, 10000, 100000), repeats=20):
+    """Irradiance-volume lookup (trilinear SH9 + irradiance) at ``V`` random points in the probe
+    region, per frame: the object-ambient cost against the vertex count."""
+    from ibl_dr import offline as O
+    from ibl_dr import relight as RL
+    from ibl_dr import volume as V
+
+    maps = RL.load_envmaps(off)
+    H, W = maps.surface.shape
+    ms = O.real_scene(scene)
+    _, far = O.footprint_distance_range(scene, height=H, width=W, mscene=ms)
+    vol = V.IrradianceVolume(
+        V.probe_layout(scene, maps.surface_id, far, mscene=ms), RL.capture_basis(maps)
+    )
+    vol.update([0.15, 0.24, 0.42], [1.48, 1.23, 0.93])
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(scene.probes.min_m), np.asarray(scene.probes.max_m)
+    out = []
+    for n in vertices:
+        p = rng.uniform(lo, hi, (n, 3))
+        nrm = rng.normal(size=(n, 3))
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        t = median_time(lambda p=p, nrm=nrm: vol.irradiance(p, nrm), repeats=repeats)
+        out.append(Figure(f"object_ambient_{n}_vertices", 1e3 * t, "ms"))
+    return out
+
+
 def run(*, quick: bool = False, scenes=("courtyard", "parking")) -> list[Figure]:
     """Every figure (``quick``: the courtyard only, fewer repeats)."""
     from ibl_dr.scene import load_scene
@@ -226,9 +315,10 @@ def run(*, quick: bool = False, scenes=("courtyard", "parking")) -> list[Figure]
         off = offline_maps(scene, quick=quick)
         for f in per_frame_update(scene, off, repeats=20 if quick else 50):
             figs.append(dataclasses.replace(f, name=f"{name}.{f.name}"))
+        extra = object_ambient(scene, off, repeats=5 if quick else 20)
         if not quick:
-            for f in sun_move(scene, off):
-                figs.append(dataclasses.replace(f, name=f"{name}.{f.name}"))
+            extra += sun_move(scene, off) + wrapper_overhead(scene) + offline_figures(off)
+        figs += [dataclasses.replace(f, name=f"{name}.{f.name}") for f in extra]
     figs += env_relight(repeats=5 if quick else 20)
     return figs
 
@@ -265,3 +355,44 @@ def write(figs: list[Figure], out: Path, *, quick: bool, seconds: float) -> None
         {"command": cmd, "machine": describe(), "figures": [f.to_json() for f in figs]},
     )
     write_text_atomic(out / "bench.md", markdown(figs, command=cmd, seconds=seconds))
+    scaling_plot(figs, out / "bench_scaling.png")
+
+
+def scaling_plot(figs: list[Figure], path: Path) -> None:
+    """Log-log plot of the per-frame cost against the probe count (ours and the paper's) and
+    of the object ambient against the vertex count."""
+    import re
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ibl_dr.io import write_figure
+    from ibl_dr.machine import one_line
+
+    series: dict[str, list[tuple[int, float]]] = {}
+    pats = {
+        r"per_frame_update_ours_(\d+)_probes": "update, linear basis (vs probes)",
+        r"per_frame_update_paper_(\d+)_probes": "update, relight + re-gather (vs probes)",
+        r"object_ambient_(\d+)_vertices": "object ambient lookup (vs vertices)",
+    }
+    for f in figs:
+        scene, _, short = f.name.rpartition(".")
+        for pat, label in pats.items():
+            m = re.fullmatch(pat, short)
+            if m:
+                series.setdefault(f"{scene}: {label}", []).append((int(m.group(1)), f.value))
+    if not series:
+        return
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for label, pts in sorted(series.items()):
+        x, y = zip(*sorted(pts), strict=True)
+        ax.loglog(x, y, "o-", label=label)
+    ax.axhline(1.0, color="grey", ls="--", lw=1)
+    ax.set_xlabel("probes or vertices")
+    ax.set_ylabel("ms per frame")
+    ax.legend(fontsize=6)
+    ax.set_title(f"per-frame cost — {one_line()}", fontsize=7)
+    fig.tight_layout()
+    write_figure(path, fig)

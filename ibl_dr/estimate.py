@@ -264,12 +264,14 @@ def _invalid_masks(It, R, C, S, NL, B, G, sat, min_albedo, use_sun):
     ]
 
 
-def _prepare(I, rho, c, s, n_dot_l, b, saturated, *, min_albedo, use_sun):
+def _prepare(I, rho, c, s, n_dot_l, b, saturated, *, min_albedo, use_sun, var=None):
     """Validate shapes, drop invalid samples.
 
-    Returns ``(D, direct, dropped, n_total)``: ``D`` ``(3, 3, n_valid)`` stacks the irradiance
-    observations ``z = πI/ρ``, the sky column ``c`` and the sun column ``g`` (channel-first),
-    ``direct`` ``(n_valid,)`` is ``s·max(n·l, 0)``, ``dropped`` counts invalid samples by reason."""
+    Returns ``(D, direct, dropped, n_total, V)``: ``D`` ``(3, 3, n_valid)`` stacks the
+    irradiance observations ``z = πI/ρ``, the sky column ``c`` and the sun column ``g``
+    (channel-first), ``direct`` ``(n_valid,)`` is ``s·max(n·l, 0)``, ``dropped`` counts invalid
+    samples by reason, ``V`` ``(2, 3, n_valid)`` the variances of ``c`` and ``g`` (``var``:
+    ``(c_var, b_var)`` of the valid samples; ``None`` without)."""
     Ia = np.asarray(I)
     if Ia.ndim != 2 or Ia.shape[1:] != (3,):
         raise ValueError(f"estimate: I must have shape (N, 3), got {Ia.shape}")
@@ -296,7 +298,7 @@ def _prepare(I, rho, c, s, n_dot_l, b, saturated, *, min_albedo, use_sun):
         if D[0].max() < np.inf:
             D[1] = C
             D[2] = direct if B is None else direct + B
-            return D, direct, dropped, n
+            return D, direct, dropped, n, None if var is None else var
     G = direct if B is None else direct + B
     bad = np.zeros(n, dtype=bool)
     for label, m in _invalid_masks(It, R, C, S, NL, B, G, sat, min_albedo, use_sun):
@@ -312,7 +314,7 @@ def _prepare(I, rho, c, s, n_dot_l, b, saturated, *, min_albedo, use_sun):
     D[0] = np.pi * It[:, keep] / R[:, keep]
     D[1] = C[:, keep]
     D[2] = np.broadcast_to(G, (3, n))[:, keep]
-    return D, direct[keep], dropped, n
+    return D, direct[keep], dropped, n, None if var is None else var[:, :, keep]
 
 
 # --------------------------------------------------------------------------- linear algebra
@@ -453,9 +455,23 @@ class _Fit:
     omr2: np.ndarray  # (3,)
     res2: np.ndarray  # (3,) weighted residual sum of squares of the final fit
     iterations: int
+    eiv_skipped: bool = False
 
 
-def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_max, iters):
+def _corrected(sums: np.ndarray, w: np.ndarray, Mv) -> tuple[np.ndarray, bool]:
+    """Normal-equation sums less the regressor noise ``Σ w·var`` (errors-in-variables, the
+    corrected least-squares estimator of W. A. Fuller, "Measurement Error Models", Wiley
+    1987, §1.2); unchanged, and ``True`` (skipped), where that leaves a channel's Gram matrix
+    not positive definite."""
+    if Mv is None:
+        return sums, False
+    c = sums - _sums(w, Mv)
+    a11, a12, a22 = c[0], c[1], c[2]
+    ok = (a11 > 0) & (a22 >= 0) & (a12 * a12 < a11 * a22 * (1 - 1e-9) + (a22 == 0))
+    return np.where(ok, c, sums), bool((~ok).any())
+
+
+def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_max, iters, Mv=None):
     """IRLS from ``(Pa, Pd)`` ``(3,)``: inliers ``|r| ≤ cutoff·σ̂`` of the relative residuals
     (``σ̂``: 1.4826·MAD first, then the inliers' RMS), weighted NNLS with weights ``1/ẑ²`` on
     them, until the inlier set is unchanged (without rejection: until the solution is) — at
@@ -483,11 +499,14 @@ def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_m
                 ri = np.where(inl, r, 0.0)
                 scale = np.sqrt(np.einsum("kn,kn->k", ri, ri) / dof)
             new = ar <= cutoff * np.maximum(scale, noise_floor)[:, None]
-            w = new / (pf * pf)
         else:
             new = np.ones(z.shape, dtype=bool)
-            w = 1.0 / (pf * pf)
-        sums = _sums(w, M)
+        # weights 1/ẑ² from the prediction, which carries the columns' noise: the correction
+        # then removes most of the dilution, not all (~¾ in tests/test_estimate.py); weights
+        # from the observations would remove it all but add a bias of their own, ∝ the pixel
+        # noise, that the bounce-dominated channels amplify (measured on path-traced frames)
+        w = new / (pf * pf)
+        sums, skipped = _corrected(_sums(w, M), w, Mv)
         fit = _nnls2(sums, pd_free, cond_max)
         if robust:
             done = inl is not None and np.array_equal(new, inl)
@@ -499,7 +518,7 @@ def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_m
     Pa, Pd = fit[0].copy(), fit[1].copy()
     r = np.where(inl, (z - C * Pa[:, None] - G * Pd[:, None]) / pf, 0.0)  # √w·(z − ẑ)
     res2 = np.einsum("kn,kn->k", r, r)
-    return _Fit(Pa, Pd, inl, sums, fit[2] > 0, fit[3], fit[4], res2, it)
+    return _Fit(Pa, Pd, inl, sums, fit[2] > 0, fit[3], fit[4], res2, it, skipped)
 
 
 def _sigmas(fit: _Fit, pd_free: np.ndarray, noise_floor: float):
@@ -569,6 +588,8 @@ def estimate(
     sun_z_min: float = 3.0,
     sun_min_fraction: float = 0.1,
     max_iter: int = 10,
+    c_var=None,
+    b_var=None,
 ) -> Estimate:
     """Estimate ``Pa`` and ``Pd`` (RGB) from ``N`` pixel samples (method: module docstring).
 
@@ -593,6 +614,11 @@ def estimate(
     rel_noise_floor : lower bound of ``σ̂`` (relative).
     sun_z_min, sun_min_fraction : the ``sun_visible`` rule.
     max_iter : IRLS iterations at most.
+    c_var, b_var : (N, 3) or (N,) or None — variances of ``c`` and ``b`` where they are Monte
+        Carlo estimates (``SE²`` of the path-traced sky weight and bounce): noise in a
+        regressor biases least squares (regression dilution: here ``Pa`` up by several % in
+        the channel where the bounce dominates); the normal equations are corrected for it
+        (module docstring).
 
     Returns
     -------
@@ -609,9 +635,10 @@ def estimate(
         if not isinstance(v, int | np.integer) or v < 1:
             raise ValueError(f"estimate: {name} must be a positive int, got {v!r}")
     sun_up = bool(sun_above_horizon)
+    var = _regressor_var(c_var, b_var, np.shape(I)[0], model)
     # candidate solutions divide by pixel values that may be 0; such candidates are discarded
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        D, direct, dropped, n_total = _prepare(
+        D, direct, dropped, n_total, V = _prepare(
             I,
             rho,
             c,
@@ -621,8 +648,9 @@ def estimate(
             saturated,
             min_albedo=min_albedo,
             use_sun=sun_up,
+            var=var,
         )
-        D, direct, zscale = _normalise(D, direct, dropped)
+        D, direct, zscale, V = _normalise(D, direct, dropped, V)
         n = D.shape[2]
         if n < max(min_samples, 3):
             why = ", ".join(f"{k}: {v}" for k, v in dropped.items()) or "none dropped"
@@ -635,6 +663,7 @@ def estimate(
             direct,
             dropped,
             zscale,
+            V=V,
             model=model,
             robust=robust,
             sun_up=sun_up,
@@ -649,14 +678,29 @@ def estimate(
         )
 
 
-def _normalise(D, direct, dropped):
+def _regressor_var(c_var, b_var, n: int, model: str):
+    """``(2, 3, N)`` variances of the ``c`` and ``g`` columns, or ``None`` when none given."""
+    if c_var is None and (b_var is None or model != "3term"):
+        return None
+    V = np.zeros((2, 3, n))
+    if c_var is not None:
+        V[0] = _rgb("c_var", c_var, n, scalar_ok=True)
+    if b_var is not None and model == "3term":
+        V[1] = _rgb("b_var", b_var, n, scalar_ok=True)
+    if not (np.all(np.isfinite(V)) and np.all(V >= 0)):
+        raise ValueError("estimate: c_var and b_var must be finite and ≥ 0")
+    return V
+
+
+def _normalise(D, direct, dropped, V=None):
     """Observations in units of their per-channel median (max if that is 0; 1 if all are 0),
     so that every weight ``1/ẑ²`` is representable; samples brighter than ``1e100`` medians are
-    dropped (counted in ``dropped``). Returns ``(D, direct, zscale)``."""
+    dropped (counted in ``dropped``). Returns ``(D, direct, zscale, V)`` (``V`` the regressor
+    variances of the kept samples: the columns are not rescaled)."""
     z = D[0]
     n = z.shape[1]
     if n == 0:
-        return D, direct, np.ones(3)
+        return D, direct, np.ones(3), V
     zscale = np.partition(z, n // 2, axis=1)[:, n // 2]
     zscale = np.where(zscale > 0, zscale, z.max(axis=1))
     zscale = np.where(zscale > 0, zscale, 1.0)
@@ -665,7 +709,8 @@ def _normalise(D, direct, dropped):
     if extreme.any():
         dropped[f"brighter than {_MAX_DYNAMIC_RANGE:g} × the median"] = int(extreme.sum())
         D, direct = D[:, :, ~extreme], direct[~extreme]
-    return D, direct, zscale
+        V = None if V is None else V[:, :, ~extreme]
+    return D, direct, zscale, V
 
 
 def _sun_observed(direct, G, *, sun_up: bool, min_lit: int, model: str) -> tuple[bool, str]:
@@ -717,9 +762,11 @@ def _solve(
     sun_z_min,
     sun_min_fraction,
     max_iter,
+    V=None,
 ) -> Estimate:
     """:func:`estimate` on validated samples ``D`` ``(3, 3, n)`` whose observations are in
-    units of ``zscale`` ``(3,)`` (see :func:`_prepare`, :func:`_normalise`)."""
+    units of ``zscale`` ``(3,)`` (see :func:`_prepare`, :func:`_normalise`); ``V``
+    ``(2, 3, n)`` the variances of the ``c`` and ``g`` columns, or ``None``."""
     n = D.shape[2]
     notes = []
     observed, note = _sun_observed(
@@ -735,6 +782,10 @@ def _solve(
     z, C, G = D_fit
     floor = np.full((3, 1), _PRED_FLOOR)
     M = np.stack([C * C, C * G, G * G, C * z, G * z])
+    Mv = None  # E[x²] = x̄² + var: what the noisy columns add to the normal equations
+    if V is not None:
+        Mv = np.zeros_like(M)
+        Mv[0], Mv[2] = V[0], V[1] if observed else 0.0
     if robust:
         Pa0, Pd0 = _consensus(D_fit, direct, pd_free, M, floor, tol, cond_max)
     else:
@@ -751,7 +802,13 @@ def _solve(
         noise_floor=noise_floor,
         cond_max=cond_max,
         iters=max_iter,
+        Mv=Mv,
     )
+    if fit.eiv_skipped:
+        notes.append(
+            "regressor-noise correction skipped: the corrected normal equations were not "
+            "positive definite (c / b too noisy)"
+        )
     Pa_sigma, Pd_sigma, rel_noise = _sigmas(fit, pd_free, noise_floor)
     if not sun_up:
         Pd_sigma = np.zeros(3)

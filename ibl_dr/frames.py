@@ -28,6 +28,16 @@ class SkyState:
     sky_scale: float = 1.0
     ground_albedo: float = 0.2
 
+    @classmethod
+    def of_scene(cls, scene: Scene, l, **overrides) -> SkyState:
+        """The sky of the scene's capture (``[capture.truth]``: turbidity, ground albedo) with
+        the sun at ``l``; ``overrides`` (e.g. ``sun_scale``) replace fields. A scene without
+        that table gets the defaults."""
+        truth = scene.capture.truth or {}
+        kw = {k: float(truth[k]) for k in ("turbidity", "ground_albedo") if k in truth}
+        kw.update(overrides)
+        return cls(tuple(float(x) for x in l), **kw)
+
     def emitter(self, *, sun: bool = True, sky: bool = True) -> dict:
         return MS.sunsky_dict(
             np.asarray(self.l),

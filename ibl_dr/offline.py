@@ -215,13 +215,15 @@ def sky_visibility(
 
 
 def surface_albedo_means(scene: Scene, g: GBuffer, rho_env: np.ndarray) -> dict:
-    """``{surface: RGB}``: median of the albedo env map over each surface's texels (None for
-    surfaces no texel shows; :func:`mitsuba_scene.build` then keeps their prior/truth)."""
+    """``{surface: RGB}``: mean of the albedo env map over each surface's texels (the prior, or
+    grey 0.5, for surfaces no texel shows). The mean, not the median: these albedos scale the
+    bounce light off each surface (``b``, ``c``), which is linear in the albedo — on a skewed
+    texture (dark tarmac with light grains) the median is 1.7 % low in R."""
     out = {}
     for k, s in enumerate(scene.surfaces):
         sel = (g.surface_id == k) & np.all(np.isfinite(rho_env), axis=-1)
         if sel.any():
-            out[s.name] = np.median(rho_env[sel], axis=0).tolist()
+            out[s.name] = np.mean(rho_env[sel], axis=0).tolist()
         else:
             out[s.name] = list(s.albedo_prior) if s.albedo_prior else [0.5, 0.5, 0.5]
     return out

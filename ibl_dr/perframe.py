@@ -181,10 +181,11 @@ class FrameEstimator:
         sky: str = "shape",
         seed: int = 0,
         threshold_deg: float = 0.5,
-        spp: int = 512,
+        spp: int = 2048,
         disc_rays: int = 1,
         check_cache_key: bool = True,
         sampling: str = "footprint",
+        smooth_k: int = 8,
     ):
         if model not in MODELS:
             raise ValueError(f"FrameEstimator: model must be one of {MODELS}, got {model!r}")
@@ -218,6 +219,7 @@ class FrameEstimator:
             )
         self.model, self.sky, self.n_samples = model, sky, int(n_samples)
         self.spp, self.disc_rays, self.seed = int(spp), int(disc_rays), int(seed)
+        self.smooth_k = int(smooth_k)
         self.sampling = sampling
         self.groups: FootprintGroups | None = None
         if sampling == "footprint":
@@ -252,6 +254,7 @@ class FrameEstimator:
             spp=self.spp,
             disc_rays=self.disc_rays,
             seed=self.seed,
+            smooth_k=self.smooth_k,
         )
         if self.groups is not None:  # sun visibility averaged over each footprint's pixels
             B = dataclasses.replace(
@@ -304,6 +307,11 @@ class FrameEstimator:
             )
         sun = when if isinstance(when, SunPosition) else self.sun_at(when)
         rho, c, s, n_dot_l, b, l, recomputed, sky = self._inputs(sun)
+        c_var = b_var = None
+        if sun.above_horizon:  # Monte Carlo noise of the path-traced columns (regression dilution)
+            B = self.cache.maps
+            c_var = B.c_shape_var if sky == "shape" else None
+            b_var = B.b_var
         if self.groups is None:
             sat = frame.saturated[self.rows, self.cols]
         elif frame.saturated.any():
@@ -331,7 +339,9 @@ class FrameEstimator:
             b[k] if self.model == "3term" else None,
             model=self.model,
             sun_above_horizon=sun.above_horizon,
-            saturated=sat[k],  # all False (excluded above); kept so the estimate sees the mask
+            saturated=sat[k],
+            c_var=None if c_var is None else c_var[k],
+            b_var=None if b_var is None or self.model != "3term" else b_var[k],
         )
         return FrameResult(
             estimate=est,

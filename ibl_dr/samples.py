@@ -9,6 +9,7 @@ surfaces, chosen once. Albedo and the uniform-dome ``c`` come from the offline m
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,7 +69,8 @@ def candidate_pixels(diffuse: np.ndarray, *, n: int = 4096, seed: int = 0):
 class SampleBasis:
     """Model inputs at the candidate pixels for one sun direction ``l``: ``rho`` ``(K, 3)``,
     ``c_uniform`` / ``c_shape`` ``(K, 3)`` (sky weight of the uniform dome / of the current sky
-    shape), ``s`` ``(K,)``, ``n_dot_l`` ``(K,)``, ``b`` ``(K, 3)``."""
+    shape), ``s`` ``(K,)``, ``n_dot_l`` ``(K,)``, ``b`` ``(K, 3)``; ``c_shape_var``, ``b_var``
+    ``(K, 3)`` the Monte Carlo variances (SE²) of the path-traced ``c_shape`` and ``b``."""
 
     rows: np.ndarray
     cols: np.ndarray
@@ -79,13 +81,25 @@ class SampleBasis:
     s: np.ndarray
     n_dot_l: np.ndarray
     b: np.ndarray
+    c_shape_var: np.ndarray | None = None
+    b_var: np.ndarray | None = None
 
 
 def sample_basis(
-    scene, maps: CameraMaps, rows, cols, l, *, spp: int = 512, disc_rays: int = 1, seed: int = 0
+    scene,
+    maps: CameraMaps,
+    rows,
+    cols,
+    l,
+    *,
+    spp: int = 512,
+    disc_rays: int = 1,
+    seed: int = 0,
+    smooth_k: int = 1,
 ) -> SampleBasis:
     """Compute the :class:`SampleBasis` for sun direction ``l`` (Mitsuba: shadow rays, and
-    path-traced hemisphere irradiance for ``b`` and the shaped-sky ``c``)."""
+    path-traced hemisphere irradiance for ``b`` and the shaped-sky ``c``; ``smooth_k > 1``
+    averages those two over neighbouring candidates, :func:`smooth_over_neighbours`)."""
     from ibl_dr import mitsuba_scene as MS
     from ibl_dr.albedo import sun_emitter_dict
     from ibl_dr.offline import normalised_sky
@@ -98,10 +112,15 @@ def sample_basis(
     s = R.sun_visibility(real, p, n, l, disc_rays=disc_rays, seed=seed)
     alb = maps.surface_albedo
     sun_scene = MS.build(scene, emitter=sun_emitter_dict(l, (1.0, 1.0, 1.0)), albedo=alb)
-    b, _ = R.hemisphere_irradiance(sun_scene, p, n, spp=spp, seed=seed + 1)
+    b, b_se = R.hemisphere_irradiance(sun_scene, p, n, spp=spp, seed=seed + 1)
     shape, _ = normalised_sky(sunsky_sky_map(l, 128, 256, turbidity=maps.sky_turbidity))
     sky_scene = MS.build(scene, emitter=R.envmap_emitter_dict(shape.astype(np.float32)), albedo=alb)
-    c_shape, _ = R.hemisphere_irradiance(sky_scene, p, n, spp=spp, seed=seed + 2)
+    c_shape, c_se = R.hemisphere_irradiance(sky_scene, p, n, spp=spp, seed=seed + 2)
+    b_var, c_var = b_se**2, c_se**2
+    if smooth_k > 1:
+        sid = maps.surface_id[rows, cols]
+        b, b_var = smooth_over_neighbours(b, b_var, p, n, sid, k=smooth_k)
+        c_shape, c_var = smooth_over_neighbours(c_shape, c_var, p, n, sid, k=smooth_k)
     return SampleBasis(
         rows=rows,
         cols=cols,
@@ -112,6 +131,8 @@ def sample_basis(
         s=s,
         n_dot_l=n @ l,
         b=b,
+        c_shape_var=c_var,
+        b_var=b_var,
     )
 
 
@@ -138,10 +159,15 @@ class FootprintGroups:
     def mean(self, X: np.ndarray, groups: np.ndarray | None = None) -> np.ndarray:
         """Per-group mean ``(G', C)`` of a camera-resolution map ``X`` ``(H, W, C)`` over the
         groups ``groups`` (all by default)."""
-        sel = slice(None) if groups is None else groups
-        w = (self.pixels[sel] >= 0) / self.count[sel][:, None]  # 1/count, 0 on padding
-        vals = X.reshape(-1, X.shape[-1])[np.maximum(self.pixels[sel], 0)]
-        return np.matmul(w[:, None, :], vals)[:, 0, :]
+        w, px = self._weights
+        if groups is not None:
+            w, px = w[groups], px[groups]
+        return np.einsum("gk,gkc->gc", w, X.reshape(-1, X.shape[-1])[px])
+
+    @functools.cached_property
+    def _weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(1/count on pixels, 0 on padding)`` ``(G, k)`` and the padded indices made valid."""
+        return (self.pixels >= 0) / self.count[:, None], np.maximum(self.pixels, 0)
 
     def any(self, M: np.ndarray) -> np.ndarray:
         """Per-group OR ``(G,)`` of a camera-resolution mask ``M`` ``(H, W)``."""
@@ -207,3 +233,37 @@ def group_sun_visibility(scene, maps: CameraMaps, groups: FootprintGroups, l) ->
     s = np.zeros(groups.pixels.shape)
     s[valid] = R.sun_visibility(MS.build(scene), p, n, np.asarray(l, dtype=np.float64))
     return s.sum(axis=1) / groups.count
+
+
+def smooth_over_neighbours(
+    values: np.ndarray,
+    var: np.ndarray,
+    position: np.ndarray,
+    normal: np.ndarray,
+    surface_id: np.ndarray,
+    *,
+    k: int = 8,
+    max_dist_m: float = 0.5,
+    min_cos: float = 0.99,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Monte Carlo estimates ``values`` ``(K, C)`` (variances ``var``) averaged over each point's
+    ``k`` nearest neighbours (itself included) on the same surface, with the same normal
+    (cos ≥ ``min_cos``) and within ``max_dist_m``, weighted by inverse variance; returns the
+    averages and their variances. The sky weight and the bounce vary over metres, the noise of
+    a path-traced estimate from point to point: averaging ``k`` neighbours is worth ``k``× the
+    samples per point (for independent estimates), at the cost of a blur of ~``max_dist_m``."""
+    from scipy.spatial import cKDTree
+
+    out, out_var = values.copy(), var.copy()
+    for sid in np.unique(surface_id):
+        idx = np.flatnonzero(surface_id == sid)
+        if len(idx) < 2:
+            continue
+        tree = cKDTree(position[idx])
+        d, nb = tree.query(position[idx], k=min(k, len(idx)))
+        nb = idx[nb]
+        ok = (d <= max_dist_m) & (np.einsum("kc,kjc->kj", normal[idx], normal[nb]) >= min_cos)
+        wv = np.where(ok[..., None], 1.0 / np.maximum(var[nb], 1e-30), 0.0)
+        out[idx] = (wv * values[nb]).sum(axis=1) / wv.sum(axis=1)
+        out_var[idx] = 1.0 / wv.sum(axis=1)
+    return out, out_var

@@ -16,7 +16,8 @@ sun-dominated map errs by up to ~9 % of its peak).
 Gather (:class:`ProbeLayout`): ``M`` fixed directions ``ω_j`` (a spherical Fibonacci set, equal
 weights ``4π/M``) from every probe. A ray that escapes sees the sky shape in its direction; one
 that hits a surface point ``y`` sees the relit texel through which the capture point sees ``y``
-or, where ``y`` is hidden from the capture point, the mean relit radiance of ``y``'s surface.
+or, where ``y`` is hidden from the capture point (or that texel shows another surface), the
+mean relit radiance of ``y``'s surface.
 Each probe's gather is thus an index table ``(M,)`` into a per-frame source vector
 ``[relit texels | sky texels | surface means]``, and
 
@@ -353,17 +354,17 @@ def interpolate(layout: ProbeLayout, coeffs: np.ndarray, points: np.ndarray) -> 
 
 
 def probes_near(layout: ProbeLayout, points: np.ndarray, *, margin: int = 0) -> np.ndarray:
-    """Indices of the probes a lookup at ``points`` ``(N, 3)`` can read (the corners of their
-    cells, grown by ``margin`` cells): the neighbourhood-only update of the paper's suggestion."""
+    """Indices of the probes a lookup at ``points`` ``(N, 3)`` reads (the valid corners of their
+    cells, or the nearest valid probe); with ``margin > 0`` also every probe of the points'
+    bounding box of cells grown by ``margin`` cells (objects that move a little between updates).
+    The neighbourhood-only update the paper suggests."""
+    flat, _, _ = trilinear_weights(layout, points)
+    if margin == 0:
+        return np.unique(flat)
     n = np.asarray(layout.shape)
     i0, _, _ = _cell(layout, points)
     lo = np.maximum(i0.min(axis=0) - margin, 0)
     hi = np.minimum(i0.max(axis=0) + 1 + margin, n - 1)
     ax = [np.arange(lo[a], hi[a] + 1) for a in range(3)]
-    I, J, K = np.meshgrid(*ax, indexing="ij")
-    cand = _flat(layout, np.stack([I, J, K], axis=-1).reshape(-1, 3))
-    # keep only probes that some point's cell actually touches (plus the margin)
-    flat, _, _ = trilinear_weights(layout, points)
-    if margin == 0:
-        return np.unique(flat)
-    return np.unique(np.concatenate([cand, flat.ravel()]))
+    box = _flat(layout, np.stack(np.meshgrid(*ax, indexing="ij"), axis=-1).reshape(-1, 3))
+    return np.unique(np.concatenate([box[layout.valid[box]], flat.ravel()]))

@@ -56,7 +56,6 @@ STATES = {
         ],
     ),
 }
-TURBIDITY = {"courtyard": 3.0, "parking": 2.5}  # the captures' (scene.toml [capture.truth])
 CONFIGS = [
     ("3-term, sky shape, footprint", dict(model="3term", sky="shape", sampling="footprint")),
     ("3-term, sky shape, per pixel", dict(model="3term", sky="shape", sampling="pixel")),
@@ -68,7 +67,8 @@ CONFIGS = [
 def _frame(scene, name, label, state, spp, cache: Path) -> np.ndarray:
     from ibl_dr.frames import add_sensor_noise, render_frame
 
-    f = cache / f"{name}_{label.replace(' ', '_')}_{spp}.exr"
+    tag = f"{label.replace(' ', '_')}_t{state.turbidity:g}_g{state.ground_albedo:g}_{spp}"
+    f = cache / f"{name}_{tag}.exr"
     if f.is_file():
         return read_exr(f).astype(np.float64)
     I = add_sensor_noise(render_frame(scene, state, spp=spp), rel_sigma=0.01, seed=7)
@@ -111,12 +111,7 @@ def main(argv=None) -> int:
         for label, clock, sun_scale, sky_scale in states:
             when = f"{day}T{clock}:00"
             sp = sun_position(scene.site, when)
-            state = SkyState(
-                tuple(sp.direction),
-                turbidity=TURBIDITY[name],
-                sun_scale=sun_scale,
-                sky_scale=sky_scale,
-            )
+            state = SkyState.of_scene(scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale)
             truth = true_lighting(state)
             I = _frame(scene, name, label, state, a.spp, cache)
             for lab, fe in ests.items():

@@ -33,7 +33,6 @@ from ibl_dr.io import write_figure, write_json_atomic, write_text_atomic  # noqa
 from ibl_dr.machine import one_line  # noqa: E402
 
 LATER = {"courtyard": "2026-06-21T17:00:00", "parking": "2026-10-15T14:00:00"}
-TURBIDITY = {"courtyard": 3.0, "parking": 2.5}
 SPACINGS = (0.125, 0.25, 0.5, 1.0)
 DIRECTIONS = (128, 256, 512, 1024)
 
@@ -94,7 +93,7 @@ def main(argv=None) -> int:
         for when in (scene.capture.time, LATER[name]):
             sp = sun_position(scene.site, when)
             when = _local_iso(when, scene.site.timezone)
-            state = SkyState(tuple(sp.direction), turbidity=TURBIDITY[name])
+            state = SkyState.of_scene(scene, sp.direction)
             truth = true_lighting(state)
             t0 = time.perf_counter()
             E_gt, se = secondary_irradiance_truth(scene, state, p, n, spp=a.spp)

@@ -28,3 +28,15 @@ def test_median_time_runs_warmup_and_repeats():
     calls = []
     t = bench.median_time(lambda: calls.append(1), repeats=5, warmup=2)
     assert len(calls) == 7 and t >= 0
+
+
+def test_write_makes_json_markdown_and_the_scaling_plot(tmp_path):
+    figs = [
+        bench.Figure(f"s.per_frame_update_ours_{p}_probes", 0.1 * p**0.3, "ms") for p in (8, 64)
+    ] + [bench.Figure(f"s.object_ambient_{v}_vertices", 1e-3 * v, "ms") for v in (10, 100)]
+    bench.write(figs, tmp_path, quick=True, seconds=1.0)
+    data = json.loads((tmp_path / "bench.json").read_text())
+    assert data["command"] == "ibl-dr bench --quick" and len(data["figures"]) == 4
+    assert "cores" in json.dumps(data["machine"])
+    assert (tmp_path / "bench.md").read_text().count("| s.") == 4
+    assert (tmp_path / "bench_scaling.png").stat().st_size > 1000

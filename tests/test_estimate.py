@@ -578,3 +578,44 @@ def test_temporal_filter_unobservable_pd_keeps_state_and_bad_dt_raises():
         f.update(raw[0], -1.0)
     with pytest.raises(ValueError, match="process_rel_sigma"):
         TemporalFilter(process_rel_sigma=0.0)
+
+
+# --------------------------------------------------------------------------- noisy regressors
+
+
+def test_regressor_noise_correction_removes_regression_dilution():
+    """Shadowed samples lit mostly by the bounce, with ``b`` known only to ±15 % (Monte Carlo
+    noise of a path-traced basis): plain least squares reads part of the bounce as sky (Pa
+    high: regression dilution); with ``b_var`` the normal equations are corrected. The weights
+    1/ẑ² come from the prediction, which carries the noise of ``b``, so the correction removes
+    most of the bias, not all (measured: 8.2 → 2.2 % in R); what is asserted is at least
+    two thirds."""
+    n, trials = 2000, 12
+    bias_plain, bias_eiv, sig = [], [], []
+    for t in range(trials):
+        rng = np.random.default_rng(900 + t)
+        rho = rng.uniform(0.2, 0.8, (n, 3))
+        c = rng.uniform(0.2, 0.6, (n, 3))
+        s = (rng.random(n) < 0.3).astype(float)
+        nl = rng.uniform(0.2, 1.0, n)
+        b = rng.uniform(0.05, 0.4, (n, 3))
+        I = render(rho, c, s, nl, b, PA, PD) * (1 + 0.005 * rng.standard_normal((n, 3)))
+        sd = 0.15 * b
+        b_obs = np.maximum(b + sd * rng.standard_normal((n, 3)), 0.0)
+        e0 = estimate(I, rho, c, s, nl, b_obs, robust=False)
+        e1 = estimate(I, rho, c, s, nl, b_obs, robust=False, b_var=sd**2)
+        bias_plain.append(e0.Pa / PA - 1)
+        bias_eiv.append(e1.Pa / PA - 1)
+        sig.append(e1.Pa_sigma / PA)
+    plain, eiv = np.mean(bias_plain, 0), np.mean(bias_eiv, 0)
+    se_mean = np.mean(sig, 0) / np.sqrt(trials)
+    assert np.all(plain > 10 * se_mean)  # the dilution bias is real and large
+    assert np.all((eiv > -4 * se_mean) & (eiv < plain / 3))
+
+
+def test_regressor_variances_are_validated():
+    d, _ = samples(seed=5)
+    with pytest.raises(ValueError, match="b_var"):
+        estimate(**d, b_var=-np.ones((500, 3)))
+    with pytest.raises(ValueError, match="c_var"):
+        estimate(**d, c_var=np.ones((3, 3)))

@@ -1,7 +1,9 @@
 """Per-frame estimate: reading frames (EXR, 8-bit sRGB), ``FrameEstimator`` on frames made from
 our own model (exact recovery), the per-sun basis cache, night, and ``ibl-dr estimate``."""
 
+import dataclasses
 import json
+import re
 import struct
 import subprocess
 import sys
@@ -180,6 +182,10 @@ def exact(offline_quick_parking, tmp_path_factory):
     when = fe.scene.capture.time
     B, recomputed = fe.basis(fe.sun_at(when).direction)
     assert recomputed
+    # the frame is made from this basis, so its columns are exact here: no Monte Carlo noise to
+    # correct for (the correction itself: tests/test_estimate.py)
+    B = dataclasses.replace(B, c_shape_var=np.zeros_like(B.c_shape), b_var=np.zeros_like(B.b))
+    fe.cache.maps = B
     I = _model_frame(fe, B)
     exr = tmp_path_factory.mktemp("frames") / "model_frame.exr"
     write_exr(exr, I.astype(np.float32))
@@ -256,8 +262,12 @@ def test_cli_estimate_json_and_text(exact, capsys):
     fe, _, _, _, exr = exact
     assert main(["estimate", str(PARKING), str(exr), "--offline", str(fe.offline_dir)]) == 0
     text = capsys.readouterr().out
-    for line in ("sun: elevation 19.", "Pa  R 0.31 ± ", "Pd  R 1.52 ± ", "sun_visible True"):
+    for line in ("sun: elevation 19.", "Pa  R 0.31", "Pd  R 1.52", "sun_visible True"):
         assert line in text, text
+    # the CLI's estimator corrects for its basis's Monte Carlo noise (b_var, c_var), which this
+    # frame — made from the noise-free basis — does not have: a bias of order var/b² ≈ 1e-4
+    pa = [float(x) for x in re.search(r"Pa  R (\S+) .* G (\S+) .* B (\S+) ", text).groups()]
+    np.testing.assert_allclose(pa, PA, rtol=1e-3)
     assert "condition number" in text and "outlier fraction 0.000" in text and "reason: ok" in text
     r = subprocess.run(
         [
@@ -286,9 +296,9 @@ def test_cli_estimate_json_and_text(exact, capsys):
     assert out["scene"] == "parking" and out["frame"] == str(exr) and out["model"] == "3term"
     assert set(out["sun"]) >= {"elevation_deg", "azimuth_deg", "direction"}
     assert out["time"] == pd.Timestamp(fe.scene.capture.time).isoformat()
-    # the CLI's own basis (same seed) and a float32 frame: the lighting comes back closely
-    np.testing.assert_allclose(out["Pa"], PA, rtol=1e-4)
-    np.testing.assert_allclose(out["Pd"], PD, rtol=1e-4)
+    # the CLI's own basis (same seed), a float32 frame and the noise correction (above)
+    np.testing.assert_allclose(out["Pa"], PA, rtol=1e-3)
+    np.testing.assert_allclose(out["Pd"], PD, rtol=1e-3)
     assert out["sun_visible"] is True
 
 

@@ -2,6 +2,8 @@
 the whole trace → gather → SH → lookup chain, the linear basis against the paper's re-gather,
 probes inside a wall."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from helpers import open_ground
@@ -206,6 +208,8 @@ def test_linear_basis_equals_regather_and_neighbourhood_update(tmp_path):
     pts = np.array([[-0.8, 0.3, -0.7], [-0.6, 0.5, -0.9]])
     near = V.probes_near(lay, pts)
     assert 0 < len(near) < lay.n_probes
+    near1 = V.probes_near(lay, pts, margin=1)
+    assert set(near) < set(near1) and lay.valid[near1].all()
     before = vol.coeffs.copy()
     Pa2, Pd2 = Pa * 2, Pd * 0.5
     vol.update(Pa2, Pd2, probes=near)
@@ -247,3 +251,33 @@ def test_probe_inside_a_wall_is_excluded_from_interpolation(tmp_path):
     assert lay.valid[idx[w > 0]].all()
     # a point in the middle of the block: all 8 corners flagged → the nearest valid probe
     assert w[1].max() == 1.0
+
+
+@pytest.mark.mitsuba
+@pytest.mark.gl
+def test_sun_relighter_regenerates_only_when_the_sun_moved(offline_quick_parking):
+    """The relight basis of the capture's sun comes from the offline maps; a sun 0.3° away
+    reuses it; one 5° away rebuilds it (footprint shadows, bounce, shaped-sky c) — finite, in
+    range, and a probe volume accepts it."""
+    from ibl_dr.scene import load_scene
+
+    scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "parking")
+    maps = RL.load_envmaps(offline_quick_parking)
+    rl = RL.SunRelighter(scene, maps, b_spp=16, c_rays=8)
+    l0 = maps.l_capture
+    b0 = rl.basis(l0)
+    assert rl.cache.misses == 1
+    np.testing.assert_allclose(b0.d[maps.surface], RL.capture_basis(maps).d[maps.surface])
+
+    def turned(l, deg):
+        axis = np.cross(l, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        a = np.radians(deg)
+        return l * np.cos(a) + np.cross(axis, l) * np.sin(a)
+
+    assert rl.basis(turned(l0, 0.3)) is b0 and rl.cache.hits == 1
+    b5 = rl.basis(turned(l0, 5.0))
+    assert rl.cache.misses == 2 and b5 is not b0
+    for x in (b5.a, b5.d, b5.sky):
+        assert np.isfinite(x).all() and (x >= 0).all()
+    assert not np.allclose(b5.d, b0.d)
