@@ -40,6 +40,7 @@ Units: positions in metres (world frame, docs/CONVENTIONS.md); coefficients in r
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -106,6 +107,17 @@ class ProbeLayout:
     @property
     def n_probes(self) -> int:
         return len(self.positions)
+
+    @functools.cached_property
+    def valid_tree(self):
+        """``(indices of the valid probes, a k-d tree of their positions)`` for the
+        nearest-valid-probe fallback."""
+        from scipy.spatial import cKDTree
+
+        vp = np.flatnonzero(self.valid)
+        if len(vp) == 0:
+            raise ValueError("every probe of the volume lies inside geometry")
+        return vp, cKDTree(self.positions[vp])
 
 
 def probe_layout(
@@ -330,11 +342,8 @@ def trilinear_weights(layout: ProbeLayout, points: np.ndarray):
     tot = w.sum(axis=1)
     empty = tot <= 1e-12
     if empty.any():
-        vp = np.flatnonzero(layout.valid)
-        if len(vp) == 0:
-            raise ValueError("every probe of the volume lies inside geometry")
-        q = np.asarray(points, dtype=np.float64)[empty]
-        near = vp[np.argmin(((q[:, None, :] - layout.positions[vp][None]) ** 2).sum(-1), axis=1)]
+        vp, tree = layout.valid_tree
+        near = vp[tree.query(np.asarray(points, dtype=np.float64)[empty])[1]]
         flat[empty] = near[:, None]
         w[empty] = 0.0
         w[empty, 0] = 1.0

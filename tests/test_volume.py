@@ -2,6 +2,7 @@
 the whole trace → gather → SH → lookup chain, the linear basis against the paper's re-gather,
 probes inside a wall."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -251,6 +252,9 @@ def test_probe_inside_a_wall_is_excluded_from_interpolation(tmp_path):
     assert lay.valid[idx[w > 0]].all()
     # a point in the middle of the block: all 8 corners flagged → the nearest valid probe
     assert w[1].max() == 1.0
+    none = dataclasses.replace(lay, valid=np.zeros_like(lay.valid))
+    with pytest.raises(ValueError, match="every probe of the volume lies inside geometry"):
+        V.trilinear_weights(none, q)
 
 
 @pytest.mark.mitsuba
