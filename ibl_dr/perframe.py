@@ -236,6 +236,8 @@ class FrameEstimator:
                 self.maps.diffuse, n=int(n_candidates), seed=seed
             )
         self.cache = SunMapCache(self._compute_basis, threshold_deg=threshold_deg)
+        self._packed = None  # (basis, its packed inputs)
+        self._night = None
         self.rng = np.random.default_rng((int(seed), 1))
 
     @property
@@ -276,17 +278,26 @@ class FrameEstimator:
         return b, self.cache.misses > misses
 
     def _inputs(self, sun: SunPosition):
-        """Model inputs at every candidate: ``(rho, c, s, n_dot_l, b, l, recomputed, sky)``,
-        ``(K, 3)`` / ``(K,)``; at night the uniform-dome ``c`` and no sun terms."""
+        """Model inputs at every candidate packed in one ``(K, 17)`` array — ``ρ`` 0:3, ``c``
+        3:6, ``s`` 6, ``n·l`` 7, ``b`` 8:11, ``var c`` 11:14, ``var b`` 14:17 (one gather per
+        frame) — and ``(l, recomputed, sky)``; at night the uniform-dome ``c``, no sun terms
+        and no variances."""
         if not sun.above_horizon:
-            r, q = self.rows, self.cols
-            K = len(r)
-            zeros = np.zeros(K)
-            rho, c = self.maps.albedo[r, q], self.maps.c_uniform[r, q]
-            return rho, c, zeros, zeros, np.zeros((K, 3)), None, False, "uniform"
+            if self._night is None:
+                r, q = self.rows, self.cols
+                X = np.zeros((len(r), 17))
+                X[:, 0:3], X[:, 3:6] = self.maps.albedo[r, q], self.maps.c_uniform[r, q]
+                self._night = X
+            return self._night, None, False, "uniform"
         B, recomputed = self.basis(sun.direction)
-        c = B.c_shape if self.sky == "shape" else B.c_uniform
-        return B.rho, c, B.s, B.n_dot_l, B.b, B.l.copy(), recomputed, self.sky
+        if self._packed is None or self._packed[0] is not B:
+            c = B.c_shape if self.sky == "shape" else B.c_uniform
+            zero = np.zeros_like(B.b)
+            c_var = B.c_shape_var if self.sky == "shape" and B.c_shape_var is not None else zero
+            b_var = B.b_var if B.b_var is not None else zero
+            X = np.column_stack([B.rho, c, B.s, B.n_dot_l, B.b, c_var, b_var])
+            self._packed = (B, X)
+        return self._packed[1], B.l.copy(), recomputed, self.sky
 
     def estimate(
         self, frame: Frame | np.ndarray, when: str | _dt.datetime | SunPosition
@@ -306,12 +317,7 @@ class FrameEstimator:
                 f"{frame.name}: frame is {w}×{h} px, the camera of {self.scene.file} is {ew}×{eh}"
             )
         sun = when if isinstance(when, SunPosition) else self.sun_at(when)
-        rho, c, s, n_dot_l, b, l, recomputed, sky = self._inputs(sun)
-        c_var = b_var = None
-        if sun.above_horizon:  # Monte Carlo noise of the path-traced columns (regression dilution)
-            B = self.cache.maps
-            c_var = B.c_shape_var if sky == "shape" else None
-            b_var = B.b_var
+        X, l, recomputed, sky = self._inputs(sun)
         if self.groups is None:
             sat = frame.saturated[self.rows, self.cols]
         elif frame.saturated.any():
@@ -330,18 +336,21 @@ class FrameEstimator:
             I_k = frame.I[r, q]
         else:
             I_k = self.groups.mean(frame.I, k)
+        Xk = X[k]
+        three = self.model == "3term"
+        noisy = sun.above_horizon  # Monte Carlo noise of the path-traced columns (dilution)
         est = estimate(
             I_k,
-            rho[k],
-            c[k],
-            s[k],
-            n_dot_l[k],
-            b[k] if self.model == "3term" else None,
+            Xk[:, 0:3],
+            Xk[:, 3:6],
+            Xk[:, 6],
+            Xk[:, 7],
+            Xk[:, 8:11] if three else None,
             model=self.model,
             sun_above_horizon=sun.above_horizon,
             saturated=sat[k],
-            c_var=None if c_var is None else c_var[k],
-            b_var=None if b_var is None or self.model != "3term" else b_var[k],
+            c_var=Xk[:, 11:14] if noisy and sky == "shape" else None,
+            b_var=Xk[:, 14:17] if noisy and three else None,
         )
         return FrameResult(
             estimate=est,
