@@ -1,7 +1,8 @@
 """The per-frame estimate of ``Pa`` and ``Pd`` from a camera frame (Jensen et al. 2006, sec. 5).
 
 A :class:`FrameEstimator` is made once per scene from the offline maps (``ibl-dr offline``): it
-picks ``n_candidates`` random camera pixels of diffuse surfaces once, and keeps the per-sun model
+picks ``n_candidates`` random candidates of diffuse surfaces once — footprint groups of camera
+pixels (the pixels one env-map texel shows) by default — and keeps the per-sun model
 inputs at them (:class:`ibl_dr.samples.SampleBasis`: ``rho``, ``c``, ``s``, ``n·l``, ``b``) in a
 :class:`ibl_dr.offline.SunMapCache`, recomputed only when the sun has moved more than
 ``threshold_deg`` since they were made. Each frame then costs a sun position, ``n_samples``
@@ -159,15 +160,25 @@ class FrameEstimator:
     scene : :class:`ibl_dr.scene.Scene` or a scene folder / ``scene.toml`` path.
     offline_dir : the folder ``ibl-dr offline SCENE --out DIR`` wrote (checked by
         :func:`check_offline_dir`).
-    n_candidates : camera pixels of diffuse surfaces at which the basis is computed (once per
-        sun position); ``n_samples`` of them are drawn per frame.
+    n_candidates : candidates (footprint groups, or single camera pixels) of diffuse surfaces at
+        which the basis is computed (once per sun position); ``n_samples`` of them are drawn
+        per frame.
     model : ``"3term"`` (with the sun bounce ``b``) or ``"2term"`` (the paper's).
     sky : ``"shape"`` or ``"uniform"`` — which sky weight ``c`` (module docstring).
     seed : picks the candidates and seeds the per-frame draws (a generator that advances from
         frame to frame: the same sequence of calls gives the same results).
     threshold_deg : the sun moves this far (degrees) before the basis is recomputed.
-    spp, disc_rays : Mitsuba settings of :func:`ibl_dr.samples.sample_basis`.
+    spp, disc_rays : Mitsuba settings of :func:`ibl_dr.samples.sample_basis` (samples per
+        candidate of ``b`` and ``c_shape``; shadow rays over the solar disc).
     check_cache_key : refuse offline maps made from another version of the scene.
+    sampling : ``"footprint"`` (default: the mean radiance of the camera pixels of one env-map
+        texel, :class:`ibl_dr.samples.FootprintGroups`) or ``"pixel"`` (single pixels, the
+        paper's).
+    smooth_k : ``b`` and ``c_shape`` averaged over this many neighbouring candidates
+        (:func:`ibl_dr.samples.smooth_over_neighbours`; 1: off).
+
+    The estimate corrects for the Monte Carlo noise of ``b`` and ``c_shape`` (their ``SE²``,
+    ``c_var`` / ``b_var`` of :func:`ibl_dr.estimate.estimate`); docs/PERFRAME.md has why.
     """
 
     def __init__(
