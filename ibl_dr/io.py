@@ -277,6 +277,13 @@ def _open_exr(path: Path, *, header_only: bool) -> OpenEXR.File:
     """Open an EXR with the modern API, turning every failure into an :class:`ExrError`."""
     if not path.is_file():
         raise ExrError(f"{path}: no such file")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic.startswith(b"\x89PNG") or magic.startswith(b"\xff\xd8"):  # PNG, JPEG
+        raise ExrError(
+            f"{path}: an 8-bit image (PNG/JPEG), but linear HDR radiance is required here "
+            "(OpenEXR; an 8-bit capture clips the sun and the sky)"
+        )
     try:
         exr = OpenEXR.File(str(path), separate_channels=True, header_only=header_only)
         n_parts = len(exr.parts)

@@ -1,0 +1,267 @@
+"""The bad-input corpus (grows with the pipeline): each case makes one bad input in a temporary
+folder, runs one ``ibl-dr`` entry point in-process, and checks the documented outcome — a clear
+error (exit status 2, one line on stderr naming the file, key or shape, no traceback) or a
+correct fallback (exit 0 and the documented, finite result).
+
+Other bad-input tests live beside their modules (``test_scene.py``, ``test_io.py``,
+``test_frame_estimate.py``, ``test_estimate.py``); this file is the cross-entry-point table."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ibl_dr.cli import main
+from ibl_dr.io import write_exr
+
+ROOT = Path(__file__).resolve().parents[1]
+HDRI = ROOT / "tests" / "data" / "hdri"
+
+
+@dataclass(frozen=True)
+class Case:
+    """``make(tmp) -> argv``; ``expect``: ``"error"`` (status 2 naming ``names``) or
+    ``"fallback"`` (status 0; ``check(stdout)`` asserts the documented result)."""
+
+    id: str
+    entry: str
+    make: object
+    expect: str
+    names: tuple[str, ...] = ()
+    check: object = None
+
+
+def _scene_copy(tmp: Path, edit=None) -> Path:
+    """A copy of ``scenes/parking``'s scene.toml (+ its files), ``edit(text) -> text``."""
+    src = ROOT / "scenes" / "parking"
+    dst = tmp / "parking"
+    shutil.copytree(src, dst)
+    if edit:
+        f = dst / "scene.toml"
+        f.write_text(edit(f.read_text()))
+    return dst
+
+
+def _frame_exr(tmp: Path, shape, value=0.1, name="frame.exr") -> Path:
+    f = tmp / name
+    write_exr(f, np.full(shape, value, np.float32))
+    return f
+
+
+def _png(tmp: Path, a: np.ndarray, name: str) -> Path:
+    import imageio.v3 as iio
+
+    f = tmp / name
+    iio.imwrite(f, a)
+    return f
+
+
+def _nan_exr(tmp: Path) -> Path:
+    a = np.ones((16, 32, 3), np.float32)
+    a[3, 4, 1] = np.nan
+    f = tmp / "nan.exr"
+    import OpenEXR
+
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION}, {"RGB": a}).write(str(f))
+    return f
+
+
+def _truncated_exr(tmp: Path) -> Path:
+    good = _frame_exr(tmp, (16, 32, 3), name="good.exr")
+    f = tmp / "truncated.exr"
+    f.write_bytes(good.read_bytes()[:200])
+    return f
+
+
+CASES = [
+    # ---- scene loading (ibl-dr info)
+    Case(
+        "scene: unknown key",
+        "info",
+        lambda t: [
+            "info",
+            str(_scene_copy(t, lambda s: s.replace("[site]", "[site]\nlatitud = 1"))),
+        ],
+        "error",
+        ("scene.toml", "latitud"),
+    ),
+    Case(
+        "scene: probe spacing ≤ 0 (wrong units)",
+        "info",
+        lambda t: [
+            "info",
+            str(_scene_copy(t, lambda s: s.replace("spacing_m = 0.25", "spacing_m = -0.25"))),
+        ],
+        "error",
+        ("scene.toml", "spacing_m"),
+    ),
+    Case(
+        "scene: TOML syntax error",
+        "info",
+        lambda t: ["info", str(_scene_copy(t, lambda s: s + "\n[[surfaces]\n"))],
+        "error",
+        ("scene.toml",),
+    ),
+    Case(
+        "scene: no such folder",
+        "info",
+        lambda t: ["info", str(t / "nowhere")],
+        "error",
+        ("nowhere",),
+    ),
+    Case(
+        "scene: capture file missing",
+        "info",
+        lambda t: ["info", str(_scene_copy(t, lambda s: s.replace("capture.exr", "gone.exr")))],
+        "error",
+        ("gone.exr",),
+    ),
+    # ---- HDR env maps (ibl-dr sun)
+    Case(
+        "EXR: truncated", "sun", lambda t: ["sun", str(_truncated_exr(t))], "error", ("truncated",)
+    ),
+    Case("EXR: NaN pixel", "sun", lambda t: ["sun", str(_nan_exr(t))], "error", ("nan.exr",)),
+    Case(
+        "EXR: wrong aspect (3:1)",
+        "sun",
+        lambda t: ["sun", str(_frame_exr(t, (16, 48, 3), name="wide.exr"))],
+        "error",
+        ("wide.exr",),
+    ),
+    Case(
+        "HDR required, 8-bit PNG given",
+        "sun",
+        lambda t: ["sun", str(_png(t, np.full((16, 32, 3), 200, np.uint8), "ldr.png"))],
+        "error",
+        ("ldr.png", "8-bit", "HDR"),
+    ),
+    Case("EXR: missing file", "sun", lambda t: ["sun", str(t / "no.exr")], "error", ("no.exr",)),
+    Case(
+        "HDRI with a clipped sun (park.exr): documented fallback",
+        "sun",
+        lambda t: ["sun", str(HDRI / "park.exr"), "--json"],
+        "fallback",
+        check=lambda out: json.loads(out)["clipped"] is True,
+    ),
+    # ---- sun model (ibl-dr solar)
+    Case(
+        "solar: latitude out of range",
+        "solar",
+        lambda t: ["solar", "--lat", "95", "--lon", "9.9", "--time", "2026-06-21T12:00+02:00"],
+        "error",
+        ("latitude",),
+    ),
+    Case(
+        "solar: unreadable time",
+        "solar",
+        lambda t: ["solar", "--lat", "57", "--lon", "9.9", "--time", "noon-ish"],
+        "error",
+        ("noon-ish",),
+    ),
+    Case(
+        "solar: polar night (sun below the horizon at noon): no direction",
+        "solar",
+        lambda t: ["solar", "--lat", "80", "--lon", "0", "--time", "2026-12-21T12:00+00:00"],
+        "fallback",
+        check=lambda out: json.loads(out)["direction"] is None,
+    ),
+    # ---- per-frame estimate (ibl-dr estimate): input errors found before the offline maps
+    Case(
+        "frame: wrong size",
+        "estimate",
+        lambda t: ["estimate", "scenes/parking", str(_frame_exr(t, (48, 64, 3), name="s.exr"))],
+        "error",
+        ("s.exr", "640×480"),
+    ),
+    Case(
+        "frame: grey 8-bit PNG",
+        "estimate",
+        lambda t: [
+            "estimate",
+            "scenes/parking",
+            str(_png(t, np.full((480, 640), 90, np.uint8), "grey.png")),
+        ],
+        "error",
+        ("grey.png", "grey"),
+    ),
+    Case(
+        "frame: unknown format",
+        "estimate",
+        lambda t: ["estimate", "scenes/parking", str(_frame_exr(t, (4, 4, 3), name="f.tif"))],
+        "error",
+        ("f.tif",),
+    ),
+    Case(
+        "frame: corrupt PNG",
+        "estimate",
+        lambda t: ["estimate", "scenes/parking", str(_bytes(t, "bad.png", b"\x89PNG\r\n junk"))],
+        "error",
+        ("bad.png",),
+    ),
+    Case(
+        "frame: offline maps missing",
+        "estimate",
+        lambda t: [
+            "estimate",
+            "scenes/parking",
+            str(_frame_exr(t, (480, 640, 3))),
+            "--offline",
+            str(t / "no_offline"),
+        ],
+        "error",
+        ("no_offline", "ibl-dr offline"),
+    ),
+    Case(
+        "frame: unreadable --time",
+        "estimate",
+        lambda t: [
+            "estimate",
+            "scenes/parking",
+            str(_frame_exr(t, (480, 640, 3))),
+            "--time",
+            "yesterday",
+        ],
+        "error",
+        ("yesterday",),
+    ),
+]
+
+
+def _bytes(tmp: Path, name: str, data: bytes) -> Path:
+    f = tmp / name
+    f.write_bytes(data)
+    return f
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input(case: Case, tmp_path, capsys):
+    argv = case.make(tmp_path)
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    if case.expect == "error":
+        assert rc == 2, (rc, out, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in err, err
+        for name in case.names:
+            assert name in err, (name, err)
+    else:
+        assert rc == 0, err
+        assert case.check(out), out
+
+
+def test_corpus_covers_every_entry_point_so_far():
+    entries = {c.entry for c in CASES}
+    assert {"info", "sun", "solar", "estimate"} <= entries
+    assert len(CASES) >= 20
+
+
+def test_readme_robustness_table_lists_every_case():
+    readme = (ROOT / "README.md").read_text()
+    section = readme[readme.index("## Robustness") :]
+    for c in CASES:
+        assert f"| {c.id} |" in section, c.id
