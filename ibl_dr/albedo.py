@@ -83,8 +83,9 @@ def _register_bsdf():
         texel (nearest, in our equirect layout) through which the capture point sees ``si.p``.
 
         Where ``si.p`` lies behind what that texel shows (hidden from the capture point: farther
-        than the farthest hit over the texel's footprint, ``dist``), the mean albedo
-        ``fallback`` is used instead. One instance is shared by every shape."""
+        than the farthest hit over the texel's footprint, ``dist``), the albedo of the point's
+        own surface (``shape_fallbacks``: ``(ShapePtr, colour)`` pairs) or, for a surface with
+        no fitted texel, the global ``fallback``. One instance is shared by every shape."""
 
         def __init__(self, props):
             super().__init__(props)
@@ -99,6 +100,7 @@ def _register_bsdf():
             )
             self.dist = dr.full(mi.Float, -1.0, self.H * self.W)
             self.fallback = mi.Color3f(0.5)
+            self.shape_fallbacks = []  # [(ShapePtr, Color3f)]: a hidden point's own surface
 
         def albedo(self, si, active):
             v = si.p - self.origin
@@ -113,7 +115,10 @@ def _register_bsdf():
             # shows)? ``dist`` is the farthest hit over the texel's footprint.
             seen = r <= dr.gather(mi.Float, self.dist, idx, active) * 1.01 + 0.01
             rho = dr.gather(mi.Color3f, self.data.array, idx, active)
-            return dr.select(seen, rho, self.fallback)
+            fb = self.fallback
+            for ptr, col in self.shape_fallbacks:
+                fb = dr.select(si.shape == ptr, col, fb)
+            return dr.select(seen, rho, fb)
 
         def sample(self, ctx, si, sample1, sample2, active):
             cos_i = mi.Frame3f.cos_theta(si.wi)
@@ -309,6 +314,25 @@ def _fallback(rho, mask):
     return np.median(rho[mask], axis=0) if mask.any() else np.full(3, 0.5)
 
 
+def _set_fallbacks(bsdf, mscenes, scene, rho, mask, surface_id) -> None:
+    """The albedo of points hidden from the capture point: their own surface's mean albedo over
+    its fitted texels (the global median where a surface has none). A single global value made
+    the hidden sides of a red car reflect grey light."""
+    mi = R.mi()
+    glob = _fallback(rho, mask)
+    bsdf.fallback = mi.Color3f(*[float(x) for x in glob])
+    names = [s.name for s in scene.surfaces]
+    pairs = []
+    for ms in mscenes:
+        for shape in ms.shapes():
+            k = names.index(shape.id()) if shape.id() in names else -1
+            sel = mask & (surface_id == k)
+            if k >= 0 and sel.any():
+                col = np.mean(rho[sel], axis=0)
+                pairs.append((mi.ShapePtr(shape), mi.Color3f(*[float(x) for x in col])))
+    bsdf.shape_fallbacks = pairs
+
+
 def _mare(rho, truth, mask):
     return float(np.mean(np.abs(rho[mask] - truth[mask]) / np.maximum(truth[mask], 1e-3)))
 
@@ -361,7 +385,7 @@ def inverse_gi(
 
     def set_rho(value):
         bsdf.data = mi.TensorXf(np.ascontiguousarray(value, dtype=np.float32))
-        bsdf.fallback = mi.Color3f(*[float(x) for x in _fallback(value, fit_mask)])
+        _set_fallbacks(bsdf, mscenes, scene, value, fit_mask, gbuffer.surface_id)
 
     def record(it, **extra):
         h = {"iteration": it, "seconds": round(time.perf_counter() - t0, 3), **extra}
@@ -450,7 +474,7 @@ def inverse_gi(
             opt.step()
             opt["theta"] = dr.minimum(opt["theta"], 0.0)  # ρ ≤ 1
             rho = np.clip(np.exp(np.array(opt["theta"], dtype=np.float64)), 0.0, 1.0)
-            bsdf.fallback = mi.Color3f(*[float(x) for x in _fallback(rho, fit_mask)])
+            _set_fallbacks(bsdf, mscenes, scene, rho, fit_mask, gbuffer.surface_id)
             record(it, loss=float(np.array(loss).ravel()[0]))
             if out_of_time():
                 break
