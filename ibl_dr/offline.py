@@ -94,13 +94,8 @@ def envmap_gbuffer(
 def inside_fraction(mscene, origin, directions: np.ndarray) -> float:
     """Fraction of rays from ``origin`` whose first hit is the back of a surface (its outward
     normal facing along the ray): ≈ 1 inside a closed, outward-oriented surface."""
-    mi = R.mi()
     o = np.broadcast_to(np.asarray(origin, dtype=np.float64), directions.shape)
-    si = mscene.ray_intersect(mi.Ray3f(R.point3f(o), R.vector3f(directions)))
-    valid = np.array(si.is_valid(), dtype=bool)
-    n = R.to_numpy(si.n).astype(np.float64)  # geometric normal, not flipped
-    back = valid & (np.sum(n * directions, axis=1) > 0)
-    return float(back.mean())
+    return float(R.cast_rays(mscene, o, directions).back.mean())
 
 
 def camera_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:

@@ -169,13 +169,16 @@ def render(
 class RayHits:
     """Result of casting rays. ``valid`` ``(N,)`` bool (False: the ray escaped to the sky);
     ``position`` ``(N, 3)`` m; ``normal`` ``(N, 3)`` unit shading normal facing the ray origin;
-    ``distance`` ``(N,)`` m (inf where not valid); ``shape_index`` ``(N,)`` int (−1: sky)."""
+    ``distance`` ``(N,)`` m (inf where not valid); ``shape_index`` ``(N,)`` int (−1: sky);
+    ``back`` ``(N,)`` bool: the ray hit the back of a surface (its geometric, outward normal
+    along the ray) — most rays do from inside a closed model."""
 
     valid: np.ndarray
     position: np.ndarray
     normal: np.ndarray
     distance: np.ndarray
     shape_index: np.ndarray
+    back: np.ndarray
 
 
 def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
@@ -188,6 +191,8 @@ def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
     valid = np.array(si.is_valid(), dtype=bool)
     p = to_numpy(si.p).astype(np.float64)
     n = to_numpy(si.sh_frame.n).astype(np.float64)
+    n_geo = to_numpy(si.n).astype(np.float64)  # geometric normal, not flipped
+    back = valid & (np.sum(n_geo * directions, axis=1) > 0)
     # Face the normal toward the viewer (two-sided surfaces in a closed model).
     flip = np.sum(n * directions, axis=1) > 0
     n[flip] *= -1
@@ -199,7 +204,7 @@ def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
     p[~valid] = np.nan
     n[~valid] = 0.0
     t[~valid] = np.inf
-    return RayHits(valid=valid, position=p, normal=n, distance=t, shape_index=idx)
+    return RayHits(valid=valid, position=p, normal=n, distance=t, shape_index=idx, back=back)
 
 
 def equirect_rays(position, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:

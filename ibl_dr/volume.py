@@ -157,7 +157,7 @@ def probe_layout(
         b = min(P, a + per)
         o = np.repeat(pos[a:b], M, axis=0)
         d = np.tile(dirs, (b - a, 1))
-        hits = _cast_with_backfaces(mscene, o, d)
+        hits = R.cast_rays(mscene, o, d)
         rr, cc = pixel_from_direction(d, H, W)
         sky_idx = (
             n_tex
@@ -189,32 +189,6 @@ def probe_layout(
         index=index,
         env_shape=(H, W),
         surface_texels=surface_texels,
-    )
-
-
-@dataclass(frozen=True)
-class _Hits:
-    valid: np.ndarray
-    position: np.ndarray
-    shape_index: np.ndarray
-    back: np.ndarray
-
-
-def _cast_with_backfaces(mscene, o: np.ndarray, d: np.ndarray) -> _Hits:
-    """Ray casts that also report whether the hit is the back of a surface (geometric normal
-    along the ray)."""
-    mi = R.mi()
-    si = mscene.ray_intersect(mi.Ray3f(R.point3f(o), R.vector3f(d)))
-    valid = np.array(si.is_valid(), dtype=bool)
-    p = R.to_numpy(si.p).astype(np.float64)
-    n = R.to_numpy(si.n).astype(np.float64)
-    idx = np.full(len(d), -1, dtype=np.int64)
-    for k, shape in enumerate(mscene.shapes()):
-        idx[np.array(si.shape == mi.ShapePtr(shape), dtype=bool)] = k
-    idx[~valid] = -1
-    back = valid & (np.sum(n * d, axis=1) > 0)
-    return _Hits(
-        valid=valid, position=np.where(valid[:, None], p, np.nan), shape_index=idx, back=back
     )
 
 
