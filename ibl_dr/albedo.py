@@ -224,6 +224,45 @@ def albedo_scenes(scene, bsdf, lights: list[dict], *, sensor: dict | None = None
     return out
 
 
+@dataclass(frozen=True)
+class AlbedoEnv:
+    """The albedo env map as the albedo of the real surfaces in a Mitsuba scene: the same
+    :class:`EnvmapAlbedoBSDF` that inverse GI fits, so that bounce light (the sun-bounce basis
+    ``b``, the shaped-sky weight ``c``) is reflected by the textured albedo the capture shows,
+    points hidden from the capture point taking their own surface's mean.
+
+    Per-surface constant albedos are a coarser stand-in: the light a point receives from a
+    textured wall is ``∫ρ·L``, not ``ρ̄·∫L``, and a constant albedo is a texel-weighted mean,
+    not the mean over the area that lights the point. On the embedded scenes the constants bias
+    the red-channel ``Pa`` by +1.5–2 % (``b`` is a few % too small where red bricks light the
+    ground), the textured map by < 0.7 % (``results/estimate.md``).
+
+    ``rho`` ``(H, W, 3)`` the albedo env map (any value on sky texels: no point maps there);
+    ``far`` ``(H, W)`` the footprint's farthest hit (m; inf on sky,
+    :func:`ibl_dr.offline.footprint_distance_range`); ``surface_id`` ``(H, W)`` int, −1 on sky."""
+
+    rho: np.ndarray
+    far: np.ndarray
+    surface_id: np.ndarray
+
+    def __post_init__(self):
+        H, W = self.far.shape
+        if self.rho.shape != (H, W, 3) or self.surface_id.shape != (H, W):
+            raise ValueError(
+                f"AlbedoEnv: rho {self.rho.shape}, far {self.far.shape} and surface_id "
+                f"{self.surface_id.shape} must be (H, W, 3), (H, W), (H, W)"
+            )
+
+    def scene(self, scene, emitter: dict):
+        """``(mi.Scene, bsdf)``: the real surfaces with this albedo, lit by ``emitter``. Keep
+        ``bsdf`` (a Python plugin) referenced while the scene is in use."""
+        mask = (self.surface_id >= 0) & np.all(np.isfinite(self.rho), axis=-1)
+        bsdf = albedo_bsdf(scene, np.where(mask[..., None], self.rho, np.nan), self.far)
+        (ms,) = albedo_scenes(scene, bsdf, [emitter])
+        _set_fallbacks(bsdf, [ms], scene, self.rho, mask, self.surface_id)
+        return ms, bsdf
+
+
 def sun_emitter_dict(l, Pd) -> dict:
     """The sun as a ``directional`` emitter of RGB irradiance ``Pd`` from direction ``l``."""
     em = R.directional_emitter_dict(l)

@@ -458,17 +458,22 @@ class _Fit:
     eiv_skipped: bool = False
 
 
-def _corrected(sums: np.ndarray, w: np.ndarray, Mv) -> tuple[np.ndarray, bool]:
+def _corrected(S: np.ndarray) -> tuple[np.ndarray, bool]:
     """Normal-equation sums less the regressor noise ``Σ w·var`` (errors-in-variables, the
     corrected least-squares estimator of W. A. Fuller, "Measurement Error Models", Wiley
-    1987, §1.2); unchanged, and ``True`` (skipped), where that leaves a channel's Gram matrix
-    not positive definite."""
-    if Mv is None:
-        return sums, False
-    c = sums - _sums(w, Mv)
-    a11, a12, a22 = c[0], c[1], c[2]
-    ok = (a11 > 0) & (a22 >= 0) & (a12 * a12 < a11 * a22 * (1 - 1e-9) + (a22 == 0))
-    return np.where(ok, c, sums), bool((~ok).any())
+    1987, §1.2). ``S`` ``(5, 3)`` (no correction) or ``(10, 3)``: the sums of ``M`` stacked
+    over those of ``M − Mv`` (one pass over the samples). Returns the corrected sums, except in
+    a channel where they leave the Gram matrix not positive definite: there the plain ones,
+    and ``True`` (skipped)."""
+    if S.shape[0] == 5:
+        return S, False
+    sums, c = S[:5], S[5:]
+    ok = []
+    for a11, a12, a22 in c[:3].T.tolist():
+        ok.append(a11 > 0 and a22 >= 0 and a12 * a12 < a11 * a22 * (1 - 1e-9) + (a22 == 0))
+    if all(ok):
+        return c, False
+    return np.where(ok, c, sums), True
 
 
 def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_max, iters, Mv=None):
@@ -479,6 +484,7 @@ def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_m
     unchanged inlier set that changes the solution only at second order in the noise."""
     z, C, G = D
     n = z.shape[1]
+    MM = M if Mv is None else np.concatenate([M, M - Mv])
     inl = None
     prev = np.stack([Pa, Pd])
     fit = None
@@ -495,9 +501,8 @@ def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_m
             if inl is None:
                 scale = _MAD_TO_SIGMA * np.partition(ar, n // 2, axis=1)[:, n // 2]
             else:
-                dof = np.maximum(inl.sum(1) - np.where(fit[2] > 0, 2, 1), 1)
-                ri = np.where(inl, r, 0.0)
-                scale = np.sqrt(np.einsum("kn,kn->k", ri, ri) / dof)
+                dof = np.maximum(inl.sum(1) - (1 + (fit[2] > 0)), 1)
+                scale = np.sqrt(np.einsum("kn,kn,kn->k", r, r, inl) / dof)
             new = ar <= cutoff * np.maximum(scale, noise_floor)[:, None]
         else:
             new = np.ones(z.shape, dtype=bool)
@@ -506,7 +511,7 @@ def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_m
         # from the observations would remove it all but add a bias of their own, ∝ the pixel
         # noise, that the bounce-dominated channels amplify (measured on path-traced frames)
         w = new / (pf * pf)
-        sums, skipped = _corrected(_sums(w, M), w, Mv)
+        sums, skipped = _corrected(_sums(w, MM))
         fit = _nnls2(sums, pd_free, cond_max)
         if robust:
             done = inl is not None and np.array_equal(new, inl)

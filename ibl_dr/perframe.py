@@ -58,6 +58,8 @@ OFFLINE_FILES = (
     "camera_diffuse.exr",
     "camera_albedo.exr",
     "camera_sky_weight.exr",
+    "albedo_inverse_gi.exr",
+    "envmap_surface_id.exr",
 )
 #: Fewer unsaturated candidates than this in a frame is an error (``estimate``'s default
 #: ``min_samples``).
@@ -214,8 +216,12 @@ class FrameEstimator:
         self.report = check_offline_dir(
             self.scene, self.offline_dir, check_cache_key=check_cache_key
         )
+        from ibl_dr.offline import footprint_distance_range
+
+        W_env, H_env = self.scene.capture.resolution
+        _, far = footprint_distance_range(self.scene, height=H_env, width=W_env)
         try:
-            self.maps: CameraMaps = load_camera_maps(self.offline_dir)
+            self.maps: CameraMaps = load_camera_maps(self.offline_dir, far=far)
         except KeyError as exc:
             raise ValueError(
                 f"{self.offline_dir / 'offline.json'}: no {exc} entry; "
@@ -234,10 +240,6 @@ class FrameEstimator:
         self.sampling = sampling
         self.groups: FootprintGroups | None = None
         if sampling == "footprint":
-            from ibl_dr.offline import footprint_distance_range
-
-            W_env, H_env = self.scene.capture.resolution
-            _, far = footprint_distance_range(self.scene, height=H_env, width=W_env)
             self.groups = footprint_groups(
                 self.scene, self.maps, far, n=int(n_candidates), seed=seed
             )
@@ -347,7 +349,7 @@ class FrameEstimator:
             I_k = frame.I[r, q]
         else:
             I_k = self.groups.mean(frame.I, k)
-        Xk = X[k]
+        Xk = np.take(X, k, axis=0)
         three = self.model == "3term"
         noisy = sun.above_horizon  # Monte Carlo noise of the path-traced columns (dilution)
         est = estimate(

@@ -16,13 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from ibl_dr import reference as R
+from ibl_dr.albedo import AlbedoEnv
 from ibl_dr.io import read_exr
 
 
 @dataclass(frozen=True)
 class CameraMaps:
     """The offline camera maps the estimate needs, ``(H, W, …)``; ``surface_albedo`` per surface
-    RGB (for the Mitsuba bounce scenes), ``sky_turbidity`` of the fitted sky."""
+    RGB, ``albedo_env`` the albedo env map that reflects the light of the Mitsuba bounce scenes
+    (:class:`ibl_dr.albedo.AlbedoEnv`), ``sky_turbidity`` of the fitted sky."""
 
     position: np.ndarray
     normal: np.ndarray
@@ -32,10 +34,13 @@ class CameraMaps:
     c_uniform: np.ndarray
     surface_albedo: dict
     sky_turbidity: float
+    albedo_env: AlbedoEnv
 
 
-def load_camera_maps(offline_dir: Path) -> CameraMaps:
-    """Read the camera maps written by ``ibl-dr offline`` (``offline_dir``)."""
+def load_camera_maps(offline_dir: Path, *, far: np.ndarray) -> CameraMaps:
+    """Read the camera maps written by ``ibl-dr offline`` (``offline_dir``), and the albedo env
+    map with its surface ids; ``far`` ``(H_env, W_env)`` the footprint's farthest hit
+    (:func:`ibl_dr.offline.footprint_distance_range`)."""
     import json
 
     d = Path(offline_dir)
@@ -43,6 +48,9 @@ def load_camera_maps(offline_dir: Path) -> CameraMaps:
 
     def m(name):
         return read_exr(d / f"{name}.exr", negative="keep").astype(np.float64)
+
+    sid_env = m("envmap_surface_id")
+    sid_env = np.round(sid_env if sid_env.ndim == 2 else sid_env[..., 0]).astype(int)
 
     return CameraMaps(
         position=m("camera_position"),
@@ -53,6 +61,7 @@ def load_camera_maps(offline_dir: Path) -> CameraMaps:
         c_uniform=m("camera_sky_weight"),
         surface_albedo=rep["albedo"]["inverse_gi"]["surface_mean"],
         sky_turbidity=float(rep["sky"]["fit_turbidity"]),
+        albedo_env=AlbedoEnv(rho=m("albedo_inverse_gi"), far=far, surface_id=sid_env),
     )
 
 
@@ -110,11 +119,10 @@ def sample_basis(
     n = maps.normal[rows, cols]
     real = MS.build(scene)
     s = R.sun_visibility(real, p, n, l, disc_rays=disc_rays, seed=seed)
-    alb = maps.surface_albedo
-    sun_scene = MS.build(scene, emitter=sun_emitter_dict(l, (1.0, 1.0, 1.0)), albedo=alb)
+    sun_scene, _bsdf = maps.albedo_env.scene(scene, sun_emitter_dict(l, (1.0, 1.0, 1.0)))
     b, b_se = R.hemisphere_irradiance(sun_scene, p, n, spp=spp, seed=seed + 1)
     shape, _ = normalised_sky(sunsky_sky_map(l, 128, 256, turbidity=maps.sky_turbidity))
-    sky_scene = MS.build(scene, emitter=R.envmap_emitter_dict(shape.astype(np.float32)), albedo=alb)
+    sky_scene, _bsdf = maps.albedo_env.scene(scene, R.envmap_emitter_dict(shape.astype(np.float32)))
     c_shape, c_se = R.hemisphere_irradiance(sky_scene, p, n, spp=spp, seed=seed + 2)
     b_var, c_var = b_se**2, c_se**2
     if smooth_k > 1:
@@ -161,8 +169,10 @@ class FootprintGroups:
         groups ``groups`` (all by default)."""
         w, px = self._weights
         if groups is not None:
-            w, px = w[groups], px[groups]
-        return np.einsum("gk,gkc->gc", w, X.reshape(-1, X.shape[-1])[px])
+            w, px = np.take(w, groups, axis=0), np.take(px, groups, axis=0)
+        # take + batched matmul: ~4× faster than fancy indexing + einsum here (500 × 12 × 3)
+        g = np.take(X.reshape(-1, X.shape[-1]), px, axis=0)
+        return np.matmul(w[:, None, :], g)[:, 0]
 
     @functools.cached_property
     def _weights(self) -> tuple[np.ndarray, np.ndarray]:

@@ -40,6 +40,7 @@ def test_true_lighting_scales_and_overcast():
 def test_sample_basis_on_a_small_camera(tmp_path):
     """Candidates are diffuse pixels; s ∈ [0, 1]; on the open ground of the parking scene far
     from the casters the sun is visible and n·l = l_y."""
+    from ibl_dr.albedo import AlbedoEnv
     from ibl_dr.offline import camera_gbuffer
     from ibl_dr.samples import CameraMaps, candidate_pixels, sample_basis
     from ibl_dr.sun import direction_from_angles
@@ -65,6 +66,11 @@ def test_sample_basis_on_a_small_camera(tmp_path):
         c_uniform=np.ones((48, 64, 3)),
         surface_albedo={s.name: [0.2, 0.2, 0.2] for s in scene.surfaces},
         sky_turbidity=2.5,
+        albedo_env=AlbedoEnv(  # albedo 0.2 wherever a point maps
+            rho=np.full((8, 16, 3), 0.2),
+            far=np.full((8, 16), np.inf),
+            surface_id=np.zeros((8, 16), int),
+        ),
     )
     rows, cols = candidate_pixels(diffuse, n=300, seed=1)
     assert np.all(diffuse[rows, cols]) and len(set(zip(rows, cols, strict=True))) == len(rows)
