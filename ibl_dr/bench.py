@@ -17,6 +17,10 @@ them with the machine described. Figures so far:
 - ``sun_move``: regeneration of the per-sun maps when the sun moved (env-map relight basis:
   footprint shadows, bounce basis, shaped-sky c; sample basis at the estimate's candidates).
 - ``object_ambient``: the volume lookup at 1e3…1e5 vertices (scaling with the vertex count).
+- ``render``: frames per second at 640×480 with shadows — ours (render, float read-back and
+  composite; per-vertex and per-pixel probe lookup; sun fixed and moving) against pyrender's
+  own ``SHADOWS_DIRECTIONAL`` render of the same meshes in the same context; goal ≥ 30 fps and
+  ≥ 2×.
 - ``mitsuba_wrapper_overhead``: a camera render through :func:`ibl_dr.reference.render` against
   raw ``mi.render``; goal ≤ 10 %.
 - offline: inverse GI seconds to ≤ 2 % albedo error, sky weight path-traced and fast (from the
@@ -38,6 +42,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+#: A sunny frame's lighting (RGB irradiance) for the figures that need one.
+_PA, _PD = np.array([0.15, 0.24, 0.42]), np.array([1.48, 1.23, 0.93])
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,12 @@ class Figure:
         from ibl_dr.io import json_safe
 
         return json_safe(dataclasses.asdict(self))
+
+    @classmethod
+    def held(cls, name, value, unit, goal: str, meets: bool, *, held: bool, detail=None):
+        """A figure held against ``goal`` (``meets`` says whether it does) when ``held``, else
+        one reported without a goal."""
+        return cls(name, value, unit, goal if held else "", meets if held else None, detail or {})
 
 
 def median_time(fn, *, repeats: int, warmup: int = 2) -> float:
@@ -97,7 +109,7 @@ def per_frame_update(scene, off: Path, *, probes=(512, 4096, 32768), repeats=50)
     fe = FrameEstimator(scene, off)
     sun = fe.sun_at(scene.capture.time)
     B, _ = fe.basis(sun.direction)
-    Pa0, Pd0 = np.array([0.15, 0.24, 0.42]), np.array([1.48, 1.23, 0.93])
+    Pa0, Pd0 = _PA, _PD
     value = (
         B.rho / np.pi * (B.c_shape * Pa0 + Pd0 * ((B.s * np.maximum(B.n_dot_l, 0))[:, None] + B.b))
     )
@@ -137,25 +149,31 @@ def per_frame_update(scene, off: Path, *, probes=(512, 4096, 32768), repeats=50)
         )
         at_goal = P == 4096
         out.append(
-            Figure(
+            Figure.held(
                 f"per_frame_update_ours_{P}_probes",
                 1e3 * t_ours,
                 "ms",
-                "≤ 1 ms at 4096 probes" if at_goal else "",
-                (t_ours <= 1e-3) if at_goal else None,
-                {"estimate_ms": 1e3 * t_est, "probes": lay.n_probes, "M": lay.index.shape[1]},
+                "≤ 1 ms at 4096 probes",
+                t_ours <= 1e-3,
+                held=at_goal,
+                detail={
+                    "estimate_ms": 1e3 * t_est,
+                    "probes": lay.n_probes,
+                    "M": lay.index.shape[1],
+                },
             )
         )
         out.append(Figure(f"per_frame_update_paper_{P}_probes", 1e3 * t_paper, "ms"))
         out.append(Figure(f"per_frame_update_ratio_{P}_probes", t_paper / t_ours, "×"))
         out.append(
-            Figure(
+            Figure.held(
                 f"probe_update_ratio_{P}_probes",
                 t_regather / t_update,
                 "×",
-                "≥ 100× at 4096 probes (relight + re-gather vs linear basis)" if at_goal else "",
-                (t_regather / t_update >= 100) if at_goal else None,
-                {"update_ms": 1e3 * t_update, "relight_regather_ms": 1e3 * t_regather},
+                "≥ 100× at 4096 probes (relight + re-gather vs linear basis)",
+                t_regather / t_update >= 100,
+                held=at_goal,
+                detail={"update_ms": 1e3 * t_update, "relight_regather_ms": 1e3 * t_regather},
             )
         )
     return out
@@ -166,7 +184,7 @@ def env_relight(sizes=((256, 512), (512, 1024), (1024, 2048)), *, repeats=20) ->
 
     out = []
     rng = np.random.default_rng(0)
-    Pa, Pd = np.array([0.15, 0.24, 0.42]), np.array([1.48, 1.23, 0.93])
+    Pa, Pd = _PA, _PD
     for H, W in sizes:
         surface = rng.random((H, W)) < 0.5
         basis = RL.RelightBasis(
@@ -278,9 +296,9 @@ def offline_figures(off: Path) -> list[Figure]:
     return out
 
 
-def object_ambient(scene, off: Path, *, vertices=(1000, 10000, 100000), repeats=20):
-    """Irradiance-volume lookup (trilinear SH9 + irradiance) at ``V`` random points in the probe
-    region, per frame: the object-ambient cost against the vertex count."""
+def _capture_volume(scene, off: Path):
+    """The scene's irradiance volume (its probe region, M = 512) on the capture sun's relight
+    basis, updated for :data:`_PA`, :data:`_PD`; and that sun direction."""
     from ibl_dr import offline as O
     from ibl_dr import relight as RL
     from ibl_dr import volume as V
@@ -292,7 +310,14 @@ def object_ambient(scene, off: Path, *, vertices=(1000, 10000, 100000), repeats=
     vol = V.IrradianceVolume(
         V.probe_layout(scene, maps.surface_id, far, mscene=ms), RL.capture_basis(maps)
     )
-    vol.update([0.15, 0.24, 0.42], [1.48, 1.23, 0.93])
+    vol.update(_PA, _PD)
+    return vol, maps.l_capture
+
+
+def object_ambient(scene, off: Path, *, vertices=(1000, 10000, 100000), repeats=20):
+    """Irradiance-volume lookup (trilinear SH9 + irradiance) at ``V`` random points in the probe
+    region, per frame: the object-ambient cost against the vertex count."""
+    vol, _ = _capture_volume(scene, off)
     rng = np.random.default_rng(0)
     lo, hi = np.asarray(scene.probes.min_m), np.asarray(scene.probes.max_m)
     out = []
@@ -302,6 +327,114 @@ def object_ambient(scene, off: Path, *, vertices=(1000, 10000, 100000), repeats=
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
         t = median_time(lambda p=p, nrm=nrm: vol.irradiance(p, nrm), repeats=repeats)
         out.append(Figure(f"object_ambient_{n}_vertices", 1e3 * t, "ms"))
+    return out
+
+
+def _pyrender_scene(scene, l, Pd):
+    """The same scene for pyrender: real surfaces and virtual objects as meshes, the scene camera
+    (intrinsics), one directional light of irradiance ``Pd`` from ``l``."""
+    import pyrender
+    import trimesh
+
+    from ibl_dr.scene import surface_mesh, virtual_mesh
+
+    ps = pyrender.Scene(ambient_light=[0.2, 0.2, 0.2], bg_color=[0, 0, 0, 0])
+    meshes = [surface_mesh(s) for s in scene.surfaces]
+    meshes += [virtual_mesh(v) for v in scene.virtual_objects]
+    for m in meshes:
+        tm = trimesh.Trimesh(m.vertices, m.faces, vertex_normals=m.normals, process=False)
+        ps.add(pyrender.Mesh.from_trimesh(tm, smooth=m.normals is not None))
+    cam = scene.camera
+    ps.add(
+        pyrender.IntrinsicsCamera(cam.fx, cam.fy, cam.cx, cam.cy, znear=0.05, zfar=500.0),
+        pose=np.asarray(cam.world_from_camera),
+    )
+    l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+    z = l  # pyrender's directional light shines along its −Z
+    x = np.cross([0.0, 1.0, 0.0] if abs(z[1]) < 0.9 else [1.0, 0.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    ps.add(pyrender.DirectionalLight(intensity=float(np.mean(Pd))), pose=pose)
+    return ps
+
+
+def _sun_turns(l, lit):
+    """Lightings whose sun turns 0.2° about the vertical each frame (every frame a sun move)."""
+    k = 0
+    while True:
+        k += 1
+        a = np.radians(0.2 * k)
+        R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        yield dataclasses.replace(lit, l=R @ l)
+
+
+def realtime_render(scene, off: Path, *, repeats: int = 30) -> list[Figure]:
+    """Frames per second at the camera's resolution with shadows on: ours
+    (:class:`ibl_dr.render.realtime.RealtimeRenderer`: render + float read-back + composite over
+    the frame), per-vertex and per-pixel probe lookup, sun fixed and sun moving every frame
+    (volumes rebuilt), against pyrender's own ``SHADOWS_DIRECTIONAL`` render of the same meshes
+    (8-bit read-back), in the same GL context."""
+    import pyrender
+
+    from ibl_dr.render import gl as G
+    from ibl_dr.render.realtime import Lighting, RealtimeRenderer, composite
+
+    vol, l = _capture_volume(scene, off)
+    Pa, Pd = _PA, _PD
+    w, h = scene.camera.resolution
+    bg = np.full((h, w, 3), 0.2, np.float32)
+    out = []
+    with G.GLContext() as ctx:
+        pr = pyrender.Renderer(w, h)
+        ps = _pyrender_scene(scene, l, Pd)
+        flags = pyrender.RenderFlags.SHADOWS_DIRECTIONAL | pyrender.RenderFlags.OFFSCREEN
+        t_py = median_time(lambda: pr.render(ps, flags), repeats=repeats)
+        pr.delete()
+        n_tri = sum(len(n.mesh.primitives[0].indices) for n in ps.mesh_nodes)
+        out.append(
+            Figure("render_pyrender_shadows_fps", 1 / t_py, "fps", detail={"triangles": n_tri})
+        )
+        for lookup in ("vertex", "pixel"):
+            r = RealtimeRenderer(scene, vol.layout, lookup=lookup, context=ctx)
+            lit = Lighting(Pa=Pa, Pd=Pd, l=l, coeffs=vol.coeffs)
+
+            def frame(r=r, lit=lit):
+                composite(r.render(lit).layer, bg)
+
+            t = median_time(frame, repeats=repeats)
+            parts = r.render(lit).ms
+            main = lookup == "vertex"
+            out.append(
+                Figure.held(
+                    f"render_ours_{lookup}_fps",
+                    1 / t,
+                    "fps",
+                    "≥ 30 fps",
+                    1 / t >= 30,
+                    held=main,
+                    detail={"ms": 1e3 * t, "passes_ms": parts, "casters": r.caster_log},
+                )
+            )
+            out.append(
+                Figure.held(
+                    f"render_ratio_{lookup}",
+                    t_py / t,
+                    "×",
+                    "≥ 2× pyrender",
+                    t_py / t >= 2,
+                    held=main,
+                )
+            )
+            if main:
+                turn = _sun_turns(l, lit)
+
+                def moving(r=r, turn=turn):
+                    composite(r.render(next(turn)).layer, bg)
+
+                t_m = median_time(moving, repeats=repeats)
+                out.append(Figure("render_ours_vertex_sun_moving_fps", 1 / t_m, "fps"))
+            r.close()
     return out
 
 
@@ -316,6 +449,7 @@ def run(*, quick: bool = False, scenes=("courtyard", "parking")) -> list[Figure]
         for f in per_frame_update(scene, off, repeats=20 if quick else 50):
             figs.append(dataclasses.replace(f, name=f"{name}.{f.name}"))
         extra = object_ambient(scene, off, repeats=5 if quick else 20)
+        extra += realtime_render(scene, off, repeats=10 if quick else 30)
         if not quick:
             extra += sun_move(scene, off) + wrapper_overhead(scene) + offline_figures(off)
         figs += [dataclasses.replace(f, name=f"{name}.{f.name}") for f in extra]

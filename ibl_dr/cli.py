@@ -157,10 +157,10 @@ def _format_rgb(x, sigma) -> str:
     return "  ".join(f"{ch} {v:.5g} ± {s:.2g}" for ch, v, s in zip("RGB", x, sigma, strict=True))
 
 
-def _cmd_estimate(args) -> int:
+def _frame_args(args):
+    """``(scene, offline folder, time, frame)`` of a command on one camera frame (``scene``,
+    ``frame``, ``--offline``, ``--time``); the frame must have the camera's size."""
     from ibl_dr.frame_io import read_frame
-    from ibl_dr.io import json_safe
-    from ibl_dr.perframe import FrameEstimator
     from ibl_dr.scene import load_scene
     from ibl_dr.sun import parse_time
 
@@ -168,7 +168,14 @@ def _cmd_estimate(args) -> int:
     offline = Path(args.offline) if args.offline else Path("results") / "offline" / scene.name
     when = parse_time(args.time, scene.site) if args.time is not None else scene.capture.time
     w, h = scene.camera.resolution
-    frame = read_frame(args.frame, expect_hw=(h, w))
+    return scene, offline, when, read_frame(args.frame, expect_hw=(h, w))
+
+
+def _cmd_estimate(args) -> int:
+    from ibl_dr.io import json_safe
+    from ibl_dr.perframe import FrameEstimator
+
+    scene, offline, when, frame = _frame_args(args)
     fe = FrameEstimator(
         scene,
         offline,
@@ -206,6 +213,41 @@ def _cmd_sun(args) -> int:
     from ibl_dr.hdri_sun import sun_command
 
     return sun_command(args.hdri, args.json)
+
+
+def _cmd_render(args) -> int:
+    from ibl_dr.augment import Augmenter
+    from ibl_dr.display import to_display
+    from ibl_dr.io import json_safe, write_exr, write_json_atomic, write_png
+
+    scene, offline, when, frame = _frame_args(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with Augmenter(
+        scene, offline, model=args.model, lookup=args.lookup, darkening=args.darkening
+    ) as aug:
+        a = aug.frame(frame, when)
+    write_exr(out / "augmented.exr", a.hdr)
+    write_png(out / "augmented.png", to_display(a.hdr, exposure=args.exposure))
+    e = a.result.estimate
+    report = {
+        "scene": scene.name,
+        "frame": str(frame.path),
+        "time_utc": a.result.time_utc.isoformat(),
+        "Pa": e.Pa,
+        "Pd": e.Pd,
+        "sun_visible": e.sun_visible,
+        "lookup": args.lookup,
+        "darkening": args.darkening,
+        "casters": a.casters,
+        "ms": a.ms,
+        "render_ms": a.layer.ms,
+    }
+    write_json_atomic(out / "render.json", json_safe(report))
+    print(f"wrote {out / 'augmented.exr'}, {out / 'augmented.png'}, {out / 'render.json'}")
+    print(f"Pa  {_format_rgb(e.Pa, e.Pa_sigma)}")
+    print(f"Pd  {_format_rgb(e.Pd, e.Pd_sigma)}  (sun_visible {e.sun_visible})")
+    return 0
 
 
 def _cmd_bench(args) -> int:
@@ -295,6 +337,27 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--samples", type=int, default=500, help="pixels per frame (default 500)")
     sp.add_argument("--seed", type=int, default=0, help="random seed of the pixel choice")
     sp.set_defaults(func=_cmd_estimate)
+
+    sp = sub.add_parser(
+        "render",
+        help="augment one camera frame: estimate, relight, probes, real-time render, composite",
+        description="Render SCENE's virtual objects into FRAME (the camera's resolution; .exr or "
+        "8-bit sRGB .png/.jpg) with the lighting estimated from it, using the offline maps of "
+        "`ibl-dr offline SCENE`; writes augmented.exr (linear HDR), augmented.png (display) and "
+        "render.json to --out.",
+    )
+    sp.add_argument("scene")
+    sp.add_argument("frame")
+    sp.add_argument("--out", required=True)
+    sp.add_argument("--time", help="when the frame was taken, ISO 8601 (default: capture.time)")
+    sp.add_argument(
+        "--offline", help="folder of `ibl-dr offline` (default results/offline/<scene>)"
+    )
+    sp.add_argument("--model", choices=("2term", "3term"), default="3term")
+    sp.add_argument("--lookup", choices=("vertex", "pixel"), default="vertex")
+    sp.add_argument("--darkening", choices=("normal", "paper"), default="normal")
+    sp.add_argument("--exposure", type=float, help="display exposure (default: auto, log-average)")
+    sp.set_defaults(func=_cmd_render)
 
     sp = sub.add_parser(
         "bench",

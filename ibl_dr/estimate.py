@@ -104,6 +104,7 @@ pure numpy, channel-first ``(3, N)`` arrays, the 2×2 solves in closed form (no 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import time
 from dataclasses import dataclass, field
@@ -329,14 +330,11 @@ def _sums(w: np.ndarray, M: np.ndarray) -> np.ndarray:
 def _gram_stats(a11: float, a12: float, a22: float) -> tuple[float, float]:
     """``(1 − ρ₁₂², κ)`` of one channel's weighted design: ``ρ₁₂ = a₁₂/√(a₁₁a₂₂)`` the cosine
     between its two columns, ``κ = (1 + ρ₁₂)/√(1 − ρ₁₂²)`` the condition number of the
-    column-scaled design (``inf`` for a zero column or collinear columns)."""
-    if not (0 < a11 < math.inf and 0 < a22 < math.inf):
-        return 0.0, math.inf
-    r = min(a12 / math.sqrt(a11) / math.sqrt(a22), 1.0)
-    omr2 = (1.0 - r) * (1.0 + r)
-    if not omr2 > 0:
-        return 0.0, math.inf
-    return omr2, (1.0 + r) / math.sqrt(omr2)
+    column-scaled design (``inf`` for a zero column or collinear columns). Compiled
+    (:func:`ibl_dr.kernels.gram_stats`)."""
+    from ibl_dr.kernels import gram_stats
+
+    return gram_stats(float(a11), float(a12), float(a22))
 
 
 def _nnls2(sums: np.ndarray, pd_free, cond_max: float) -> np.ndarray:
@@ -347,33 +345,17 @@ def _nnls2(sums: np.ndarray, pd_free, cond_max: float) -> np.ndarray:
     both components are ≥ 0, else the better of the 1-variable solutions (always feasible:
     every term is ≥ 0; objective ``−β²`` with ``β = b/√a``). A channel with ``κ > cond_max``
     is solved sky-only (``Pd = 0``) unless its sky column is null (then sun-only). Returns
-    ``(5, 3)``: ``Pa``, ``Pd``, ``well`` (both free and determined, 0/1), ``κ``, ``1 − ρ₁₂²``."""
+    ``(5, 3)``: ``Pa``, ``Pd``, ``well`` (both free and determined, 0/1), ``κ``, ``1 − ρ₁₂²``.
+    Compiled (:func:`ibl_dr.kernels.nnls2`; the IRLS kernel calls it per iteration)."""
+    from ibl_dr.kernels import nnls2
+
     out = np.empty((5, 3))
-    cols = sums.T.tolist()
-    for k in range(3):
-        a11, a12, a22, b1, b2 = cols[k]
-        omr2, cond = _gram_stats(a11, a12, a22)
-        free = bool(pd_free[k])
-        well = free and cond <= cond_max
-        d1 = 1.0 / math.sqrt(a11) if 0 < a11 < math.inf else 0.0
-        d2 = 1.0 / math.sqrt(a22) if 0 < a22 < math.inf else 0.0
-        beta1, beta2 = b1 * d1, b2 * d2
-        pa = pd = -1.0
-        if well:
-            r = a12 * d1 * d2
-            pa = (beta1 - r * beta2) / omr2 * d1
-            pd = (beta2 - r * beta1) / omr2 * d2
-        if not (pa >= 0 and pd >= 0):
-            # sun-only only where Pd is determined (or there is no sky column)
-            if free and (well or d1 == 0) and beta2 * beta2 > beta1 * beta1:
-                pa, pd = 0.0, beta2 * d2
-            else:
-                pa, pd = beta1 * d1, 0.0
-        out[0, k] = pa if pa > 0 else 0.0
-        out[1, k] = pd if pd > 0 else 0.0
-        out[2, k] = well
-        out[3, k] = cond
-        out[4, k] = omr2
+    nnls2(
+        np.ascontiguousarray(sums, dtype=np.float64),
+        np.asarray(pd_free, np.bool_),
+        float(cond_max),
+        out,
+    )
     return out
 
 
@@ -383,8 +365,9 @@ def _nnls2(sums: np.ndarray, pd_free, cond_max: float) -> np.ndarray:
 def _hypotheses(D: np.ndarray, direct: np.ndarray, pd_free_any: bool):
     """Candidate ``(Pa, Pd)`` ``(3, H)`` each and a validity mask ``(3, H)``: exact solutions
     of 2-pixel minimal sets (a pixel of the lower half in ``g/c`` paired with one of the upper
-    quarter, or with a directly sunlit one if fewer are sunlit), and 1-pixel sky-only solutions
-    (``Pd = 0``)."""
+    quarter, or with a directly sunlit one if fewer are sunlit; at fixed pseudo-random ranks),
+    and 1-pixel sky-only solutions (``Pd = 0``). The numpy reference of
+    :func:`ibl_dr.kernels.hypotheses`."""
     z, C, G = D
     n = z.shape[1]
     k = (_TABLE[2, :_N_SINGLES] * n).astype(np.intp)
@@ -393,11 +376,10 @@ def _hypotheses(D: np.ndarray, direct: np.ndarray, pd_free_any: bool):
         return pa1, np.zeros_like(pa1), np.isfinite(pa1)
     lit = np.flatnonzero(direct)
     n_low = max(n // 2, 1)
+    order = np.argsort(G[1] / C[1], kind="stable")
     if 0 < lit.size <= n // 4:  # few sunlit pixels: pair with each of them
-        order = np.argpartition(G[1] / C[1], n_low - 1)
         hi_pool = lit
     else:  # many sunlit pixels, or none (the sun seen through its bounce only)
-        order = np.argpartition(G[1] / C[1], (n_low - 1, n - n // 4))
         hi_pool = order[n - n // 4 :]
     lo = order[(_TABLE[0, :_N_PAIRS] * n_low).astype(np.intp)]
     hi = hi_pool[(_TABLE[1, :_N_PAIRS] * hi_pool.size).astype(np.intp)]
@@ -414,16 +396,22 @@ def _hypotheses(D: np.ndarray, direct: np.ndarray, pd_free_any: bool):
     return Pa, Pd, ok
 
 
-def _consensus(D, direct, pd_free, M, floor, tol, cond_max):
-    """Best candidate per channel (``Pa``, ``Pd`` ``(3,)``) by the MSAC loss
-    ``Σ min(r², tol²)`` of the relative residuals on a fixed subset of ≤ 100 samples; the
-    candidates are :func:`_hypotheses`, or the plain fit weighted by ``1/z²`` in a channel
-    where none is valid."""
-    z = D[0]
-    n = z.shape[1]
-    Pa_h, Pd_h, ok = _hypotheses(D, direct, bool(pd_free.any()))
-    step = -(-n // _N_SCORE)
-    zs, Cs, Gs = D[:, :, None, ::step]
+def _hypotheses_fast(D: np.ndarray, direct: np.ndarray, pd_free_any: bool):
+    """:func:`_hypotheses`, compiled."""
+    from ibl_dr.kernels import hypotheses
+
+    z, C, G = (np.ascontiguousarray(x) for x in D)
+    return hypotheses(
+        z, C, G, np.ascontiguousarray(direct, np.float64), bool(pd_free_any), _TABLE,
+        _N_PAIRS, _N_SINGLES,
+    )  # fmt: skip
+
+
+def _consensus_loss_reference(Ds, Pa_h, Pd_h, ok, floor, tol) -> np.ndarray:
+    """MSAC loss ``(3, H)`` of the hypotheses ``(3, H)`` on the scoring subset ``Ds``
+    ``(3, 3, m)``: ``Σ min(r², τ²)`` of the relative residuals (``inf`` where not ``ok``). The
+    numpy reference of the compiled :func:`ibl_dr.kernels.consensus_loss`."""
+    zs, Cs, Gs = Ds[:, :, None, :]
     pred = Cs * np.where(ok, Pa_h, 0.0)[:, :, None]
     pred += Gs * np.where(ok, Pd_h, 0.0)[:, :, None]
     r = zs - pred
@@ -431,12 +419,40 @@ def _consensus(D, direct, pd_free, M, floor, tol, cond_max):
     r *= r
     loss = np.minimum(r, tol * tol).sum(-1)
     loss[~ok] = np.inf
+    return loss
+
+
+def _consensus_loss(Ds, Pa_h, Pd_h, ok, floor, tol) -> np.ndarray:
+    """:func:`_consensus_loss_reference`, compiled."""
+    from ibl_dr.kernels import consensus_loss
+
+    zs, Cs, Gs = (np.ascontiguousarray(x) for x in Ds)
+    return consensus_loss(zs, Cs, Gs, Pa_h, Pd_h, ok, float(floor.flat[0]), float(tol))
+
+
+def _products(D: np.ndarray) -> np.ndarray:
+    """The normal-equation products ``[cc, cg, gg, cz, gz]`` ``(5, 3, n)`` of samples ``D``."""
+    z, C, G = D
+    return np.stack([C * C, C * G, G * G, C * z, G * z])
+
+
+def _consensus(D, direct, pd_free, floor, tol, cond_max):
+    """Best candidate per channel (``Pa``, ``Pd`` ``(3,)``) by the MSAC loss
+    ``Σ min(r², tol²)`` of the relative residuals on a fixed subset of ≤ 100 samples; the
+    candidates are :func:`_hypotheses`, or the plain fit weighted by ``1/z²`` in a channel
+    where none is valid."""
+    z = D[0]
+    n = z.shape[1]
+    Pa_h, Pd_h, ok = _hypotheses_fast(D, direct, bool(pd_free.any()))
+    step = -(-n // _N_SCORE)
+    loss = _consensus_loss(D[:, :, ::step], Pa_h, Pd_h, ok, floor, tol)
     best = np.argmin(loss, axis=1)
     ch = np.arange(3)
     Pa, Pd = Pa_h[ch, best], Pd_h[ch, best]
     none = ~ok.any(1)
     if none.any():
-        fit0 = _nnls2(_sums(1.0 / np.maximum(z, floor) ** 2, M), pd_free, cond_max)
+        w = 1.0 / np.maximum(z, floor) ** 2
+        fit0 = _nnls2(_sums(w, _products(D)), pd_free, cond_max)
         Pa, Pd = np.where(none, fit0[0], Pa), np.where(none, fit0[1], Pd)
     return Pa, Pd
 
@@ -477,7 +493,8 @@ def _corrected(S: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_max, iters, Mv=None):
-    """IRLS from ``(Pa, Pd)`` ``(3,)``: inliers ``|r| ≤ cutoff·σ̂`` of the relative residuals
+    """The reference (numpy) IRLS, which :func:`_refine_fast` runs compiled — from ``(Pa, Pd)``
+    ``(3,)``: inliers ``|r| ≤ cutoff·σ̂`` of the relative residuals
     (``σ̂``: 1.4826·MAD first, then the inliers' RMS), weighted NNLS with weights ``1/ẑ²`` on
     them, until the inlier set is unchanged (without rejection: until the solution is) — at
     most ``iters`` times. The weights of the last solve come from the previous iterate; with an
@@ -526,6 +543,42 @@ def _refine(D, M, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_m
     return _Fit(Pa, Pd, inl, sums, fit[2] > 0, fit[3], fit[4], res2, it, skipped)
 
 
+def _refine_fast(
+    D, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_max, iters, V=None
+) -> _Fit:
+    """:func:`_refine`, compiled (:func:`ibl_dr.kernels.refine`); ``V`` ``(2, 3, n)``
+    the variances of the ``c`` and ``g`` columns, or None (no correction)."""
+    from ibl_dr.kernels import refine
+
+    z, C, G = (np.ascontiguousarray(x) for x in D)
+    corrected = V is not None
+    Vc = np.ascontiguousarray(V[0]) if corrected else z
+    Vg = np.ascontiguousarray(V[1]) if corrected else z
+    out = refine(
+        z, C, G, Vc, Vg, corrected, np.asarray(Pa, np.float64), np.asarray(Pd, np.float64),
+        np.asarray(pd_free, np.bool_), float(floor.flat[0]), bool(robust), float(cutoff),
+        float(noise_floor), float(cond_max), int(iters), _MAD_TO_SIGMA,
+    )  # fmt: skip
+    Pa_, Pd_, inl, sums, well, cond, omr2, res2, it, skipped = out
+    return _Fit(Pa_, Pd_, inl, sums, well, cond, omr2, res2, int(it), bool(skipped))
+
+
+def _refine_numpy(
+    D, Pa, Pd, pd_free, floor, *, robust, cutoff, noise_floor, cond_max, iters, V=None
+) -> _Fit:
+    """:func:`_refine` with the arguments of :func:`_refine_fast` (the reference it is tested
+    against)."""
+    M = _products(D)
+    Mv = None  # E[x²] = x̄² + var: what the noisy columns add to the normal equations
+    if V is not None:
+        Mv = np.zeros_like(M)
+        Mv[0], Mv[2] = V[0], V[1]
+    return _refine(
+        D, M, Pa, Pd, pd_free, floor, robust=robust, cutoff=cutoff, noise_floor=noise_floor,
+        cond_max=cond_max, iters=iters, Mv=Mv,
+    )  # fmt: skip
+
+
 def _sigmas(fit: _Fit, pd_free: np.ndarray, noise_floor: float):
     """Standard errors ``(3,)`` of ``Pa``, ``Pd`` from ``σ̂²(AᵀWA)⁻¹`` of the final weighted fit,
     and ``σ̂`` ``(3,)`` (≥ ``noise_floor``). Marginals of the 2-parameter model where ``Pd`` is
@@ -555,9 +608,9 @@ def sun_visible_rule(
 ) -> tuple[bool, str]:
     """The ``sun_visible`` rule of the module docstring, on channel sums. Returns
     ``(visible, why_not)`` (``why_not`` empty when visible)."""
-    pd = float(np.sum(Pd))
-    pa = float(np.sum(Pa))
-    sig = float(np.sqrt(np.sum(np.square(Pd_sigma))))
+    pd = math.fsum(np.asarray(Pd, np.float64).tolist())
+    pa = math.fsum(np.asarray(Pa, np.float64).tolist())
+    sig = math.sqrt(math.fsum(x * x for x in np.asarray(Pd_sigma, np.float64).tolist()))
     if not pd > 0:
         return False, "Pd = 0"
     if not pd >= z_min * sig:
@@ -655,23 +708,16 @@ def estimate(
             use_sun=sun_up,
             var=var,
         )
-        D, direct, zscale, V = _normalise(D, direct, dropped, V)
-        n = D.shape[2]
-        if n < max(min_samples, 3):
-            why = ", ".join(f"{k}: {v}" for k, v in dropped.items()) or "none dropped"
-            raise ValueError(
-                f"estimate: only {n} of {n_total} samples are valid (need ≥ {min_samples}); "
-                f"dropped — {why}"
-            )
-        return _solve(
+        return _finish(
             D,
             direct,
             dropped,
-            zscale,
-            V=V,
+            n_total,
+            V,
             model=model,
             robust=robust,
             sun_up=sun_up,
+            min_samples=min_samples,
             min_lit_samples=min_lit_samples,
             cutoff=outlier_cutoff,
             tol=consensus_tol,
@@ -681,6 +727,119 @@ def estimate(
             sun_min_fraction=sun_min_fraction,
             max_iter=max_iter,
         )
+
+
+def _finish(D, direct, dropped, n_total, V, *, min_samples, **solve):
+    """Normalise the valid samples (:func:`_normalise`), refuse too few (``ValueError`` with
+    the counts per reason) and solve (:func:`_solve`)."""
+    D, direct, zscale, V = _normalise(D, direct, dropped, V)
+    n = D.shape[2]
+    if n < max(min_samples, 3):
+        why = ", ".join(f"{k}: {v}" for k, v in dropped.items()) or "none dropped"
+        raise ValueError(
+            f"estimate: only {n} of {n_total} samples are valid (need ≥ {min_samples}); "
+            f"dropped — {why}"
+        )
+    return _solve(D, direct, dropped, zscale, V=V, **solve)
+
+
+# --------------------------------------------------------------------------- packed entry
+
+#: Rows of the channel-first column pack of :func:`estimate_packed`: ``ρ`` 0:3, ``c`` 3:6,
+#: ``s`` 6, ``n·l`` 7, ``b`` 8:11, ``var c`` 11:14, ``var b`` 14:17.
+PACK_ROWS = 17
+
+
+def columns_valid(X: np.ndarray, *, min_albedo: float = 1e-3) -> bool:
+    """Whether every sample of the column pack ``X`` ``(17, K)`` passes the column checks of
+    :func:`estimate` (albedo ≥ ``min_albedo``, ``0 < c ≤ 1e6``, ``s ∈ [0, 1]``, finite ``n·l``,
+    ``0 ≤ b ≤ 1e6``, finite variances ≥ 0): then :func:`estimate_packed` may skip them."""
+    X = np.asarray(X)
+    if X.ndim != 2 or X.shape[0] != PACK_ROWS:
+        raise ValueError(f"columns_valid: X must be ({PACK_ROWS}, K), got {X.shape}")
+    if not np.all(np.isfinite(X)):
+        return False
+    R, C, S, B, V = X[0:3], X[3:6], X[6], X[8:11], X[11:17]
+    return bool(
+        R.min() >= min_albedo
+        and C.min() > 0
+        and C.max() <= MAX_WEIGHT
+        and S.min() >= 0
+        and S.max() <= 1
+        and B.min() >= 0
+        and B.max() <= MAX_WEIGHT
+        and V.min() >= 0
+    )
+
+
+def estimate_packed(
+    I, X, *, model: str = "3term", sun_above_horizon: bool = True, c_var: bool, b_var: bool
+) -> Estimate:
+    """:func:`estimate` (default settings) for ``I`` ``(n, 3)`` and the columns packed
+    channel-first in ``X`` ``(17, n)`` (:data:`PACK_ROWS`), when the caller has checked the
+    columns once with :func:`columns_valid` (per-frame callers whose columns change only when
+    the sun moves): only ``I`` is checked here; a sample that fails is handled exactly as
+    :func:`estimate` handles it (this falls back to it). ``c_var``, ``b_var``: use the packed
+    variances. No saturated samples: leave them out of ``I`` and ``X``."""
+    It = np.asarray(I, dtype=np.float64).T
+    n = It.shape[1]
+    three = model == "3term"
+    ok = It.shape[0] == 3 and X.shape == (PACK_ROWS, n) and n >= 10 and model in MODELS
+    if ok:
+        ok = bool(It.min() >= 0 and It.max() < np.inf)
+    if ok:
+        D = np.empty((3, 3, n))
+        np.divide(It, X[0:3], out=D[0])
+        D[0] *= np.pi
+        ok = bool(D[0].max() < np.inf)
+    if not ok:
+        return estimate(
+            np.asarray(I), X[0:3].T, X[3:6].T, X[6], X[7], X[8:11].T if three else None,
+            model=model, sun_above_horizon=sun_above_horizon,
+            c_var=X[11:14].T if c_var else None, b_var=X[14:17].T if b_var and three else None,
+        )  # fmt: skip
+    direct = X[6] * np.maximum(X[7], 0.0)
+    D[1] = X[3:6]
+    if three:
+        np.add(X[8:11], direct, out=D[2])
+    else:
+        D[2] = direct
+    V = None
+    if c_var or (b_var and three):
+        V = np.zeros((2, 3, n))
+        if c_var:
+            V[0] = X[11:14]
+        if b_var and three:
+            V[1] = X[14:17]
+    kw = _SOLVE_DEFAULTS
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _finish(
+            D,
+            direct,
+            {},
+            n,
+            V,
+            model=model,
+            robust=kw["robust"],
+            sun_up=bool(sun_above_horizon),
+            min_samples=kw["min_samples"],
+            min_lit_samples=kw["min_lit_samples"],
+            cutoff=kw["outlier_cutoff"],
+            tol=kw["consensus_tol"],
+            cond_max=kw["cond_max"],
+            noise_floor=kw["rel_noise_floor"],
+            sun_z_min=kw["sun_z_min"],
+            sun_min_fraction=kw["sun_min_fraction"],
+            max_iter=kw["max_iter"],
+        )
+
+
+#: :func:`estimate`'s default settings (used by :func:`estimate_packed`).
+_SOLVE_DEFAULTS = {
+    k: p.default
+    for k, p in inspect.signature(estimate).parameters.items()
+    if p.default is not inspect.Parameter.empty
+}
 
 
 def _regressor_var(c_var, b_var, n: int, model: str):
@@ -784,20 +943,18 @@ def _solve(
         D_fit = D.copy()
         D_fit[2] = 0.0
     pd_free = np.full(3, observed)
-    z, C, G = D_fit
+    z = D_fit[0]
     floor = np.full((3, 1), _PRED_FLOOR)
-    M = np.stack([C * C, C * G, G * G, C * z, G * z])
-    Mv = None  # E[x²] = x̄² + var: what the noisy columns add to the normal equations
+    V_fit = None
     if V is not None:
-        Mv = np.zeros_like(M)
-        Mv[0], Mv[2] = V[0], V[1] if observed else 0.0
+        V_fit = V if observed else np.stack([V[0], np.zeros_like(V[1])])
     if robust:
-        Pa0, Pd0 = _consensus(D_fit, direct, pd_free, M, floor, tol, cond_max)
+        Pa0, Pd0 = _consensus(D_fit, direct, pd_free, floor, tol, cond_max)
     else:
-        Pa0, Pd0 = _nnls2(_sums(1.0 / np.maximum(z, floor) ** 2, M), pd_free, cond_max)[:2]
-    fit = _refine(
+        w = 1.0 / np.maximum(z, floor) ** 2
+        Pa0, Pd0 = _nnls2(_sums(w, _products(D_fit)), pd_free, cond_max)[:2]
+    fit = _refine_fast(
         D_fit,
-        M,
         Pa0,
         Pd0,
         pd_free,
@@ -807,7 +964,7 @@ def _solve(
         noise_floor=noise_floor,
         cond_max=cond_max,
         iters=max_iter,
-        Mv=Mv,
+        V=V_fit,
     )
     if fit.eiv_skipped:
         notes.append(

@@ -28,7 +28,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ibl_dr.estimate import MODELS, Estimate, estimate
+from ibl_dr.estimate import (
+    MODELS,
+    PACK_ROWS,
+    Estimate,
+    columns_valid,
+    estimate,
+    estimate_packed,
+)
 from ibl_dr.frame_io import Frame
 from ibl_dr.io import json_safe
 from ibl_dr.offline import SunMapCache
@@ -291,26 +298,30 @@ class FrameEstimator:
         return b, self.cache.misses > misses
 
     def _inputs(self, sun: SunPosition):
-        """Model inputs at every candidate packed in one ``(K, 17)`` array — ``ρ`` 0:3, ``c``
-        3:6, ``s`` 6, ``n·l`` 7, ``b`` 8:11, ``var c`` 11:14, ``var b`` 14:17 (one gather per
-        frame) — and ``(l, recomputed, sky)``; at night the uniform-dome ``c``, no sun terms
-        and no variances."""
+        """Model inputs at every candidate packed channel-first in one ``(17, K)`` array
+        (:data:`ibl_dr.estimate.PACK_ROWS`: ``ρ`` 0:3, ``c`` 3:6, ``s`` 6, ``n·l`` 7, ``b``
+        8:11, ``var c`` 11:14, ``var b`` 14:17; one gather per frame), whether every column
+        passes the estimate's checks (:func:`ibl_dr.estimate.columns_valid`, once per pack),
+        and ``(l, recomputed, sky)``; at night the uniform-dome ``c``, no sun terms and no
+        variances."""
         if not sun.above_horizon:
             if self._night is None:
                 r, q = self.rows, self.cols
-                X = np.zeros((len(r), 17))
-                X[:, 0:3], X[:, 3:6] = self.maps.albedo[r, q], self.maps.c_uniform[r, q]
-                self._night = X
-            return self._night, None, False, "uniform"
+                X = np.zeros((PACK_ROWS, len(r)))
+                X[0:3], X[3:6] = self.maps.albedo[r, q].T, self.maps.c_uniform[r, q].T
+                self._night = (X, columns_valid(X))
+            return (*self._night, None, False, "uniform")
         B, recomputed = self.basis(sun.direction)
         if self._packed is None or self._packed[0] is not B:
             c = B.c_shape if self.sky == "shape" else B.c_uniform
             zero = np.zeros_like(B.b)
             c_var = B.c_shape_var if self.sky == "shape" and B.c_shape_var is not None else zero
             b_var = B.b_var if B.b_var is not None else zero
-            X = np.column_stack([B.rho, c, B.s, B.n_dot_l, B.b, c_var, b_var])
-            self._packed = (B, X)
-        return self._packed[1], B.l.copy(), recomputed, self.sky
+            X = np.ascontiguousarray(
+                np.column_stack([B.rho, c, B.s, B.n_dot_l, B.b, c_var, b_var]).T
+            )
+            self._packed = (B, X, columns_valid(X))
+        return self._packed[1], self._packed[2], B.l.copy(), recomputed, self.sky
 
     def estimate(
         self, frame: Frame | np.ndarray, when: str | _dt.datetime | SunPosition
@@ -330,7 +341,7 @@ class FrameEstimator:
                 f"{frame.name}: frame is {w}×{h} px, the camera of {self.scene.file} is {ew}×{eh}"
             )
         sun = when if isinstance(when, SunPosition) else self.sun_at(when)
-        X, l, recomputed, sky = self._inputs(sun)
+        X, checked, l, recomputed, sky = self._inputs(sun)
         if self.groups is None:
             sat = frame.saturated[self.rows, self.cols]
         elif frame.saturated.any():
@@ -349,22 +360,33 @@ class FrameEstimator:
             I_k = frame.I[r, q]
         else:
             I_k = self.groups.mean(frame.I, k)
-        Xk = np.take(X, k, axis=0)
+        Xk = np.take(X, k, axis=1)
         three = self.model == "3term"
         noisy = sun.above_horizon  # Monte Carlo noise of the path-traced columns (dilution)
-        est = estimate(
-            I_k,
-            Xk[:, 0:3],
-            Xk[:, 3:6],
-            Xk[:, 6],
-            Xk[:, 7],
-            Xk[:, 8:11] if three else None,
-            model=self.model,
-            sun_above_horizon=sun.above_horizon,
-            saturated=sat[k],
-            c_var=Xk[:, 11:14] if noisy and sky == "shape" else None,
-            b_var=Xk[:, 14:17] if noisy and three else None,
-        )
+        use_c_var, use_b_var = noisy and sky == "shape", noisy and three
+        if checked:  # columns checked once per sun: only the pixels are checked per frame
+            est = estimate_packed(
+                I_k,
+                Xk,
+                model=self.model,
+                sun_above_horizon=sun.above_horizon,
+                c_var=use_c_var,
+                b_var=use_b_var,
+            )
+        else:
+            est = estimate(
+                I_k,
+                Xk[0:3].T,
+                Xk[3:6].T,
+                Xk[6],
+                Xk[7],
+                Xk[8:11].T if three else None,
+                model=self.model,
+                sun_above_horizon=sun.above_horizon,
+                saturated=sat[k],
+                c_var=Xk[11:14].T if use_c_var else None,
+                b_var=Xk[14:17].T if use_b_var else None,
+            )
         return FrameResult(
             estimate=est,
             sun=sun,

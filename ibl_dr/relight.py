@@ -112,8 +112,9 @@ def relight(basis: RelightBasis, Pa, Pd, *, out: np.ndarray | None = None) -> np
         out = np.empty((H, W, 3))
     elif out.shape != (H, W, 3) or out.dtype != np.float64 or not out.flags.c_contiguous:
         raise ValueError(f"out: expected a C-contiguous float64 {(H, W, 3)} array")
-    D = np.concatenate([np.diag(Pa), np.diag(Pd)], axis=0)  # (6, 3)
-    np.matmul(basis.packed, D, out=out.reshape(H * W, 3))
+    from ibl_dr.kernels import relight as relight_kernel
+
+    relight_kernel(basis.packed, Pa, Pd, out.reshape(H * W, 3))
     return out
 
 

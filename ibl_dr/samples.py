@@ -166,13 +166,20 @@ class FootprintGroups:
 
     def mean(self, X: np.ndarray, groups: np.ndarray | None = None) -> np.ndarray:
         """Per-group mean ``(G', C)`` of a camera-resolution map ``X`` ``(H, W, C)`` over the
-        groups ``groups`` (all by default)."""
+        groups ``groups`` (all by default); compiled for an RGB float64 frame
+        (:func:`ibl_dr.kernels.footprint_mean`), numpy otherwise."""
         w, px = self._weights
+        Xf = X.reshape(-1, X.shape[-1])
+        if Xf.shape[1] == 3 and Xf.dtype == np.float64 and Xf.flags.c_contiguous:
+            from ibl_dr.kernels import footprint_mean
+
+            k = np.arange(len(w)) if groups is None else np.asarray(groups, dtype=np.int64)
+            out = np.empty((len(k), 3))
+            footprint_mean(Xf, px, w, k, out)
+            return out
         if groups is not None:
             w, px = np.take(w, groups, axis=0), np.take(px, groups, axis=0)
-        # take + batched matmul: ~4× faster than fancy indexing + einsum here (500 × 12 × 3)
-        g = np.take(X.reshape(-1, X.shape[-1]), px, axis=0)
-        return np.matmul(w[:, None, :], g)[:, 0]
+        return np.matmul(w[:, None, :], np.take(Xf, px, axis=0))[:, 0]
 
     @functools.cached_property
     def _weights(self) -> tuple[np.ndarray, np.ndarray]:

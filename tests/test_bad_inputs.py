@@ -229,6 +229,35 @@ CASES = [
         "error",
         ("yesterday",),
     ),
+    # ---- augmented frame (ibl-dr render)
+    Case(
+        "render: frame of the wrong size",
+        "render",
+        lambda t: [
+            "render",
+            "scenes/parking",
+            str(_frame_exr(t, (480, 320, 3), name="half.exr")),
+            "--out",
+            str(t / "out"),
+        ],
+        "error",
+        ("half.exr", "640×480"),
+    ),
+    Case(
+        "render: offline maps missing",
+        "render",
+        lambda t: [
+            "render",
+            "scenes/parking",
+            str(_frame_exr(t, (480, 640, 3))),
+            "--offline",
+            str(t / "no_offline"),
+            "--out",
+            str(t / "out"),
+        ],
+        "error",
+        ("no_offline", "ibl-dr offline"),
+    ),
 ]
 
 
@@ -256,7 +285,7 @@ def test_bad_input(case: Case, tmp_path, capsys):
 
 def test_corpus_covers_every_entry_point_so_far():
     entries = {c.entry for c in CASES}
-    assert {"info", "sun", "solar", "estimate"} <= entries
+    assert {"info", "sun", "solar", "estimate", "render"} <= entries
     assert len(CASES) >= 20
 
 

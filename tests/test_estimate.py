@@ -619,3 +619,45 @@ def test_regressor_variances_are_validated():
         estimate(**d, b_var=-np.ones((500, 3)))
     with pytest.raises(ValueError, match="c_var"):
         estimate(**d, c_var=np.ones((3, 3)))
+
+
+def test_compiled_kernels_equal_the_numpy_reference():
+    """The numba kernels (ibl_dr.kernels) against the numpy functions they mirror, on
+    random sample sets with outliers, overcast and all-shadow cases, with and without the
+    regressor-noise correction: the same inliers, iterations and notes, and Pa, Pd equal to
+    rounding (the sums run in a different order)."""
+    import ibl_dr.estimate as E
+
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for _ in range(150):
+        n = int(rng.integers(12, 800))
+        rho = rng.uniform(0.05, 0.9, (n, 3))
+        c = rng.uniform(0.1, 1, (n, 3))
+        s = (rng.random(n) < rng.uniform(0, 1)).astype(float)
+        nl = rng.uniform(-0.2, 1, n)
+        b = rng.uniform(0, 0.3, (n, 3))
+        Pa, Pd = rng.uniform(0.05, 1, 3), rng.uniform(0, 3, 3) * (rng.random() < 0.8)
+        I = rho / np.pi * (c * Pa + Pd * ((s * np.maximum(nl, 0))[:, None] + b))
+        I *= 1 + 0.01 * rng.standard_normal((n, 3))
+        I[rng.random(n) < 0.1] *= 3
+        kw = dict(model="3term", robust=bool(rng.random() < 0.9))
+        kw["sun_above_horizon"] = bool(rng.random() < 0.9)
+        if rng.random() < 0.5:
+            kw.update(c_var=(0.01 * c) ** 2, b_var=(0.02 * b) ** 2)
+        fast = E.estimate(I, rho, c, s, nl, b, **kw)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(E, "_refine_fast", E._refine_numpy)
+            mp.setattr(E, "_consensus_loss", E._consensus_loss_reference)
+            mp.setattr(E, "_hypotheses_fast", E._hypotheses)
+            ref = E.estimate(I, rho, c, s, nl, b, **kw)
+        assert (fast.iterations, fast.n_used, fast.reason) == (
+            ref.iterations,
+            ref.n_used,
+            ref.reason,
+        )
+        scale = max(ref.Pa.max(), ref.Pd.max())
+        worst = max(
+            worst, np.abs(fast.Pa - ref.Pa).max() / scale, np.abs(fast.Pd - ref.Pd).max() / scale
+        )
+    assert worst < 1e-8

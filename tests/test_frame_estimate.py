@@ -366,3 +366,24 @@ def test_overcast_mitsuba_frame_reports_no_sun(exact):
     assert not e.sun_visible
     assert np.all(e.Pd >= 0) and np.all(e.Pd <= 0.02 * truth["Pa"] + 3 * e.Pd_sigma)
     assert np.all(np.abs(e.Pa - truth["Pa"]) <= 0.02 * truth["Pa"] + 3 * e.Pa_sigma)
+
+
+def test_footprint_mean_compiled_equals_numpy():
+    """FootprintGroups.mean: the compiled path (RGB float64 frames) equals the numpy path."""
+    from ibl_dr.samples import FootprintGroups
+
+    rng = np.random.default_rng(3)
+    H, W, G, k = 48, 64, 40, 12
+    count = rng.integers(3, k + 1, G)
+    pixels = np.full((G, k), -1)
+    for g in range(G):
+        pixels[g, : count[g]] = rng.choice(H * W, count[g], replace=False)
+    fg = FootprintGroups(
+        texel=np.arange(G), pixels=pixels, count=count, rows=np.zeros(G, int), cols=np.zeros(G, int)
+    )
+    X = rng.random((H, W, 3))
+    want = np.stack([X.reshape(-1, 3)[pixels[g, : count[g]]].mean(axis=0) for g in range(G)])
+    np.testing.assert_allclose(fg.mean(X), want, rtol=1e-14)
+    sel = rng.choice(G, 9, replace=False)
+    np.testing.assert_allclose(fg.mean(X, sel), want[sel], rtol=1e-14)
+    np.testing.assert_allclose(fg.mean(X.astype(np.float32), sel), want[sel], rtol=1e-6)

@@ -50,18 +50,7 @@ NEAR_M = 0.01
 #: Bilinear resampling blends 4 cube texels only if their normals agree within this (degrees).
 CREASE_DEG = 30.0
 
-VERTEX_SHADER = """#version 330 core
-layout(location = 0) in vec3 position;
-layout(location = 1) in vec3 normal;
-uniform mat4 clip_from_world;
-out vec3 v_world;
-out vec3 v_normal;
-void main() {
-    v_world = position;
-    v_normal = normal;
-    gl_Position = clip_from_world * vec4(position, 1.0);
-}
-"""
+VERTEX_SHADER = G.WORLD_VERTEX_SHADER
 
 FRAGMENT_SHADER = """#version 330 core
 in vec3 v_world;

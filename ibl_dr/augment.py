@@ -1,0 +1,113 @@
+"""One augmented frame from a camera frame: estimate → relight basis → probes → render → composite.
+
+The per-frame pipeline of Jensen et al. (GRAPP 2006) end to end for a single frame (replay
+keeps these objects alive across frames): :class:`ibl_dr.perframe.FrameEstimator` for ``Pa``,
+``Pd``; :class:`ibl_dr.relight.SunRelighter` for the frame's sun (cached per sun direction);
+:class:`ibl_dr.volume.IrradianceVolume` on its linear basis; :class:`ibl_dr.render.realtime.
+RealtimeRenderer`; :func:`ibl_dr.render.realtime.composite` over the frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Augmented:
+    """``hdr`` ``(H, W, 3)`` float32 linear radiance (the frame's unit), ``layer`` the rendered
+    layer (:class:`~ibl_dr.render.realtime.RenderResult`), ``result`` the estimate
+    (:class:`~ibl_dr.perframe.FrameResult`), ``casters`` how each caster casts, ``ms`` per
+    stage."""
+
+    hdr: np.ndarray
+    layer: object
+    result: object
+    casters: list
+    ms: dict
+
+
+class Augmenter:
+    """Holds the per-scene state (estimator, relighter, probe layout, renderer) of
+    ``scene`` with the offline maps in ``offline_dir``; :meth:`frame` augments one frame."""
+
+    def __init__(
+        self,
+        scene,
+        offline_dir,
+        *,
+        model: str = "3term",
+        lookup: str = "vertex",
+        darkening: str = "normal",
+        context=None,
+    ):
+        from ibl_dr import relight as RL
+        from ibl_dr import volume as V
+        from ibl_dr.io import read_exr
+        from ibl_dr.perframe import FrameEstimator
+        from ibl_dr.render.realtime import RealtimeRenderer
+
+        self.scene = scene
+        off = Path(offline_dir)
+        self.estimator = FrameEstimator(scene, off, model=model)
+        self.maps = RL.load_envmaps(off)
+        self.relighter = RL.SunRelighter(scene, self.maps, model=model)
+        self.layout = V.probe_layout(
+            scene, self.maps.surface_id, self.relighter.far, mscene=self.relighter.mscene
+        )
+        self.volume = None
+        c = read_exr(off / "camera_sky_weight.exr").astype(np.float64)
+        self.renderer = RealtimeRenderer(
+            scene, self.layout, lookup=lookup, darkening=darkening, sky_weight=c, context=context
+        )
+
+    def frame(self, frame, when) -> Augmented:
+        """Augment ``frame`` (a :class:`~ibl_dr.frame_io.Frame` or ``(H, W, 3)`` array) taken
+        at ``when`` (ISO 8601, datetime or :class:`~ibl_dr.sun.SunPosition`)."""
+        from ibl_dr import volume as V
+        from ibl_dr.frame_io import Frame
+        from ibl_dr.render.realtime import Lighting, composite
+
+        if not isinstance(frame, Frame):
+            frame = Frame.from_array(frame)
+        ms = {}
+        t = time.perf_counter()
+        r = self.estimator.estimate(frame, when)
+        e = r.estimate
+        ms["estimate"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        sun = r.sun
+        l = sun.direction if sun.above_horizon else self.maps.l_capture
+        basis = self.relighter.basis(l)
+        if self.volume is None:
+            self.volume = V.IrradianceVolume(self.layout, basis)
+        elif self.volume.basis is not basis:
+            self.volume.set_basis(basis)
+        ms["sun_maps"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        self.volume.update(e.Pa, e.Pd)
+        ms["probes"] = 1e3 * (time.perf_counter() - t)
+        lit = Lighting(
+            Pa=e.Pa,
+            Pd=e.Pd,
+            l=l,
+            coeffs=self.volume.coeffs,
+            sun=e.sun_visible and sun.above_horizon,
+        )
+        t = time.perf_counter()
+        res = self.renderer.render(lit)
+        hdr = composite(res.layer, frame.I.astype(np.float32))
+        ms["render"] = 1e3 * (time.perf_counter() - t)
+        return Augmented(hdr=hdr, layer=res, result=r, casters=self.renderer.caster_log, ms=ms)
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def __enter__(self) -> Augmenter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

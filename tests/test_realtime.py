@@ -1,0 +1,346 @@
+"""The real-time renderer: shadow-volume geometry, and the rendered frame against Mitsuba.
+
+The Mitsuba reference (:mod:`ibl_dr.render.mitsuba_check`) ray-traces the renderer's lighting
+model at the pixel centres without Monte Carlo noise, so the tolerances are those of the
+rasteriser: float32 shading (≪ 0.1 %), per-vertex interpolation of a smooth probe field, and a
+handful of pixels at shadow boundaries (the shadow terminator on smooth-shaded meshes, which
+the separate IoU figures bound).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: (scene, local time): a real caster's shadow edge crosses the virtual object, and the object's
+#: shadow falls on sunlit ground (courtyard: shadow volumes; parking: suzanne is not closed and
+#: casts through a shadow map).
+CASES = [("courtyard", "2026-06-21T17:30:00"), ("parking", "2026-10-15T15:30:00")]
+
+
+# --------------------------------------------------------------------------- geometry (no GL)
+
+
+def _winding_number(mesh, points: np.ndarray) -> np.ndarray:
+    """Generalised winding number of a closed mesh at ``points`` (1 inside an outward-wound
+    surface, 0 outside): the triangles' solid angles (Van Oosterom & Strackee 1983) over 4π."""
+    t = mesh.triangles[None] - points[:, None, None, :]  # (N, F, 3, 3)
+    a, b, c = t[:, :, 0], t[:, :, 1], t[:, :, 2]
+    la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+    num = np.einsum("nfk,nfk->nf", a, np.cross(b, c))
+    den = la * lb * lc + np.einsum("nfk,nfk->nf", a, b) * lc
+    den += np.einsum("nfk,nfk->nf", b, c) * la + np.einsum("nfk,nfk->nf", c, a) * lb
+    return 2 * np.arctan2(num, den).sum(axis=1) / (4 * np.pi)
+
+
+def test_box_volume_is_closed_and_outward():
+    from ibl_dr.geometry import box
+    from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
+
+    c = prepare_caster("box", box((0, 1, 0), (2, 2, 1), bottom=False))
+    assert c.closed and "closed holes" in c.repaired
+    for l in ([0.3, 0.9, 0.2], [0.0, 1.0, 0.0], [-0.7, 0.2, 0.5]):
+        m = finite_volume_mesh(c, np.array(l), 100.0)
+        assert m.is_watertight and m.is_winding_consistent
+        assert m.volume > 0  # wound outward: the depth-fail count's sign convention
+
+
+def test_bunny_volume_contains_its_shadow_and_suzanne_is_flagged():
+    from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
+    from ibl_dr.scene import load_scene, virtual_mesh
+
+    bunny = load_scene(ROOT / "scenes" / "courtyard").virtual_objects[0]
+    c = prepare_caster("bunny", virtual_mesh(bunny))
+    assert c.closed
+    l = np.array([0.4, 0.8, 0.3]) / np.linalg.norm([0.4, 0.8, 0.3])
+    m = finite_volume_mesh(c, l, 20.0)
+    # points swept from the bunny's centre away from the sun are inside; toward it, outside
+    centre = c.vertices.mean(axis=0)
+    inside = centre - np.outer([0.5, 2.0, 10.0], l)
+    outside = centre + np.outer([0.5, 2.0], l)
+    assert np.all(_winding_number(m, inside) > 0.5)
+    assert np.all(np.abs(_winding_number(m, outside)) < 0.5)
+    suzi = load_scene(ROOT / "scenes" / "parking").virtual_objects[0]
+    s = prepare_caster("suzanne", virtual_mesh(suzi))
+    assert not s.closed and "boundary edges" in s.why
+    with pytest.raises(ValueError, match="not closed"):
+        finite_volume_mesh(s, l, 1.0)
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+def _smooth_coeffs(layout, seed: int = 0) -> np.ndarray:
+    """A smooth, positive SH9 field over the probes: a sky-like L00/L1 plus gentle gradients."""
+    rng = np.random.default_rng(seed)
+    P = layout.n_probes
+    x = (layout.positions - layout.positions.mean(axis=0)) / 4.0
+    c = np.zeros((P, 9, 3))
+    c[:, 0] = np.array([0.9, 1.0, 1.2]) * (1.0 + 0.3 * x[:, [0]] - 0.2 * x[:, [2]])
+    c[:, 1] = np.array([0.3, 0.35, 0.45]) * (1.0 + 0.2 * x[:, [1]])
+    c[:, 2:] = 0.03 * rng.standard_normal((1, 7, 3))
+    return c
+
+
+@pytest.fixture(scope="module")
+def setups():
+    """Per scene: (scene, layout, smooth probe coefficients, camera sky weight c)."""
+    from ibl_dr import offline as O
+    from ibl_dr import volume as V
+    from ibl_dr.scene import load_scene
+
+    out = {}
+    for name, _ in CASES:
+        scene = load_scene(ROOT / "scenes" / name)
+        W, H = 256, 128
+        ms = O.real_scene(scene)
+        g = O.envmap_gbuffer(scene, height=H, width=W, mscene=ms)
+        _, far = O.footprint_distance_range(scene, height=H, width=W, mscene=ms)
+        lay = V.probe_layout(scene, g.surface_id, far, mscene=ms, M=64)
+        w, h = scene.camera.resolution
+        c = np.random.default_rng(1).uniform(0.3, 1.0, (h, w, 3))
+        out[name] = (scene, lay, _smooth_coeffs(lay), c)
+    return out
+
+
+def _lighting(scene, when, coeffs, **kw):
+    from ibl_dr.render.realtime import Lighting
+    from ibl_dr.sun import sun_position
+
+    l = sun_position(scene.site, when).direction
+    return Lighting(
+        Pa=np.array([0.15, 0.24, 0.42]), Pd=np.array([1.48, 1.23, 0.93]), l=l, coeffs=coeffs, **kw
+    )
+
+
+def _interior(labels):
+    from ibl_dr.offline import non_edge_mask
+
+    ok = non_edge_mask(labels)
+    ok[:, [0, -1]] = ok[[0, -1], :] = False
+    return ok
+
+
+@pytest.mark.gl
+@pytest.mark.mitsuba
+@pytest.mark.parametrize("name,when", CASES)
+@pytest.mark.parametrize("lookup", ["pixel", "vertex"])
+def test_render_matches_mitsuba(setups, name, when, lookup):
+    from ibl_dr.render.mitsuba_check import iou, reference_layer
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, c = setups[name]
+    lit = _lighting(scene, when, coeffs)
+    ref = reference_layer(scene, lay, lit, sky_weight=c)
+    with RealtimeRenderer(scene, lay, lookup=lookup, sky_weight=c) as r:
+        res = r.render(lit, keep_stencil=True)
+        amb = r.render(dataclasses.replace(lit, sun=False))
+    # shading on diffuse pixels lit in both (the shadow masks are compared below)
+    gl_lit = np.any(res.layer[..., :3] > amb.layer[..., :3] * (1 + 1e-4), axis=-1)
+    m = ref.lit & gl_lit & res.coverage & _interior(ref.labels)
+    assert m.sum() > 50
+    rel = np.abs(res.layer[..., :3][m] - ref.layer[..., :3][m]) / ref.layer[..., :3][m]
+    assert rel.mean() <= 0.01, f"{lookup}: mean relative error {rel.mean():.4%}"
+    # the paper's two shadow sets, both non-empty in these cases
+    assert ref.shadow_on_real.sum() > 100 and ref.real_on_virtual.sum() > 100
+    assert iou(res.shadow_on_real(), ref.shadow_on_real) >= 0.98
+    assert iou(res.real_shadow_on_virtual(), ref.real_on_virtual) >= 0.98
+    # virtual objects self-shadow: lit pixels agree with Mitsuba's shadow rays
+    both = res.coverage & ref.virtual & _interior(ref.labels)
+    assert iou(gl_lit & both, ref.lit & both) >= 0.95
+    # the darkening factor where both darken: the normal-aware ratio of the G-buffer's c
+    k = res.shadow_on_real() & ref.shadow_on_real
+    np.testing.assert_allclose(res.layer[..., :3][k], ref.layer[..., :3][k], rtol=1e-5)
+
+
+@pytest.mark.gl
+@pytest.mark.mitsuba
+def test_paper_and_normal_darkening_differ_as_the_model_says(setups):
+    """The paper's ratio is one constant ``Pa/(Pa + Pd)``; the normal-aware one varies with
+    ``c`` and ``n·l`` and is larger where the surface meets the sun at a slant."""
+    from ibl_dr.render.mitsuba_check import reference_layer
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    with RealtimeRenderer(scene, lay, darkening="paper", sky_weight=c) as r:
+        paper = r.render(lit)
+    with RealtimeRenderer(scene, lay, darkening="normal", sky_weight=c) as r:
+        normal = r.render(lit)
+    ref = reference_layer(scene, lay, lit, darkening="paper", sky_weight=c)
+    k = paper.shadow_on_real() & normal.shadow_on_real()
+    assert k.sum() > 100
+    want = np.broadcast_to(lit.Pa / (lit.Pa + lit.Pd), (int(k.sum()), 3))
+    np.testing.assert_allclose(paper.layer[..., :3][k], want, rtol=1e-6)
+    np.testing.assert_allclose(ref.layer[..., :3][k], want, rtol=1e-12)
+    kn = normal.layer[..., :3][k]
+    assert np.ptp(kn, axis=0).min() > 0.01  # varies over the shadow
+    assert np.abs(kn - want).mean() > 0.01
+
+
+@pytest.mark.gl
+def test_sun_below_horizon_and_hidden_sun_skip_direct_and_shadows(setups):
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, _ = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    with RealtimeRenderer(scene, lay) as r:
+        hidden = r.render(dataclasses.replace(lit, sun=False), keep_stencil=True)
+        below = r.render(dataclasses.replace(lit, l=lit.l * np.array([1, -1, 1])))
+    for res in (hidden, below):
+        assert not res.shadow_on_real().any()
+        assert np.all(np.isfinite(res.layer)) and np.all(res.layer[res.coverage][:, :3] > 0)
+    np.testing.assert_array_equal(hidden.layer, below.layer)
+    assert not hidden.stencil.any()
+
+
+@pytest.mark.gl
+def test_gpu_probe_lookup_equals_the_cpu_interpolation(setups):
+    """Per-pixel GPU irradiance (sun off, albedo π → the layer is E) vs
+    ``IrradianceVolume.irradiance`` at the same points; also outside the region: clamped with a
+    warning, not black."""
+    from ibl_dr import mitsuba_scene as MS
+    from ibl_dr import reference as R
+    from ibl_dr.envmap import sh9_irradiance
+    from ibl_dr.offline import camera_rays
+    from ibl_dr.render.realtime import RealtimeRenderer
+    from ibl_dr.volume import interpolate
+
+    scene, lay, coeffs, _ = setups["parking"]
+    v = scene.virtual_objects[0]
+    moved = dataclasses.replace(
+        scene, virtual_objects=[dataclasses.replace(v, albedo=(np.pi, np.pi, np.pi))]
+    )
+    lit = dataclasses.replace(_lighting(scene, CASES[1][1], coeffs), sun=False)
+    with RealtimeRenderer(moved, lay, lookup="pixel") as r:
+        res = r.render(lit)
+    ms = MS.build(scene, include_virtual=True)  # geometry only (Mitsuba wants ρ ≤ 1)
+    hits = R.cast_rays(ms, *camera_rays(scene.camera))
+    ids = R.shape_ids(ms)
+    labels = hits.shape_index.reshape(res.layer.shape[:2])
+    virt = np.array([i.startswith(MS.VIRTUAL_PREFIX) for i in ids])[np.maximum(labels, 0)]
+    m = virt & (labels >= 0) & res.coverage & _interior(labels)
+    p, n = hits.position[m.ravel()], hits.normal[m.ravel()]
+    E_cpu = sh9_irradiance(interpolate(lay, coeffs, p), n)
+    np.testing.assert_allclose(res.layer[..., :3][m], E_cpu, rtol=2e-4)
+
+
+@pytest.mark.gl
+def test_object_outside_the_probe_region_is_clamped_and_logged(setups, caplog):
+    from ibl_dr.render.realtime import RealtimeRenderer
+    from ibl_dr.scene import Pose
+
+    scene, lay, coeffs, _ = setups["courtyard"]
+    v = scene.virtual_objects[0]
+    away = dataclasses.replace(
+        v, pose=Pose(translation_m=(-3.0, 0.0, -1.0), rotation_deg=(0, 0, 0), scale=v.pose.scale)
+    )
+    far_scene = dataclasses.replace(scene, virtual_objects=[away])
+    with caplog.at_level(logging.WARNING, logger="ibl_dr.render.realtime"):
+        with RealtimeRenderer(far_scene, lay) as r:
+            res = r.render(dataclasses.replace(_lighting(scene, CASES[0][1], coeffs), sun=False))
+    assert "outside the probe region" in caplog.text
+    obj = res.layer[res.coverage][:, :3]
+    assert len(obj) > 100 and np.all(np.isfinite(obj)) and np.all(obj > 0)
+
+
+def test_composite_and_its_shape_check():
+    from ibl_dr.render.realtime import composite
+
+    layer = np.zeros((2, 3, 4), np.float32)
+    layer[..., :3] = 0.5
+    layer[0, 0] = (2.0, 3.0, 4.0, 1.0)  # an object pixel: its radiance, whatever the background
+    bg = np.full((2, 3, 3), 10.0, np.float32)
+    out = composite(layer, bg)
+    np.testing.assert_array_equal(out[0, 0], [2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(out[1, 2], [5.0, 5.0, 5.0])  # darkened by k = 0.5
+    with pytest.raises(ValueError, match="background"):
+        composite(layer, bg[:1])
+
+
+@pytest.mark.gl
+@pytest.mark.mitsuba
+def test_render_command_writes_the_augmented_frame(offline_quick_parking, tmp_path):
+    """``ibl-dr render`` end to end on a frame made by the model itself (overcast: sky light
+    only) — the sun is reported hidden, no shadows are drawn, the outputs are finite; a frame of
+    the wrong size is a clear error."""
+    from ibl_dr.cli import main
+    from ibl_dr.io import read_exr, write_exr
+
+    off = offline_quick_parking
+    rho = read_exr(off / "camera_albedo.exr").astype(np.float64)
+    c = read_exr(off / "camera_sky_weight.exr").astype(np.float64)
+    Pa = np.array([0.3, 0.35, 0.4])
+    frame = tmp_path / "overcast.exr"
+    write_exr(frame, (rho / np.pi * c * Pa).astype(np.float32))
+    out = tmp_path / "out"
+    scene = str(ROOT / "scenes" / "parking")
+    assert main(["render", scene, str(frame), "--offline", str(off), "--out", str(out)]) == 0
+    hdr = read_exr(out / "augmented.exr")
+    assert hdr.shape == (480, 640, 3) and np.all(np.isfinite(hdr))
+    import json
+
+    rep = json.loads((out / "render.json").read_text())
+    assert rep["sun_visible"] is False
+    assert np.all(np.asarray(rep["Pa"]) > 0)  # (the estimate's accuracy: test_frame_estimate)
+    assert any("suzanne: shadow map" in line for line in rep["casters"])
+    small = tmp_path / "small.exr"
+    write_exr(small, np.ones((10, 12, 3), np.float32))
+    code = main(["render", scene, str(small), "--offline", str(off), "--out", str(out)])
+    assert code == 2
+
+
+@pytest.mark.gl
+def test_optional_specular_adds_a_highlight_on_sunlit_pixels_only(setups):
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, _ = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    with RealtimeRenderer(scene, lay) as r:
+        diffuse = r.render(lit)
+    with RealtimeRenderer(scene, lay, specular=(0.0, 20.0)) as r:
+        zero = r.render(lit)
+    with RealtimeRenderer(scene, lay, specular=(0.3, 20.0)) as r:
+        shiny = r.render(lit)
+        amb = r.render(dataclasses.replace(lit, sun=False))
+    np.testing.assert_array_equal(zero.layer, diffuse.layer)
+    cov = diffuse.coverage
+    d_rgb, s_rgb = diffuse.layer[..., :3][cov], shiny.layer[..., :3][cov]
+    assert np.all(s_rgb >= d_rgb * (1 - 1e-6))
+    sunlit = np.any(diffuse.layer[..., :3] > amb.layer[..., :3] * (1 + 1e-4), axis=-1)[cov]
+    gain = np.any(s_rgb > d_rgb * (1 + 1e-4), axis=-1)
+    assert gain.any() and not (gain & ~sunlit).any()
+    with pytest.raises(ValueError, match="specular"):
+        RealtimeRenderer(scene, lay, specular=(2.0, 10.0))
+
+
+def test_caster_with_degenerate_and_duplicate_faces_is_cleaned_and_closed():
+    from ibl_dr.geometry import TriangleMesh, box
+    from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
+
+    m = box((0, 1, 0), (1, 2, 1))
+    v = np.concatenate([m.vertices, m.vertices[:1]])  # a duplicate vertex
+    extra = np.array([[0, 0, 1], [0, 1, 2], len(m.vertices) + np.array([0, 0, 0])])
+    f = np.concatenate([m.faces, m.faces[:2], extra % len(v)])  # duplicates and degenerates
+    c = prepare_caster("dirty box", TriangleMesh(v, f))
+    assert c.closed and len(c.faces) == 12
+    vol = finite_volume_mesh(c, np.array([0.2, 0.9, 0.3]), 50.0)
+    assert vol.is_watertight and vol.volume > 0
+    with pytest.raises(ValueError, match="no faces"):
+        prepare_caster("empty", TriangleMesh(np.zeros((3, 3)), np.zeros((0, 3), int)))
+
+
+@pytest.mark.gl
+def test_zero_size_camera_is_refused(setups):
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, _, _ = setups["courtyard"]
+    cam = dataclasses.replace(scene.camera, resolution=(0, 480))
+    with pytest.raises(ValueError, match="resolution"):
+        RealtimeRenderer(dataclasses.replace(scene, camera=cam), lay)
