@@ -21,18 +21,24 @@ class Augmented:
     """``hdr`` ``(H, W, 3)`` float32 linear radiance (the frame's unit), ``layer`` the rendered
     layer (:class:`~ibl_dr.render.realtime.RenderResult`), ``result`` the estimate
     (:class:`~ibl_dr.perframe.FrameResult`), ``casters`` how each caster casts, ``ms`` per
-    stage."""
+    stage, ``plan`` the effect planner's :class:`~ibl_dr.planner.Plan` (None without one),
+    ``lighting`` the :class:`~ibl_dr.render.realtime.Lighting` rendered."""
 
     hdr: np.ndarray
     layer: object
     result: object
     casters: list
     ms: dict
+    plan: object = None
+    lighting: object = None
 
 
 class Augmenter:
-    """Holds the per-scene state (estimator, relighter, probe layout, renderer) of
-    ``scene`` with the offline maps in ``offline_dir``; :meth:`frame` augments one frame."""
+    """Holds the per-scene state (estimator, relighter, probe layout, effect planner, the
+    objects' sky occlusion, renderer) of ``scene`` with the offline maps in ``offline_dir``;
+    :meth:`frame` augments one frame. ``plan``: decide the effects per frame
+    (:mod:`ibl_dr.planner`); ``occlusion``: darken the real scene where the objects hide the
+    sky (:mod:`ibl_dr.occlusion`; beyond the paper)."""
 
     def __init__(
         self,
@@ -43,6 +49,8 @@ class Augmenter:
         lookup: str = "vertex",
         darkening: str = "normal",
         context=None,
+        plan: bool = True,
+        occlusion: bool = True,
     ):
         from ibl_dr import relight as RL
         from ibl_dr import volume as V
@@ -60,9 +68,25 @@ class Augmenter:
         )
         self.volume = None
         c = read_exr(off / "camera_sky_weight.exr").astype(np.float64)
+        ao = None
+        if occlusion:
+            from ibl_dr.occlusion import object_sky_occlusion
+
+            ao = object_sky_occlusion(scene)
         self.renderer = RealtimeRenderer(
-            scene, self.layout, lookup=lookup, darkening=darkening, sky_weight=c, context=context
+            scene,
+            self.layout,
+            lookup=lookup,
+            darkening=darkening,
+            sky_weight=c,
+            context=context,
+            sky_occlusion=ao,
         )
+        self.planner = None
+        if plan:
+            from ibl_dr.planner import EffectPlanner
+
+            self.planner = EffectPlanner(scene, self.layout)
 
     def frame(self, frame, when) -> Augmented:
         """Augment ``frame`` (a :class:`~ibl_dr.frame_io.Frame` or ``(H, W, 3)`` array) taken
@@ -87,21 +111,38 @@ class Augmenter:
         elif self.volume.basis is not basis:
             self.volume.set_basis(basis)
         ms["sun_maps"] = 1e3 * (time.perf_counter() - t)
+        plan = None
+        if self.planner is not None:
+            t = time.perf_counter()
+            B = self.estimator.basis(l)[0] if sun.above_horizon else None
+            plan = self.planner.plan(r, l, basis=B, sun_maps_recomputed=r.basis_recomputed)
+            ms["plan"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
-        self.volume.update(e.Pa, e.Pd)
+        self.volume.update(e.Pa, e.Pd, probes=None if plan is None else plan.probes)
         ms["probes"] = 1e3 * (time.perf_counter() - t)
+        sun_on = e.sun_visible and sun.above_horizon
         lit = Lighting(
             Pa=e.Pa,
             Pd=e.Pd,
             l=l,
             coeffs=self.volume.coeffs,
-            sun=e.sun_visible and sun.above_horizon,
+            sun=sun_on if plan is None else plan.sun,
+            real_shadows=True if plan is None else plan.real_shadows,
+            virtual_shadows=True if plan is None else plan.virtual_shadows,
         )
         t = time.perf_counter()
         res = self.renderer.render(lit)
         hdr = composite(res.layer, frame.I.astype(np.float32))
         ms["render"] = 1e3 * (time.perf_counter() - t)
-        return Augmented(hdr=hdr, layer=res, result=r, casters=self.renderer.caster_log, ms=ms)
+        return Augmented(
+            hdr=hdr,
+            layer=res,
+            result=r,
+            casters=self.renderer.caster_log,
+            ms=ms,
+            plan=plan,
+            lighting=lit,
+        )
 
     def close(self) -> None:
         self.renderer.close()

@@ -250,6 +250,32 @@ def _cmd_render(args) -> int:
     return 0
 
 
+def _cmd_evaluate(args) -> int:
+    from ibl_dr.evaluate_job import run_evaluate
+
+    out = Path(args.out) if args.out else Path("results") / "evaluate" / Path(args.scene).name
+    rep = run_evaluate(
+        args.scene, out, offline=args.offline, quick=args.quick, progress=not args.json
+    )
+    if args.json:
+        print(json.dumps(rep, indent=1, allow_nan=False))
+        return 0
+    s = rep["summary"]
+    print(f"scene {rep['scene']}: {len(rep['frames'])} frames, {rep['seconds']:.0f} s → {out}")
+    for f in rep["frames"]:
+        r = f["regions"]
+        print(
+            f"  {f['label']:10s} ΔE2000 object {r['object']['delta_e2000_mean']:.2f}, shadow "
+            f"{r['shadow']['delta_e2000_mean'] or 0:.2f}; Pa {100 * f['Pa_rel_error']:.1f} %, "
+            f"probes {100 * f['probe_irradiance_rel_error']:.1f} %, {f['realtime_ms']:.1f} ms"
+        )
+    print(
+        f"summary: ΔE2000 object {s['object_delta_e2000_mean']:.2f}, shadow "
+        f"{s['shadow_delta_e2000_mean']:.2f}; real time {s['realtime_ms_per_frame']:.1f} ms"
+    )
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from ibl_dr import bench
 
@@ -358,6 +384,24 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--darkening", choices=("normal", "paper"), default="normal")
     sp.add_argument("--exposure", type=float, help="display exposure (default: auto, log-average)")
     sp.set_defaults(func=_cmd_render)
+
+    sp = sub.add_parser(
+        "evaluate",
+        help="the real-time augmented frames against path-traced references (ΔE2000, Pa/Pd)",
+        description="For several lighting states of SCENE: a path-traced frame, its real-time "
+        "augmentation, and a reference composite by differential rendering (Debevec 1998); "
+        "ΔE2000 per region (object, shadow, edges, rest), Pa/Pd and probe-irradiance errors, "
+        "real-time ms. Writes evaluate.json and images to --out (default "
+        "results/evaluate/<scene>).",
+    )
+    sp.add_argument("scene")
+    sp.add_argument("--out")
+    sp.add_argument(
+        "--offline", help="folder of `ibl-dr offline` (default results/offline/<scene>)"
+    )
+    sp.add_argument("--quick", action="store_true", help="two states, fewer reference samples")
+    sp.add_argument("--json", action="store_true", help="print the report as JSON")
+    sp.set_defaults(func=_cmd_evaluate)
 
     sp = sub.add_parser(
         "bench",

@@ -56,3 +56,37 @@ def secondary_irradiance_truth(
         E = E + Pd * Eb
         se = np.sqrt(se**2 + (Pd * seb) ** 2)
     return E, se
+
+
+# --------------------------------------------------------------------------- image metrics
+
+
+def delta_e2000(a_srgb8: np.ndarray, b_srgb8: np.ndarray) -> np.ndarray:
+    """CIEDE2000 colour difference ``(H, W)`` of two 8-bit sRGB display images ``(H, W, 3)``
+    (colour-science: sRGB → XYZ (D65) → CIE L*a*b* → ``delta_E(method="CIE 2000")``)."""
+    import colour
+
+    def lab(x):
+        return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(np.asarray(x, dtype=np.float64) / 255.0))
+
+    return np.asarray(colour.delta_E(lab(a_srgb8), lab(b_srgb8), method="CIE 2000"))
+
+
+def region_metrics(test: np.ndarray, ref: np.ndarray, dE: np.ndarray, mask: np.ndarray) -> dict:
+    """Over ``mask`` pixels: mean and 95th percentile ΔE2000 (``dE`` ``(H, W)``), the mean
+    relative error of the linear radiance (luminance), the RMSE relative to the reference's mean
+    luminance, and the pixel count; ``None`` values for an empty region."""
+    from ibl_dr.display import luminance
+
+    n = int(np.count_nonzero(mask))
+    if n == 0:
+        return {"pixels": 0, "delta_e2000_mean": None, "delta_e2000_p95": None,
+                "rel_error_mean": None, "rmse_rel": None}  # fmt: skip
+    Yt, Yr = luminance(test[mask]), luminance(ref[mask])
+    return {
+        "pixels": n,
+        "delta_e2000_mean": float(dE[mask].mean()),
+        "delta_e2000_p95": float(np.percentile(dE[mask], 95)),
+        "rel_error_mean": float(np.mean(np.abs(Yt - Yr) / np.maximum(Yr, 1e-6))),
+        "rmse_rel": float(np.sqrt(np.mean((Yt - Yr) ** 2)) / max(float(Yr.mean()), 1e-12)),
+    }

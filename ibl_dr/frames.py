@@ -106,3 +106,25 @@ def add_sensor_noise(
     return I * (1 + rel_sigma * rng.standard_normal(I.shape)) + read_sigma * rng.standard_normal(
         I.shape
     )
+
+
+def cached_frame(scene: Scene, label: str, state: SkyState, *, spp: int, cache) -> np.ndarray:
+    """The camera frame of ``state`` (no virtual objects) with 1 % sensor noise (seed 7),
+    path-traced once and kept in ``cache`` (a folder) as EXR, named by ``label`` and a digest
+    of the state (sun direction, sky, scales), ``spp`` and the camera resolution; float64
+    ``(H, W, 3)``."""
+    import hashlib
+    from pathlib import Path
+
+    from ibl_dr.io import read_exr, write_exr
+
+    key = repr((tuple(round(float(x), 9) for x in state.l), state.turbidity, state.sun_scale,
+                state.sky_scale, state.ground_albedo, spp, scene.camera.resolution))  # fmt: skip
+    digest = hashlib.sha1(key.encode()).hexdigest()[:10]
+    f = Path(cache) / f"{scene.name}_{label.replace(' ', '_')}_{digest}.exr"
+    if f.is_file():
+        return read_exr(f).astype(np.float64)
+    f.parent.mkdir(parents=True, exist_ok=True)
+    I = add_sensor_noise(render_frame(scene, state, spp=spp), rel_sigma=0.01, seed=7)
+    write_exr(f, I.astype(np.float32))
+    return I.astype(np.float32).astype(np.float64)

@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.io import read_exr, write_exr, write_json_atomic, write_text_atomic  # noqa: E402
+from ibl_dr.io import write_json_atomic, write_text_atomic  # noqa: E402
 from ibl_dr.machine import one_line  # noqa: E402
 
 #: (label, local time, sun_scale, sky_scale) per scene; capture days of the scenes.
@@ -64,18 +64,6 @@ CONFIGS = [
 ]
 
 
-def _frame(scene, name, label, state, spp, cache: Path) -> np.ndarray:
-    from ibl_dr.frames import add_sensor_noise, render_frame
-
-    tag = f"{label.replace(' ', '_')}_t{state.turbidity:g}_g{state.ground_albedo:g}_{spp}"
-    f = cache / f"{name}_{tag}.exr"
-    if f.is_file():
-        return read_exr(f).astype(np.float64)
-    I = add_sensor_noise(render_frame(scene, state, spp=spp), rel_sigma=0.01, seed=7)
-    write_exr(f, I.astype(np.float32))
-    return I.astype(np.float32).astype(np.float64)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", default=list(STATES))
@@ -94,7 +82,7 @@ def main(argv=None) -> int:
         write_text_atomic(ROOT / "results" / "estimate.md", md)
         return 0
 
-    from ibl_dr.frames import SkyState, true_lighting
+    from ibl_dr.frames import SkyState, cached_frame, true_lighting
     from ibl_dr.offline_job import ensure_offline
     from ibl_dr.perframe import FrameEstimator
     from ibl_dr.scene import load_scene
@@ -113,7 +101,7 @@ def main(argv=None) -> int:
             sp = sun_position(scene.site, when)
             state = SkyState.of_scene(scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale)
             truth = true_lighting(state)
-            I = _frame(scene, name, label, state, a.spp, cache)
+            I = cached_frame(scene, label, state, spp=a.spp, cache=cache)
             for lab, fe in ests.items():
                 t0 = time.perf_counter()
                 fe.estimate(I, when)  # warm: the per-sun basis (timed apart)

@@ -229,6 +229,19 @@ CASES = [
         "error",
         ("yesterday",),
     ),
+    # ---- evaluation (ibl-dr evaluate)
+    Case(
+        "evaluate: a scene without lighting states",
+        "evaluate",
+        lambda t: [
+            "evaluate",
+            str(_scene_copy(t, lambda s: s.replace('name = "parking"', 'name = "elsewhere"'))),
+            "--out",
+            str(t / "ev"),
+        ],
+        "error",
+        ("elsewhere", "lighting states"),
+    ),
     # ---- augmented frame (ibl-dr render)
     Case(
         "render: frame of the wrong size",
@@ -285,7 +298,7 @@ def test_bad_input(case: Case, tmp_path, capsys):
 
 def test_corpus_covers_every_entry_point_so_far():
     entries = {c.entry for c in CASES}
-    assert {"info", "sun", "solar", "estimate", "render"} <= entries
+    assert {"info", "sun", "solar", "estimate", "render", "evaluate"} <= entries
     assert len(CASES) >= 20
 
 

@@ -344,3 +344,32 @@ def test_zero_size_camera_is_refused(setups):
     cam = dataclasses.replace(scene.camera, resolution=(0, 480))
     with pytest.raises(ValueError, match="resolution"):
         RealtimeRenderer(dataclasses.replace(scene, camera=cam), lay)
+
+
+@pytest.mark.gl
+@pytest.mark.mitsuba
+def test_sky_occlusion_darkens_the_ground_beside_the_object_even_without_sun(setups):
+    """The objects' sky occlusion: in [0, 1], largest at the statue's base, 0 far away; the
+    renderer removes that fraction of the ambient — with the sun hidden the ground beside the
+    statue gets ``k = 1 − ao`` exactly; with the sun out, sunlit ground beside it loses only the
+    ambient part (``k`` closer to 1)."""
+    from ibl_dr.occlusion import object_sky_occlusion
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    ao = object_sky_occlusion(scene, rays=64)
+    assert ao.min() >= 0 and ao.max() <= 1 and ao.max() > 0.2
+    assert ao[:40].max() == 0  # the top rows: walls far from the statue
+    lit = _lighting(scene, "2026-06-21T13:00:00", coeffs)
+    with RealtimeRenderer(scene, lay, sky_weight=c, sky_occlusion=ao) as r:
+        hidden = r.render(dataclasses.replace(lit, sun=False))
+        sunny = r.render(lit)
+    with RealtimeRenderer(scene, lay, sky_weight=c) as r:
+        sun_shadow = r.render(lit).shadow_on_real()  # without the occlusion: the sun shadow
+    near = (ao > 0.05) & ~hidden.coverage
+    np.testing.assert_allclose(hidden.layer[..., 0][near], 1 - ao[near], rtol=1e-6)
+    lit_near = near & ~sun_shadow & ~sunny.coverage
+    assert lit_near.sum() > 50
+    kd = sunny.layer[..., 0][lit_near]
+    assert np.all(kd >= 1 - ao[lit_near] - 1e-6) and np.all(kd < 1)
+    assert np.mean(kd > 1 - ao[lit_near] + 1e-3) > 0.9  # the sun's part stays

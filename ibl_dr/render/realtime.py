@@ -200,6 +200,9 @@ in vec3 v_world;
 in vec3 v_normal;
 uniform int mode;               // 0: normal-aware, 1: paper
 uniform int use_shadow_map;     // 1: darken only where the virtual shadow map says shadowed
+uniform int state;              // 0: in the objects' sun shadow; 1: sunlit; 2: no sun
+uniform int occlusion_on;       // 1: remove the objects' sky occlusion from the ambient
+uniform sampler2D ao_tex;       // the objects' sky occlusion ao (R), row 0 at the bottom
 uniform vec3 Pa;
 uniform vec3 Pd;
 uniform vec3 light_dir;
@@ -214,16 +217,26 @@ void main() {
     vec3 n = normalize(v_normal);
     if (!gl_FrontFacing) n = -n;
     float nl = dot(n, light_dir);
-    if (nl <= 0.0) discard;     // facing away from the sun: never sunlit, nothing to darken
+    vec2 uv = gl_FragCoord.xy / viewport;
+    float ao = occlusion_on == 1 ? texture(ao_tex, uv).r : 0.0;
     vec3 q = v_world + sm_normal_offset * n;
-    if (use_shadow_map == 1 && (sm_lit(0, q) > 0.5 || sm_lit(1, q) < 0.5)) discard;
+    int st = state;
+    if (st != 2 && nl <= 0.0) st = 2;  // facing away from the sun: ambient light only
+    if (st == 0 && use_shadow_map == 1 && (sm_lit(0, q) > 0.5 || sm_lit(1, q) < 0.5)) discard;
+    if (st == 1 && use_shadow_map == 1 && sm_lit(0, q) < 0.5 && sm_lit(1, q) > 0.5) discard;
+    if (st != 0 && ao <= 0.0) discard;  // nothing to change
     vec3 k;
     if (mode == 1) {
         k = Pa / max(Pa + Pd, vec3(1e-30));
     } else {
-        vec3 c = texture(c_tex, gl_FragCoord.xy / viewport).rgb;
-        vec3 amb = c * Pa;
-        k = amb / max(amb + Pd * nl, vec3(1e-30));
+        vec3 amb = texture(c_tex, uv).rgb * Pa;
+        vec3 direct = Pd * max(nl, 0.0);
+        if (st == 0)  // the sun blocked, and the hidden sky
+            k = (1.0 - ao) * amb / max(amb + direct, vec3(1e-30));
+        else if (st == 1)  // sunlit: only the hidden sky
+            k = 1.0 - ao * amb / max(amb + direct, vec3(1e-30));
+        else
+            k = vec3(1.0 - ao);
     }
     frag = vec4(k, 0.0);
 }
@@ -269,13 +282,18 @@ class Lighting:
     """The lighting of one frame: ``Pa``, ``Pd`` ``(3,)`` (irradiance, the frame's unit), ``l``
     ``(3,)`` unit toward the sun, ``coeffs`` ``(P, 9, 3)`` the probes' SH9 radiance of the
     secondary light (:class:`ibl_dr.volume.IrradianceVolume`), ``sun`` whether the direct term
-    and its shadows run (False: the sun is hidden or below the horizon)."""
+    and its shadows run (False: the sun is hidden or below the horizon); ``real_shadows``,
+    ``virtual_shadows``: the two sets of shadows (real casters on virtual objects; virtual
+    objects on the real scene and on themselves), each skipped when False (the effect planner,
+    :mod:`ibl_dr.planner`, decides)."""
 
     Pa: np.ndarray
     Pd: np.ndarray
     l: np.ndarray
     coeffs: np.ndarray
     sun: bool = True
+    real_shadows: bool = True
+    virtual_shadows: bool = True
 
 
 @dataclass
@@ -501,6 +519,23 @@ class _ShadowMap:
 # --------------------------------------------------------------------------- renderer
 
 
+def _image_texture(img: np.ndarray) -> int:
+    """A float 2D texture of a camera-space image ``(H, W, 1 | 3)`` (row 0 at the top; GL rows
+    run bottom-up), nearest filtering; returns its id."""
+    GL = G.GL
+    fmt = {1: (GL.GL_R32F, GL.GL_RED), 3: (GL.GL_RGB32F, GL.GL_RGB)}[img.shape[2]]
+    tex = int(GL.glGenTextures(1))
+    GL.glBindTexture(GL.GL_TEXTURE_2D, tex)
+    GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 1)
+    data = np.ascontiguousarray(img[::-1], dtype=np.float32)
+    h, w = img.shape[:2]
+    GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, fmt[0], w, h, 0, fmt[1], GL.GL_FLOAT, data)
+    for key in (GL.GL_TEXTURE_MIN_FILTER, GL.GL_TEXTURE_MAG_FILTER):
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, key, GL.GL_NEAREST)
+    GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+    return tex
+
+
 def _is_backdrop_plane(mesh, camera_pos: np.ndarray, region_pts: np.ndarray) -> bool:
     """A planar surface with the camera and the whole probe region on its front side casts no
     shadow anything visible could receive (the ground)."""
@@ -525,6 +560,9 @@ class RealtimeRenderer:
     :meth:`render` receives. ``lookup``: ``"vertex"`` (the paper) or ``"pixel"``.
     ``specular``: ``(ks, shininess)`` of an optional normalised Blinn-Phong lobe for the sun
     on every virtual object (``f = ρ/π + ks·(n + 8)/(8π)·(n·h)ⁿ``), None for diffuse only.
+    ``sky_occlusion``: ``(H, W)`` the objects' sky occlusion of the real surfaces
+    (:func:`ibl_dr.occlusion.object_sky_occlusion`; normal-aware darkening only), None for
+    the paper's sun shadows alone.
     ``darkening``: ``"normal"`` (needs ``sky_weight``, the camera G-buffer's ``c``
     ``(H, W, 3)``; without it ``c = 1``) or ``"paper"``. ``shadow_map_size``: texels per side of
     the fallback shadow maps. Needs an OpenGL context (:class:`~ibl_dr.render.gl.GLContext`;
@@ -542,6 +580,7 @@ class RealtimeRenderer:
         shadow_map_size: int = 2048,
         near: float = 0.05,
         specular: tuple[float, float] | None = None,
+        sky_occlusion: np.ndarray | None = None,
     ):
         from ibl_dr.scene import surface_mesh, virtual_mesh
 
@@ -626,23 +665,35 @@ class RealtimeRenderer:
                     f"sky_weight must be ({self.height}, {self.width}, 3), got {sky_weight.shape}"
                 )
             c = np.asarray(sky_weight, np.float32)
-        self.c_tex = int(G.GL.glGenTextures(1))
-        G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, self.c_tex)
-        G.GL.glTexImage2D(
-            G.GL.GL_TEXTURE_2D, 0, G.GL.GL_RGB32F, self.width, self.height, 0, G.GL.GL_RGB,
-            G.GL.GL_FLOAT, np.ascontiguousarray(c[::-1]),
-        )  # fmt: skip
-        for key in (G.GL.GL_TEXTURE_MIN_FILTER, G.GL.GL_TEXTURE_MAG_FILTER):
-            G.GL.glTexParameteri(G.GL.GL_TEXTURE_2D, key, G.GL.GL_NEAREST)
-        G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, 0)
+        # the objects' sky occlusion (ibl_dr.occlusion), normal-aware darkening only
+        self.occlusion = sky_occlusion is not None and darkening == "normal"
+        ao = np.zeros((self.height, self.width), np.float32)
+        if sky_occlusion is not None:
+            if sky_occlusion.shape != (self.height, self.width):
+                raise ValueError(
+                    f"sky_occlusion must be ({self.height}, {self.width}), "
+                    f"got {sky_occlusion.shape}"
+                )
+            ao = np.asarray(sky_occlusion, np.float32)
+        ys, xs = np.nonzero(ao > 0)
+        # the occlusion passes touch only this window (GL rows bottom-up): x, y, w, h
+        self.ao_box = (
+            (
+                int(xs.min()),
+                self.height - 1 - int(ys.max()),
+                int(np.ptp(xs)) + 1,
+                int(np.ptp(ys)) + 1,
+            )
+            if len(ys)
+            else None
+        )
+        self.occlusion = self.occlusion and self.ao_box is not None
+        self.sky_occlusion = ao
+        self.ao_tex = _image_texture(ao[..., None])
+        self.c_tex = _image_texture(c)
         self._l = None
-        self._dummy_sm = int(G.GL.glGenTextures(1))
-        G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, self._dummy_sm)
-        G.GL.glTexImage2D(
-            G.GL.GL_TEXTURE_2D, 0, G.GL.GL_R32F, 1, 1, 0, G.GL.GL_RED, G.GL.GL_FLOAT,
-            np.ones(1, np.float32),
-        )  # fmt: skip
-        G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, 0)
+        self._sets_on = {"real": True, "virtual": True}
+        self._dummy_sm = _image_texture(np.ones((1, 1, 1), np.float32))
 
     # -- setup helpers
     def _check_region(self) -> None:
@@ -676,11 +727,14 @@ class RealtimeRenderer:
         self._l = l.copy()
 
     # -- passes
-    def _bind_shadow_maps(self, prog: G.ShaderProgram, unit: int) -> None:
+    def _bind_shadow_maps(self, prog: G.ShaderProgram, unit: int, *, real: bool = True) -> None:
+        """Bind both shadow maps (the virtual set's when that set is on, the real set's when
+        ``real``) to texture units ``unit``, ``unit + 1``."""
         on = []
         mats = []
         for k, kind in enumerate(("virtual", "real")):
-            sm = self.shadow_maps[kind]
+            on_ = self._sets_on["virtual"] if kind == "virtual" else real
+            sm = self.shadow_maps[kind] if on_ else None
             G.GL.glActiveTexture(G.GL.GL_TEXTURE0 + unit + k)
             G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, sm.tex if sm else self._dummy_sm)
             on.append(1 if sm else 0)
@@ -720,6 +774,10 @@ class RealtimeRenderer:
         l = np.asarray(lighting.l, np.float64).reshape(3)
         l = l / np.linalg.norm(l)
         sun = bool(lighting.sun) and l[1] > 0 and float(Pd.max()) > 0
+        self._sets_on = {
+            "real": bool(lighting.real_shadows),
+            "virtual": bool(lighting.virtual_shadows),
+        }
         ms = {}
         self.probes.upload(np.asarray(lighting.coeffs))
         if sun and (self._l is None or float(l @ self._l) < 1 - 1e-12):
@@ -748,7 +806,7 @@ class RealtimeRenderer:
         po.set_uniform("clip_from_world", self.clip_from_world)
         po.set_uniform("per_vertex", 1 if self.lookup == "vertex" else 0)
         self.probes.bind(po, 0)
-        self._bind_shadow_maps(po, 7)
+        self._bind_shadow_maps(po, 7, real=self._sets_on["real"])
         po.set_uniform("Pd", Pd)
         po.set_uniform("light_dir", l)
         po.set_uniform("pass_kind", 0)
@@ -761,15 +819,19 @@ class RealtimeRenderer:
             GL.glEnable(GL.GL_STENCIL_TEST)
             GL.glDepthFunc(GL.GL_LESS)
             GL.glEnable(GL.GL_DEPTH_CLAMP)
-            self._draw_volumes("real", 0xFF)
-            # in a real volume (count ≠ 0 in bits 0–6) → exactly the flag
-            self._stencil_quad(GL.GL_LESS, _REAL_FLAG, _VIRTUAL_BITS, 0xFF)
-            self._draw_volumes("virtual", _VIRTUAL_BITS)  # mod-128 count; bit 7 kept
+            # the real set also masks the virtual shadows and the occlusion (already shaded)
+            if self._sets_on["real"] or self._sets_on["virtual"] or self.occlusion:
+                self._draw_volumes("real", 0xFF)
+                # in a real volume (count ≠ 0 in bits 0–6) → exactly the flag
+                self._stencil_quad(GL.GL_LESS, _REAL_FLAG, _VIRTUAL_BITS, 0xFF)
+            if self._sets_on["virtual"]:
+                self._draw_volumes("virtual", _VIRTUAL_BITS)  # mod-128 count; bit 7 kept
             GL.glDisable(GL.GL_DEPTH_CLAMP)
             # 5. sun on the virtual objects outside every volume
             GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
             GL.glStencilMask(0x00)
-            GL.glStencilFunc(GL.GL_EQUAL, 0, 0xFF)
+            # real_shadows off: the real flag (bit 7) does not shade the objects
+            GL.glStencilFunc(GL.GL_EQUAL, 0, 0xFF if self._sets_on["real"] else _VIRTUAL_BITS)
             GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
             GL.glDepthFunc(GL.GL_LEQUAL)
             GL.glEnable(GL.GL_BLEND)
@@ -784,9 +846,12 @@ class RealtimeRenderer:
                 po.set_uniform("albedo", np.asarray(v.albedo, np.float64))
                 b.draw()
             GL.glDisable(GL.GL_BLEND)
-            # 6. darkening of real surfaces: in a virtual volume and not real-shadowed
-            self._darken(Pa, Pd, l)
+            # 6. darkening of real surfaces: in a virtual volume and not real-shadowed; the
+            # objects' sky occlusion everywhere
+            self._darken(Pa, Pd, l, sun=True)
             GL.glDisable(GL.GL_STENCIL_TEST)
+        elif self.occlusion:
+            self._darken(Pa, Pd, l, sun=False)
         GL.glDepthMask(GL.GL_TRUE)
         GL.glFinish()
         ms["draw"] = 1e3 * (time.perf_counter() - t0) - ms["setup"]
@@ -809,41 +874,74 @@ class RealtimeRenderer:
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
 
-    def _darken(self, Pa, Pd, l) -> None:
+    def _darken(self, Pa, Pd, l, *, sun: bool) -> None:
+        """The background factors ``k`` on the real surfaces (module docstring, step 6): in the
+        objects' sun shadow (stencil count ≠ 0 and not flagged; or stencil 0 and in a
+        shadow-map caster's shadow) and, with the sky occlusion on, everywhere else near the
+        objects (sunlit: stencil 0; real-shadowed: flagged; no sun: all)."""
         GL = G.GL
         pdk = self.p_darken
         pdk.use()
         pdk.set_uniform("clip_from_world", self.clip_from_world)
         pdk.set_uniform("mode", 0 if self.darkening == "normal" else 1)
         pdk.set_uniform("Pa", Pa)
-        pdk.set_uniform("Pd", Pd)
+        pdk.set_uniform("Pd", Pd if sun else np.zeros(3))
         pdk.set_uniform("light_dir", l)
         GL.glActiveTexture(GL.GL_TEXTURE0)
         GL.glBindTexture(GL.GL_TEXTURE_2D, self.c_tex)
         pdk.set_uniform("c_tex", 0)
+        GL.glActiveTexture(GL.GL_TEXTURE3)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, self.ao_tex)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        pdk.set_uniform("ao_tex", 3)
+        pdk.set_uniform("occlusion_on", 1 if self.occlusion else 0)
         pdk.set_uniform("viewport", np.array([self.width, self.height], np.float64))
         self._bind_shadow_maps(pdk, 1)
-        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_FALSE)
         GL.glDepthFunc(GL.GL_LEQUAL)
+        if not sun:  # the sky occlusion alone, every real pixel
+            GL.glDisable(GL.GL_STENCIL_TEST)
+            GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_FALSE)
+            self._occlusion_window(True)
+            self._draw_darkening(state=2, shadow_map=False)
+            self._occlusion_window(False)
+            GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+            return
         GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
-        GL.glStencilMask(0x00)
-        # in a virtual volume and not flagged: clear the count where flagged, then count ≠ 0
+        # clear the count where flagged: then count ≠ 0 means in a virtual volume, not flagged
         self._stencil_quad(GL.GL_EQUAL, _REAL_FLAG, _REAL_FLAG, _VIRTUAL_BITS)
         GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_FALSE)
         GL.glStencilMask(0x00)
-        GL.glStencilFunc(GL.GL_LESS, 0, _VIRTUAL_BITS)
+        sm_virtual = self.shadow_maps["virtual"] is not None and self._sets_on["virtual"]
+        if self._sets_on["virtual"]:
+            GL.glStencilFunc(GL.GL_LESS, 0, _VIRTUAL_BITS)
+            self._draw_darkening(state=0, shadow_map=False)
+            if sm_virtual:  # shadow-map casters: stencil exactly 0, in the virtual map's shadow
+                GL.glStencilFunc(GL.GL_EQUAL, 0, 0xFF)
+                self._draw_darkening(state=0, shadow_map=True)
+        if self.occlusion:
+            self._occlusion_window(True)
+            GL.glStencilFunc(GL.GL_EQUAL, 0, 0xFF)  # sunlit (shadow-map shadows excluded)
+            self._draw_darkening(state=1, shadow_map=sm_virtual)
+            GL.glStencilFunc(GL.GL_EQUAL, _REAL_FLAG, _REAL_FLAG)  # in real shadow
+            self._draw_darkening(state=2, shadow_map=False)
+            self._occlusion_window(False)
+        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+
+    def _occlusion_window(self, on: bool) -> None:
+        """Scissor the occlusion passes to the pixels where ``ao > 0``."""
+        if on:
+            G.GL.glEnable(G.GL.GL_SCISSOR_TEST)
+            G.GL.glScissor(*self.ao_box)
+        else:
+            G.GL.glDisable(G.GL.GL_SCISSOR_TEST)
+
+    def _draw_darkening(self, *, state: int, shadow_map: bool) -> None:
+        pdk = self.p_darken
         pdk.use()
-        pdk.set_uniform("use_shadow_map", 0)
+        pdk.set_uniform("state", state)
+        pdk.set_uniform("use_shadow_map", 1 if shadow_map else 0)
         for b in self.real_buf:
             b.draw()
-        # shadow-map casters: stencil exactly 0, shadowed by the virtual map, lit by the real one
-        if self.shadow_maps["virtual"] is not None:
-            pdk.use()
-            pdk.set_uniform("use_shadow_map", 1)
-            GL.glStencilFunc(GL.GL_EQUAL, 0, 0xFF)
-            for b in self.real_buf:
-                b.draw()
-        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
 
     def close(self) -> None:
         """Free the GL objects (and the context, when this renderer made it)."""
@@ -860,7 +958,7 @@ class RealtimeRenderer:
         self.probes.delete()
         for p in (self.p_depth, self.p_object, self.p_volume, self.p_quad, self.p_darken):
             p.delete()
-        G.GL.glDeleteTextures(2, [self.c_tex, self._dummy_sm])
+        G.GL.glDeleteTextures(3, [self.c_tex, self._dummy_sm, self.ao_tex])
         G.GL.glDeleteVertexArrays(1, [self.quad_vao])
         self.fbo.delete()
         if self._own_ctx:

@@ -1,0 +1,279 @@
+"""``ibl-dr evaluate``: the real-time augmented frame against a path-traced reference composite.
+
+For each lighting state of a scene (several sun positions and a cloud over the sun, the
+capture's sky): the camera frame path-traced by Mitsuba ``sunsky`` without the virtual objects,
+1 % sensor noise (:func:`ibl_dr.frames.cached_frame`); the augmented frame of
+:class:`ibl_dr.augment.Augmenter` (estimate → relight basis → probes → render → composite); the
+reference by differential rendering (:mod:`ibl_dr.differential`); and their differences:
+
+- ΔE2000 of the display images (one exposure, the reference's), mean and 95th percentile, and
+  the relative luminance error and RMSE, per region — ``object`` (virtual-object pixels off its
+  silhouette), ``shadow`` (real pixels the reference darkens by ≥ 10 % or where an object blocks
+  the sun, off the silhouette: defined by the reference alone, so a renderer that darkens more
+  pixels does not dilute it), ``edges`` (the silhouette: the reference's pixel filter blends
+  there, the rasteriser does not), ``rest``;
+- ``Pa``, ``Pd`` against the true lighting of the state;
+- probe irradiance at the object's vertices against Mitsuba's
+  (:func:`ibl_dr.evaluate.secondary_irradiance_truth`);
+- real-time milliseconds per frame (estimate + probes + render + composite; the per-sun maps
+  are rebuilt only when the sun moves and timed apart).
+
+Writes ``evaluate.json`` (per-frame entries and a ``summary``) and per frame ``augmented.png``,
+``reference.png``, ``delta_e.png`` and ``reference.exr`` into the output folder.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: (label, local clock time, sun_scale, sky_scale) per embedded scene, on its capture day.
+STATES = {
+    "courtyard": [
+        ("morning", "10:00", 1.0, 1.0),
+        ("noon", "13:00", 1.0, 1.0),
+        ("afternoon", "17:30", 1.0, 1.0),
+        ("cloud", "13:00", 0.2, 1.1),
+    ],
+    "parking": [
+        ("morning", "10:00", 1.0, 1.0),
+        ("noon", "13:00", 1.0, 1.0),
+        ("afternoon", "15:30", 1.0, 1.0),
+        ("cloud", "13:00", 0.2, 1.1),
+    ],
+}
+FRAME_SPP = 128
+
+
+def _regions(ref_layer, res, R, B):
+    """Boolean ``(H, W)`` masks of the metric regions (module docstring)."""
+    from ibl_dr.offline import non_edge_mask
+
+    interior = non_edge_mask(ref_layer.labels)
+    interior[:, [0, -1]] = interior[[0, -1], :] = False
+    obj = ref_layer.virtual | res.coverage
+    darker_ref = np.all(R < 0.9 * B, axis=-1) & ~obj
+    shade = (darker_ref | ref_layer.shadow_on_real) & ~obj  # the reference's, not ours
+    edges = ~interior & (obj | shade)
+    obj_i = ref_layer.virtual & res.coverage & interior
+    shade_i = shade & interior
+    rest = ~(obj_i | shade_i | edges)
+    return {"object": obj_i, "shadow": shade_i, "edges": edges, "rest": rest}
+
+
+def _vertex_sample(scene, n: int, seed: int = 0):
+    from ibl_dr.scene import virtual_mesh
+
+    pts, nrm = [], []
+    for v in scene.virtual_objects:
+        m = virtual_mesh(v)
+        pts.append(m.vertices)
+        nrm.append(m.normals)
+    p, q = np.concatenate(pts), np.concatenate(nrm)
+    k = np.random.default_rng(seed).choice(len(p), size=min(n, len(p)), replace=False)
+    q = q[k] / np.linalg.norm(q[k], axis=1, keepdims=True)
+    return p[k] + 1e-3 * q, q
+
+
+def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, cache: Path):
+    """One frame's entry (module docstring); writes its images under ``out/label``."""
+    from ibl_dr import differential as DF
+    from ibl_dr.display import auto_exposure, to_display
+    from ibl_dr.evaluate import delta_e2000, region_metrics, secondary_irradiance_truth
+    from ibl_dr.frames import cached_frame, true_lighting
+    from ibl_dr.io import write_exr, write_png
+    from ibl_dr.render.mitsuba_check import reference_layer
+    from ibl_dr.render.realtime import Lighting
+
+    truth = true_lighting(state)
+    B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=cache)
+    aug.frame(B, when)  # warm: the per-sun bases (timed apart)
+    t0 = time.perf_counter()
+    a = aug.frame(B, when)
+    ms_frame = 1e3 * (time.perf_counter() - t0)
+    e = a.result.estimate
+    lit_true = Lighting(
+        Pa=truth["Pa"], Pd=truth["Pd"], l=np.asarray(state.l), coeffs=aug.volume.coeffs,
+        sun=state.sun_scale > 0,
+    )  # fmt: skip
+    ref_layer = reference_layer(scene, aug.layout, lit_true)
+    pair = DF.render_pair(
+        scene, state, ref_layer.virtual, ref_layer.shadow_on_real,
+        spp=128 if quick else 256, max_passes=2 if quick else 8, seed=3,
+    )  # fmt: skip
+    R = DF.composite(pair, B)
+    k = auto_exposure(R)
+    test8, ref8 = to_display(a.hdr, exposure=k), to_display(R, exposure=k)
+    dE = delta_e2000(test8, ref8)
+    regions = _regions(ref_layer, a.layer, R, B)
+    metrics = {name: region_metrics(a.hdr, R, dE, m) for name, m in regions.items()}
+    floor = None  # the reference's own noise: ΔE between its two independent halves, / √2
+    if pair.halves is not None and regions["object"].any():
+        sl = pair.box.slices()
+        h0, h1 = (np.array(R) for _ in range(2))
+        h0[sl] = np.where(pair.mask[sl][..., None], pair.halves[0], h0[sl])
+        h1[sl] = np.where(pair.mask[sl][..., None], pair.halves[1], h1[sl])
+        dh = delta_e2000(to_display(h0, exposure=k), to_display(h1, exposure=k))
+        floor = float(dh[regions["object"]].mean() / np.sqrt(2))
+    ablation = _ablation(aug, a, B, R, ref8, k, regions)
+    p, n = _vertex_sample(scene, 64 if quick else 256)
+    E_true, _ = secondary_irradiance_truth(scene, state, p, n, spp=512 if quick else 4096)
+    E_probe = aug.volume.irradiance(p, n)
+    lit_pts = np.all(E_true > 0, axis=1)  # vertices on the base face into the ground: no light
+    d = out / label.replace(" ", "_")
+    d.mkdir(parents=True, exist_ok=True)
+    write_png(d / "augmented.png", test8)
+    write_png(d / "reference.png", ref8)
+    write_png(d / "delta_e.png", _heat(dE, 5.0))
+    write_exr(d / "reference.exr", R.astype(np.float32))
+    Pa_err = e.Pa / truth["Pa"] - 1
+    Pd_err = e.Pd / truth["Pd"] - 1 if state.sun_scale > 0 else None
+    return {
+        "label": label,
+        "time": str(when),
+        "sun_scale": state.sun_scale,
+        "sky_scale": state.sky_scale,
+        "Pa": e.Pa,
+        "Pd": e.Pd,
+        "Pa_true": truth["Pa"],
+        "Pd_true": truth["Pd"],
+        "Pa_rel_error": float(np.abs(Pa_err).max()),
+        "Pd_rel_error": None if Pd_err is None else float(np.abs(Pd_err).max()),
+        "sun_visible": e.sun_visible,
+        "regions": metrics,
+        "probe_irradiance_rel_error": float(
+            np.mean(np.abs(E_probe[lit_pts] - E_true[lit_pts]) / E_true[lit_pts])
+        ),
+        "probe_vertices": int(lit_pts.sum()),
+        "reference_spp": pair.spp,
+        "reference_noise_delta_e2000_object": floor,
+        "reference_rel_se": pair.rel_se,
+        "plan": None if a.plan is None else a.plan.to_json(),
+        "ablation": ablation,
+        "realtime_ms": ms_frame,
+        "realtime_ms_stages": a.ms,
+    }
+
+
+#: The planner's switchable effects (fields of :class:`ibl_dr.render.realtime.Lighting`).
+EFFECTS = ("sun", "real_shadows", "virtual_shadows")
+
+
+def _ablation(aug, a, B, R, ref8, exposure, regions) -> dict:
+    """For each effect: mean ΔE2000 against the reference with it on and with it off (the
+    rest as planned), over the object and shadow regions and wherever the two renders differ;
+    ``added`` = off − on, and whether the planner kept it."""
+    import dataclasses
+
+    from ibl_dr.display import to_display
+    from ibl_dr.evaluate import delta_e2000
+    from ibl_dr.render.realtime import composite
+
+    out = {}
+    for eff in EFFECTS:
+        imgs = {}
+        for on in (True, False):
+            lit = dataclasses.replace(a.lighting, **{eff: on})
+            imgs[on] = composite(aug.renderer.render(lit).layer, B.astype(np.float32))
+        differ = np.any(np.abs(imgs[True] - imgs[False]) > 1e-6 * (1 + np.abs(R)), axis=-1)
+        where = regions["object"] | regions["shadow"] | (differ & ~regions["edges"])
+        dE = {
+            on: float(delta_e2000(to_display(img, exposure=exposure), ref8)[where].mean())
+            for on, img in imgs.items()
+        }
+        kept = bool(getattr(a.plan, eff)) if a.plan is not None else True
+        out[eff] = {"kept": kept, "dE_on": dE[True], "dE_off": dE[False],
+                    "added": dE[False] - dE[True]}  # fmt: skip
+    return out
+
+
+def _heat(x: np.ndarray, vmax: float) -> np.ndarray:
+    """8-bit RGB heat map of ``x`` over ``[0, vmax]`` (matplotlib ``magma``)."""
+    from matplotlib import colormaps
+
+    return (colormaps["magma"](np.clip(x / vmax, 0, 1))[..., :3] * 255).astype(np.uint8)
+
+
+def _mean(entries, path):
+    vals = []
+    for e in entries:
+        v = e
+        for k in path:
+            v = v.get(k) if isinstance(v, dict) else None
+        if v is not None:
+            vals.append(v)
+    return float(np.mean(vals)) if vals else None
+
+
+def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress: bool = True):
+    """Evaluate ``scene_path``'s states (:data:`STATES`; ``quick``: two states, fewer samples)
+    into ``out``; returns the report (also ``out/evaluate.json``)."""
+    from tqdm import tqdm
+
+    from ibl_dr.augment import Augmenter
+    from ibl_dr.frames import SkyState
+    from ibl_dr.io import json_safe, write_json_atomic
+    from ibl_dr.machine import one_line
+    from ibl_dr.scene import load_scene
+    from ibl_dr.sun import sun_position
+
+    scene = load_scene(scene_path)
+    if scene.name not in STATES:
+        raise ValueError(
+            f"evaluate: no lighting states for scene {scene.name!r}; known: {list(STATES)}"
+        )
+    offline = Path(offline) if offline else Path("results") / "offline" / scene.name
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    states = STATES[scene.name]
+    if quick:
+        states = [states[1], states[3]]
+    day = scene.capture.time.date().isoformat()
+    cache = Path(__file__).resolve().parents[1] / ".cache" / "frames"
+    t_start = time.perf_counter()
+    entries = []
+    with Augmenter(scene, offline) as aug:
+        for label, clock, sun_scale, sky_scale in tqdm(
+            states, disable=not progress, desc="evaluate"
+        ):
+            when = f"{day}T{clock}:00"
+            sp = sun_position(scene.site, when)
+            state = SkyState.of_scene(scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale)
+            entries.append(
+                evaluate_frame(aug, scene, label, when, state, out, quick=quick, cache=cache)
+            )
+    abl = {}
+    for eff in EFFECTS:
+        for kept in (True, False):
+            v = [f["ablation"][eff]["added"] for f in entries if f["ablation"][eff]["kept"] == kept]
+            abl[f"{eff}_{'kept' if kept else 'dropped'}"] = {
+                "frames": len(v),
+                "added_delta_e2000_mean": float(np.mean(v)) if v else None,
+            }
+    summary = {
+        "object_delta_e2000_mean": _mean(entries, ("regions", "object", "delta_e2000_mean")),
+        "shadow_delta_e2000_mean": _mean(entries, ("regions", "shadow", "delta_e2000_mean")),
+        "edges_delta_e2000_mean": _mean(entries, ("regions", "edges", "delta_e2000_mean")),
+        "rest_delta_e2000_mean": _mean(entries, ("regions", "rest", "delta_e2000_mean")),
+        "reference_noise_delta_e2000_object": _mean(
+            entries, ("reference_noise_delta_e2000_object",)
+        ),
+        "Pa_rel_error": _mean(entries, ("Pa_rel_error",)),
+        "Pd_rel_error": _mean(entries, ("Pd_rel_error",)),
+        "probe_irradiance_rel_error": _mean(entries, ("probe_irradiance_rel_error",)),
+        "realtime_ms_per_frame": _mean(entries, ("realtime_ms",)),
+        "ablation": abl,
+    }
+    report = {
+        "scene": scene.name,
+        "machine": one_line(),
+        "quick": quick,
+        "seconds": time.perf_counter() - t_start,
+        "frames": entries,
+        "summary": summary,
+    }
+    report = json_safe(report)
+    write_json_atomic(out / "evaluate.json", report)
+    return report
