@@ -51,6 +51,7 @@ class Augmenter:
         context=None,
         plan: bool = True,
         occlusion: bool = True,
+        bounce_spp: int = 32,
     ):
         from ibl_dr import relight as RL
         from ibl_dr import volume as V
@@ -82,6 +83,8 @@ class Augmenter:
             context=context,
             sky_occlusion=ao,
         )
+        self.model, self.bounce_spp = model, int(bounce_spp)
+        self._bounce = None  # (l, camera-space b) of the last sun
         self.planner = None
         if plan:
             from ibl_dr.planner import EffectPlanner
@@ -110,6 +113,8 @@ class Augmenter:
             self.volume = V.IrradianceVolume(self.layout, basis)
         elif self.volume.basis is not basis:
             self.volume.set_basis(basis)
+        if self.model == "3term" and sun.above_horizon:
+            self._update_bounce(l)
         ms["sun_maps"] = 1e3 * (time.perf_counter() - t)
         plan = None
         if self.planner is not None:
@@ -143,6 +148,35 @@ class Augmenter:
             plan=plan,
             lighting=lit,
         )
+
+    def _update_bounce(self, l) -> None:
+        """The camera-space sun-bounce basis for sun ``l`` (Mitsuba, ``bounce_spp`` cosine
+        rays per pixel off the albedo env map, edge-aware filtered), rebuilt when the sun has
+        moved more than the relighter's threshold, for the renderer's darkening."""
+        from ibl_dr import reference as R
+        from ibl_dr.albedo import EdgeAwareFilter, sun_emitter_dict
+        from ibl_dr.offline import camera_gbuffer
+
+        if self._bounce is not None:
+            cos_max = np.cos(np.radians(self.relighter.cache.threshold_deg))
+            if float(self._bounce @ l) >= cos_max:
+                return
+        if not hasattr(self, "_gcam"):
+            self._gcam = camera_gbuffer(self.scene, mscene=self.relighter.mscene)
+            self._gfilter = EdgeAwareFilter.for_gbuffer(self._gcam)
+        g = self._gcam
+        m = ~g.sky
+        ms, _bsdf = self.estimator.maps.albedo_env.scene(
+            self.scene, sun_emitter_dict(l, (1.0, 1.0, 1.0))
+        )
+        b, _ = R.hemisphere_irradiance(
+            ms, g.position[m].astype(np.float64), g.normal[m].astype(np.float64),
+            spp=self.bounce_spp,
+        )  # fmt: skip
+        full = np.zeros((*g.shape, 3))
+        full[m] = b
+        self.renderer.set_bounce(self._gfilter(full))
+        self._bounce = np.asarray(l, np.float64).copy()
 
     def close(self) -> None:
         self.renderer.close()

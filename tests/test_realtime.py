@@ -373,3 +373,30 @@ def test_sky_occlusion_darkens_the_ground_beside_the_object_even_without_sun(set
     kd = sunny.layer[..., 0][lit_near]
     assert np.all(kd >= 1 - ao[lit_near] - 1e-6) and np.all(kd < 1)
     assert np.mean(kd > 1 - ao[lit_near] + 1e-3) > 0.9  # the sun's part stays
+
+
+@pytest.mark.gl
+def test_darkening_keeps_the_sun_bounce_a_blocked_sun_leaves(setups):
+    """With the camera-space bounce basis ``b`` set, the factor in the object's sun shadow is
+    ``(c·Pa + b·Pd)/(c·Pa + b·Pd + Pd·n·l)``: checked against the factor without it,
+    ``k₀ = c·Pa/(c·Pa + Pd·n·l)``, which gives ``Pd·n·l = c·Pa·(1/k₀ − 1)`` per pixel."""
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    b = np.full(c.shape, 0.2)
+    with RealtimeRenderer(scene, lay, sky_weight=c) as r:
+        k0 = r.render(lit)
+        r.set_bounce(b)
+        kb = r.render(lit)
+        r.set_bounce(None)
+        back = r.render(lit)
+    np.testing.assert_array_equal(back.layer, k0.layer)
+    m = k0.shadow_on_real()
+    assert m.sum() > 100
+    a = (c * lit.Pa)[m]
+    direct = a * (1 / k0.layer[..., :3][m] - 1)
+    want = (a + 0.2 * lit.Pd) / (a + 0.2 * lit.Pd + direct)
+    np.testing.assert_allclose(kb.layer[..., :3][m], want, rtol=1e-5)
+    with pytest.raises(ValueError, match="bounce"):
+        RealtimeRenderer.set_bounce(r, np.zeros((2, 2, 3)))

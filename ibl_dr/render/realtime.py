@@ -203,6 +203,7 @@ uniform int use_shadow_map;     // 1: darken only where the virtual shadow map s
 uniform int state;              // 0: in the objects' sun shadow; 1: sunlit; 2: no sun
 uniform int occlusion_on;       // 1: remove the objects' sky occlusion from the ambient
 uniform sampler2D ao_tex;       // the objects' sky occlusion ao (R), row 0 at the bottom
+uniform sampler2D b_tex;        // camera-space sun-bounce basis b (RGB) of the current sun
 uniform vec3 Pa;
 uniform vec3 Pd;
 uniform vec3 light_dir;
@@ -229,7 +230,8 @@ void main() {
     if (mode == 1) {
         k = Pa / max(Pa + Pd, vec3(1e-30));
     } else {
-        vec3 amb = texture(c_tex, uv).rgb * Pa;
+        // the light a blocked sun leaves: sky (c·Pa) and the sun's bounce off the scene (b·Pd)
+        vec3 amb = texture(c_tex, uv).rgb * Pa + texture(b_tex, uv).rgb * Pd;
         vec3 direct = Pd * max(nl, 0.0);
         if (st == 0)  // the sun blocked, and the hidden sky
             k = (1.0 - ao) * amb / max(amb + direct, vec3(1e-30));
@@ -691,6 +693,7 @@ class RealtimeRenderer:
         self.sky_occlusion = ao
         self.ao_tex = _image_texture(ao[..., None])
         self.c_tex = _image_texture(c)
+        self.b_tex = _image_texture(np.zeros((self.height, self.width, 3), np.float32))
         self._l = None
         self._sets_on = {"real": True, "virtual": True}
         self._dummy_sm = _image_texture(np.ones((1, 1, 1), np.float32))
@@ -861,6 +864,22 @@ class RealtimeRenderer:
         ms["readback"] = 1e3 * (time.perf_counter() - t1)
         return RenderResult(layer=layer, stencil=stencil, ms=ms)
 
+    def set_bounce(self, b: np.ndarray | None) -> None:
+        """The camera-space sun-bounce basis ``b`` ``(H, W, 3)`` (irradiance per unit ``Pd``)
+        of the current sun for the normal-aware darkening — what a blocked sun still leaves is
+        ``c·Pa + b·Pd`` (3-term model) — or None for ``c·Pa`` alone."""
+        h, w = self.height, self.width
+        b = np.zeros((h, w, 3), np.float32) if b is None else np.asarray(b, np.float32)
+        if b.shape != (h, w, 3):
+            raise ValueError(f"bounce must be ({h}, {w}, 3), got {b.shape}")
+        self.ctx.make_current()
+        G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, self.b_tex)
+        G.GL.glTexSubImage2D(
+            G.GL.GL_TEXTURE_2D, 0, 0, 0, w, h, G.GL.GL_RGB, G.GL.GL_FLOAT,
+            np.ascontiguousarray(b[::-1]),
+        )  # fmt: skip
+        G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, 0)
+
     def _stencil_quad(self, func, ref: int, mask: int, write: int) -> None:
         """A full-screen pass on the stencil alone: where ``(ref & mask) func (stencil & mask)``
         the stencil bits in ``write`` become those of ``ref``."""
@@ -894,6 +913,10 @@ class RealtimeRenderer:
         GL.glBindTexture(GL.GL_TEXTURE_2D, self.ao_tex)
         GL.glActiveTexture(GL.GL_TEXTURE0)
         pdk.set_uniform("ao_tex", 3)
+        GL.glActiveTexture(GL.GL_TEXTURE4)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, self.b_tex)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        pdk.set_uniform("b_tex", 4)
         pdk.set_uniform("occlusion_on", 1 if self.occlusion else 0)
         pdk.set_uniform("viewport", np.array([self.width, self.height], np.float64))
         self._bind_shadow_maps(pdk, 1)
@@ -958,7 +981,7 @@ class RealtimeRenderer:
         self.probes.delete()
         for p in (self.p_depth, self.p_object, self.p_volume, self.p_quad, self.p_darken):
             p.delete()
-        G.GL.glDeleteTextures(3, [self.c_tex, self._dummy_sm, self.ao_tex])
+        G.GL.glDeleteTextures(4, [self.c_tex, self._dummy_sm, self.ao_tex, self.b_tex])
         G.GL.glDeleteVertexArrays(1, [self.quad_vao])
         self.fbo.delete()
         if self._own_ctx:
