@@ -53,9 +53,10 @@ class Augmenter:
         occlusion: bool = True,
         bounce_spp: int = 32,
     ):
+        from ibl_dr import offline as O
         from ibl_dr import relight as RL
         from ibl_dr import volume as V
-        from ibl_dr.io import read_exr
+        from ibl_dr.albedo import EdgeAwareFilter
         from ibl_dr.perframe import FrameEstimator
         from ibl_dr.render.realtime import RealtimeRenderer
 
@@ -68,28 +69,34 @@ class Augmenter:
             scene, self.maps.surface_id, self.relighter.far, mscene=self.relighter.mscene
         )
         self.volume = None
-        c = read_exr(off / "camera_sky_weight.exr").astype(np.float64)
+        # one camera G-buffer of the real scene for the occlusion, the planner and the bounce
+        self.gcam = O.camera_gbuffer(scene, mscene=self.relighter.mscene)
         ao = None
         if occlusion:
             from ibl_dr.occlusion import object_sky_occlusion
 
-            ao = object_sky_occlusion(scene)
+            ao = object_sky_occlusion(scene, camera_gbuffer=self.gcam)
         self.renderer = RealtimeRenderer(
             scene,
             self.layout,
             lookup=lookup,
             darkening=darkening,
-            sky_weight=c,
+            sky_weight=self.estimator.maps.c_uniform,
             context=context,
             sky_occlusion=ao,
         )
         self.model, self.bounce_spp = model, int(bounce_spp)
-        self._bounce = None  # (l, camera-space b) of the last sun
+        self._gfilter = EdgeAwareFilter.for_gbuffer(self.gcam)
+        self.bounce = O.SunMapCache(
+            self._camera_bounce, threshold_deg=self.relighter.cache.threshold_deg
+        )
         self.planner = None
         if plan:
             from ibl_dr.planner import EffectPlanner
 
-            self.planner = EffectPlanner(scene, self.layout)
+            self.planner = EffectPlanner(
+                scene, self.layout, mscene=self.relighter.mscene, camera_gbuffer=self.gcam
+            )
 
     def frame(self, frame, when) -> Augmented:
         """Augment ``frame`` (a :class:`~ibl_dr.frame_io.Frame` or ``(H, W, 3)`` array) taken
@@ -114,7 +121,10 @@ class Augmenter:
         elif self.volume.basis is not basis:
             self.volume.set_basis(basis)
         if self.model == "3term" and sun.above_horizon:
-            self._update_bounce(l)
+            misses = self.bounce.misses
+            b = self.bounce.get(l)
+            if self.bounce.misses > misses:
+                self.renderer.set_bounce(b)
         ms["sun_maps"] = 1e3 * (time.perf_counter() - t)
         plan = None
         if self.planner is not None:
@@ -137,7 +147,7 @@ class Augmenter:
         )
         t = time.perf_counter()
         res = self.renderer.render(lit)
-        hdr = composite(res.layer, frame.I.astype(np.float32))
+        hdr = composite(res.layer, frame.I)
         ms["render"] = 1e3 * (time.perf_counter() - t)
         return Augmented(
             hdr=hdr,
@@ -149,22 +159,14 @@ class Augmenter:
             lighting=lit,
         )
 
-    def _update_bounce(self, l) -> None:
-        """The camera-space sun-bounce basis for sun ``l`` (Mitsuba, ``bounce_spp`` cosine
-        rays per pixel off the albedo env map, edge-aware filtered), rebuilt when the sun has
-        moved more than the relighter's threshold, for the renderer's darkening."""
+    def _camera_bounce(self, l) -> np.ndarray:
+        """The camera-space sun-bounce basis ``(H, W, 3)`` for sun ``l`` (Mitsuba,
+        ``bounce_spp`` cosine rays per pixel off the albedo env map, edge-aware filtered), for
+        the renderer's darkening; cached per sun direction (:attr:`bounce`)."""
         from ibl_dr import reference as R
-        from ibl_dr.albedo import EdgeAwareFilter, sun_emitter_dict
-        from ibl_dr.offline import camera_gbuffer
+        from ibl_dr.albedo import sun_emitter_dict
 
-        if self._bounce is not None:
-            cos_max = np.cos(np.radians(self.relighter.cache.threshold_deg))
-            if float(self._bounce @ l) >= cos_max:
-                return
-        if not hasattr(self, "_gcam"):
-            self._gcam = camera_gbuffer(self.scene, mscene=self.relighter.mscene)
-            self._gfilter = EdgeAwareFilter.for_gbuffer(self._gcam)
-        g = self._gcam
+        g = self.gcam
         m = ~g.sky
         ms, _bsdf = self.estimator.maps.albedo_env.scene(
             self.scene, sun_emitter_dict(l, (1.0, 1.0, 1.0))
@@ -175,8 +177,7 @@ class Augmenter:
         )  # fmt: skip
         full = np.zeros((*g.shape, 3))
         full[m] = b
-        self.renderer.set_bounce(self._gfilter(full))
-        self._bounce = np.asarray(l, np.float64).copy()
+        return self._gfilter(full)
 
     def close(self) -> None:
         self.renderer.close()

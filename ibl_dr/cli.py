@@ -290,6 +290,21 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _add_frame_arguments(sp) -> None:
+    """The arguments of a command on one camera frame (read by :func:`_frame_args`)."""
+    sp.add_argument("scene")
+    sp.add_argument("frame", help="camera frame: .exr, or 8-bit sRGB .png/.jpg/.jpeg")
+    sp.add_argument(
+        "--time",
+        help="when the frame was taken, ISO 8601; without an offset, local clock time at the "
+        "site (default: the scene's capture time, capture.time)",
+    )
+    sp.add_argument(
+        "--offline", help="folder of `ibl-dr offline` (default results/offline/<scene>)"
+    )
+    sp.add_argument("--model", choices=("2term", "3term"), default="3term")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ibl-dr", description=__doc__.splitlines()[0])
     p.add_argument(
@@ -342,18 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
         "(decoded by the sRGB EOTF; pixels at code 255 in any channel are saturated and not "
         "used), the camera's resolution.",
     )
-    sp.add_argument("scene")
-    sp.add_argument("frame", help="camera frame: .exr, or 8-bit sRGB .png/.jpg/.jpeg")
-    sp.add_argument(
-        "--time",
-        help="when the frame was taken, ISO 8601; without an offset, local clock time at the "
-        "site (default: the scene's capture time, capture.time)",
-    )
-    sp.add_argument(
-        "--offline", help="folder of `ibl-dr offline` (default results/offline/<scene>)"
-    )
+    _add_frame_arguments(sp)
     sp.add_argument("--json", action="store_true", help="print one JSON object")
-    sp.add_argument("--model", choices=("2term", "3term"), default="3term")
     sp.add_argument(
         "--sky",
         choices=("shape", "uniform"),
@@ -372,14 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
         "`ibl-dr offline SCENE`; writes augmented.exr (linear HDR), augmented.png (display) and "
         "render.json to --out.",
     )
-    sp.add_argument("scene")
-    sp.add_argument("frame")
+    _add_frame_arguments(sp)
     sp.add_argument("--out", required=True)
-    sp.add_argument("--time", help="when the frame was taken, ISO 8601 (default: capture.time)")
-    sp.add_argument(
-        "--offline", help="folder of `ibl-dr offline` (default results/offline/<scene>)"
-    )
-    sp.add_argument("--model", choices=("2term", "3term"), default="3term")
     sp.add_argument("--lookup", choices=("vertex", "pixel"), default="vertex")
     sp.add_argument("--darkening", choices=("normal", "paper"), default="normal")
     sp.add_argument("--exposure", type=float, help="display exposure (default: auto, log-average)")

@@ -22,18 +22,21 @@ import numpy as np
 from ibl_dr import reference as R
 
 
-def object_sky_occlusion(scene, *, rays: int = 128, radius: float = 2.0, seed: int = 0):
+def object_sky_occlusion(
+    scene, *, rays: int = 128, radius: float = 2.0, seed: int = 0, camera_gbuffer=None
+):
     """``ao`` ``(H, W)`` float32 in [0, 1] for the scene camera (0 on the objects, on sky and
-    farther than ``radius`` × the objects' bounding-box diagonal from their centre)."""
+    farther than ``radius`` × the objects' bounding-box diagonal from their centre);
+    ``camera_gbuffer``: the real scene's camera G-buffer when the caller has it."""
     from ibl_dr import mitsuba_scene as MS
-    from ibl_dr.offline import camera_gbuffer
+    from ibl_dr import offline as O
     from ibl_dr.scene import virtual_mesh
 
     w, h = scene.camera.resolution
     ao = np.zeros((h, w), np.float32)
     if not scene.virtual_objects:
         return ao
-    g = camera_gbuffer(scene)
+    g = camera_gbuffer or O.camera_gbuffer(scene)
     v = np.concatenate([virtual_mesh(o).vertices for o in scene.virtual_objects])
     lo, hi = v.min(axis=0), v.max(axis=0)
     centre, reach = (lo + hi) / 2, radius * float(np.linalg.norm(hi - lo))

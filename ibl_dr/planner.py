@@ -62,7 +62,8 @@ class EffectPlanner:
     """Plans the effects of the frames of ``scene`` (module docstring). ``layout``: the probe
     layout (for the neighbourhood); ``max_points``: object vertices sampled for the shadow
     tests; ``bounce_threshold``: the bounce share below which the 3-term model's bounce is not
-    needed."""
+    needed; ``mscene``, ``camera_gbuffer``: the real-scene Mitsuba scene and the camera
+    G-buffer when the caller has them (made here otherwise)."""
 
     def __init__(
         self,
@@ -72,6 +73,8 @@ class EffectPlanner:
         max_points: int = 2000,
         bounce_threshold: float = 0.02,
         threshold_deg: float = 0.5,
+        mscene=None,
+        camera_gbuffer=None,
     ):
         from ibl_dr import offline as O
         from ibl_dr.scene import virtual_mesh
@@ -87,11 +90,15 @@ class EffectPlanner:
         p, n = np.concatenate(pts), np.concatenate(nrm)
         k = np.random.default_rng(0).choice(len(p), size=min(max_points, len(p)), replace=False)
         self.points, self.normals = p[k], n[k]
-        self.mscene = O.real_scene(scene)
-        self.camera_depth = O.camera_gbuffer(scene, mscene=self.mscene).distance
+        self.mscene = mscene or O.real_scene(scene)
+        g = camera_gbuffer or O.camera_gbuffer(scene, mscene=self.mscene)
+        self.camera_depth = g.distance
         self.probes = probes_near(layout, p, margin=1)
-        self.threshold_deg = float(threshold_deg)
-        self._geometry = None  # (l, decisions) of the last sun direction
+        # the two shadow tests depend on l alone: (shaded, facing, pixels) per sun direction
+        self.geometry = O.SunMapCache(
+            lambda l: (*self._in_real_shadow(l), self._shadow_pixels_seen(l)),
+            threshold_deg=threshold_deg,
+        )
 
     def _in_real_shadow(self, l) -> tuple[int, int]:
         """``(shaded, facing)``: object points facing the sun, and how many of them a real
@@ -103,17 +110,6 @@ class EffectPlanner:
             return 0, 0
         s = R.sun_visibility(self.mscene, self.points[facing], self.normals[facing], l)
         return int(np.count_nonzero(s < 0.5)), int(facing.sum())
-
-    def _sun_geometry(self, l) -> tuple[int, int, int]:
-        """The two shadow tests for sun direction ``l``, cached while the sun moves less than
-        ``threshold_deg`` (they depend on ``l`` only)."""
-        if self._geometry is not None:
-            l0, out = self._geometry
-            if float(l0 @ l) >= np.cos(np.radians(self.threshold_deg)):
-                return out
-        out = (*self._in_real_shadow(l), self._shadow_pixels_seen(l))
-        self._geometry = (l.copy(), out)
-        return out
 
     def _shadow_pixels_seen(self, l) -> int:
         """How many camera pixels see a real surface point that an object point shades."""
@@ -152,7 +148,7 @@ class EffectPlanner:
         )
         real = virt = False
         if sun:
-            n_shade, n_facing, n_px = self._sun_geometry(l)
+            n_shade, n_facing, n_px = self.geometry.get(l)
             real = n_shade > 0
             why["real_shadows"] = (
                 f"{n_shade} of {n_facing} sunward object points in a real caster's shadow"
