@@ -5,7 +5,6 @@ SHELL := /bin/bash
 VENV := .venv
 BIN := $(VENV)/bin
 SCENE ?= scenes/courtyard
-OUT ?= results/preview
 
 .PHONY: setup demo test unit lint format scenes clean
 
@@ -13,8 +12,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(BIN)/ibl-dr offline $(SCENE) --out results/offline/$(notdir $(SCENE))
-	$(BIN)/ibl-dr preview $(SCENE) --out $(OUT)
+	$(BIN)/ibl-dr demo --scene $(SCENE) --out results/demo
 
 lint: setup
 	$(BIN)/ruff check .

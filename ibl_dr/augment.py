@@ -9,6 +9,7 @@ RealtimeRenderer`; :func:`ibl_dr.render.realtime.composite` over the frame.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,8 @@ class Augmented:
     layer (:class:`~ibl_dr.render.realtime.RenderResult`), ``result`` the estimate
     (:class:`~ibl_dr.perframe.FrameResult`), ``casters`` how each caster casts, ``ms`` per
     stage, ``plan`` the effect planner's :class:`~ibl_dr.planner.Plan` (None without one),
-    ``lighting`` the :class:`~ibl_dr.render.realtime.Lighting` rendered."""
+    ``lighting`` the :class:`~ibl_dr.render.realtime.Lighting` rendered, ``raw_estimate`` the
+    frame's own estimate (before a temporal filter; ``result.estimate`` is what was used)."""
 
     hdr: np.ndarray
     layer: object
@@ -31,6 +33,13 @@ class Augmented:
     ms: dict
     plan: object = None
     lighting: object = None
+    raw_estimate: object = None
+
+
+#: How the renderer gets the ambient (secondary) light of the virtual objects: the irradiance
+#: volume (the paper's), one probe at the capture point for every point (distant IBL), or the
+#: constant sky irradiance ``Pa`` for every point and normal (the basic Phong + ambient).
+AMBIENTS = ("volume", "distant", "constant")
 
 
 class Augmenter:
@@ -38,7 +47,17 @@ class Augmenter:
     objects' sky occlusion, renderer) of ``scene`` with the offline maps in ``offline_dir``;
     :meth:`frame` augments one frame. ``plan``: decide the effects per frame
     (:mod:`ibl_dr.planner`); ``occlusion``: darken the real scene where the objects hide the
-    sky (:mod:`ibl_dr.occlusion`; beyond the paper)."""
+    sky (:mod:`ibl_dr.occlusion`; beyond the paper).
+
+    ``sun_threshold_deg``: how far the sun moves before the per-sun maps (estimate basis,
+    relight basis, planner tests) are rebuilt; ``smooth_threshold_deg``: how far before their
+    smooth, path-traced terms (and the camera bounce) are (:class:`ibl_dr.perframe.
+    FrameEstimator`). ``ambient``: one of :data:`AMBIENTS`.
+    ``M``: gather directions per probe; ``probe_spacing`` ``(3,)`` m or None for the scene's
+    ``[probes]`` spacing (same region); ``env_scale``: relight and gather an env map
+    ``1/env_scale`` of the offline one (:meth:`ibl_dr.relight.EnvMaps.downsampled`).
+    :meth:`variant` makes an augmenter with other options that shares every part the change
+    leaves alone (the accuracy–time study, :mod:`ibl_dr.study`)."""
 
     def __init__(
         self,
@@ -52,55 +71,170 @@ class Augmenter:
         plan: bool = True,
         occlusion: bool = True,
         bounce_spp: int = 32,
+        ambient: str = "volume",
+        M: int = 512,
+        probe_spacing=None,
+        env_scale: int = 1,
+        sun_threshold_deg: float = 0.5,
+        smooth_threshold_deg: float = 2.0,
+        _share: Augmenter | None = None,
     ):
-        from ibl_dr import offline as O
-        from ibl_dr import relight as RL
-        from ibl_dr import volume as V
-        from ibl_dr.albedo import EdgeAwareFilter
-        from ibl_dr.perframe import FrameEstimator
+        if ambient not in AMBIENTS:
+            raise ValueError(f"Augmenter: ambient must be one of {AMBIENTS}, got {ambient!r}")
+        self.scene, self.offline_dir = scene, Path(offline_dir)
+        self.options = dict(
+            model=model, lookup=lookup, darkening=darkening, plan=plan, occlusion=occlusion,
+            bounce_spp=int(bounce_spp), ambient=ambient, M=int(M),
+            probe_spacing=None if probe_spacing is None else tuple(map(float, probe_spacing)),
+            env_scale=int(env_scale), sun_threshold_deg=float(sun_threshold_deg),
+            smooth_threshold_deg=float(smooth_threshold_deg),
+        )  # fmt: skip
+        self.model, self.bounce_spp, self.ambient = model, int(bounce_spp), ambient
+        self._parts = {}
+        share = _share._parts if _share is not None else {}
+        o = self.options
+
+        def part(name, keys, make):
+            key = tuple(o[k] for k in keys)
+            if name in share and share[name][0] == key:
+                self._parts[name] = share[name]
+            else:
+                self._parts[name] = (key, make())
+            return self._parts[name][1]
+
+        T, S = "sun_threshold_deg", "smooth_threshold_deg"
+        self.estimator = part("estimator", ("model", T, S), self._make_estimator)
+        self.maps = part("maps", ("env_scale",), self._make_maps)
+        self.relighter = part("relighter", ("model", "env_scale", T, S), self._make_relighter)
+        self.layout = part("layout", ("env_scale", "M", "probe_spacing"), self._make_layout)
+        self.distant = None
+        if ambient == "distant":
+            self.distant = part("distant", ("env_scale", "M"), self._make_distant)
+        self.gcam = part("gcam", (), self._make_gcam)
+        ao = part("occlusion", ("occlusion",), self._make_occlusion)
+        self._gfilter = part("gfilter", (), self._make_gfilter)
+        self.bounce = part("bounce", ("model", "bounce_spp", S), self._make_bounce)
+        self.volume = self._distant_volume = None
+        self._ctx = context if context is not None else (_share.context if _share else None)
         from ibl_dr.render.realtime import RealtimeRenderer
 
-        self.scene = scene
-        off = Path(offline_dir)
-        self.estimator = FrameEstimator(scene, off, model=model)
-        self.maps = RL.load_envmaps(off)
-        self.relighter = RL.SunRelighter(scene, self.maps, model=model)
-        self.layout = V.probe_layout(
-            scene, self.maps.surface_id, self.relighter.far, mscene=self.relighter.mscene
-        )
-        self.volume = None
-        # one camera G-buffer of the real scene for the occlusion, the planner and the bounce
-        self.gcam = O.camera_gbuffer(scene, mscene=self.relighter.mscene)
-        ao = None
-        if occlusion:
-            from ibl_dr.occlusion import object_sky_occlusion
-
-            ao = object_sky_occlusion(scene, camera_gbuffer=self.gcam)
         self.renderer = RealtimeRenderer(
             scene,
             self.layout,
             lookup=lookup,
             darkening=darkening,
             sky_weight=self.estimator.maps.c_uniform,
-            context=context,
+            context=self._ctx,
             sky_occlusion=ao,
         )
-        self.model, self.bounce_spp = model, int(bounce_spp)
-        self._gfilter = EdgeAwareFilter.for_gbuffer(self.gcam)
-        self.bounce = O.SunMapCache(
-            self._camera_bounce, threshold_deg=self.relighter.cache.threshold_deg
-        )
+        self._bounce_shown = None
         self.planner = None
         if plan:
-            from ibl_dr.planner import EffectPlanner
-
-            self.planner = EffectPlanner(
-                scene, self.layout, mscene=self.relighter.mscene, camera_gbuffer=self.gcam
+            self.planner = part(
+                "planner", ("env_scale", "M", "probe_spacing", T), self._make_planner
             )
 
-    def frame(self, frame, when) -> Augmented:
+    @property
+    def context(self):
+        r"""The OpenGL context the renderer draws in (shared with :meth:`variant`\ s)."""
+        return self.renderer.ctx
+
+    def variant(self, **changes) -> Augmenter:
+        """An augmenter with ``changes`` to the options (the constructor's keywords), sharing
+        this one's OpenGL context and every part the changes do not touch. Close it apart."""
+        unknown = set(changes) - set(self.options)
+        if unknown:
+            raise TypeError(f"Augmenter.variant: unknown options {sorted(unknown)}")
+        return Augmenter(self.scene, self.offline_dir, **{**self.options, **changes}, _share=self)
+
+    # parts (each built once and shared by variants whose options it depends on agree)
+    def _make_estimator(self):
+        from ibl_dr.perframe import FrameEstimator
+
+        o = self.options
+        return FrameEstimator(
+            self.scene, self.offline_dir, model=o["model"], threshold_deg=o["sun_threshold_deg"],
+            smooth_threshold_deg=o["smooth_threshold_deg"],
+        )  # fmt: skip
+
+    def _make_maps(self):
+        from ibl_dr import relight as RL
+
+        return RL.load_envmaps(self.offline_dir).downsampled(self.options["env_scale"])
+
+    def _make_relighter(self):
+        from ibl_dr import relight as RL
+
+        o = self.options
+        return RL.SunRelighter(
+            self.scene, self.maps, model=o["model"], threshold_deg=o["sun_threshold_deg"],
+            smooth_threshold_deg=o["smooth_threshold_deg"],
+        )  # fmt: skip
+
+    def _region(self):
+        from ibl_dr.scene import ProbeRegion
+
+        r, spacing = self.scene.probes, self.options["probe_spacing"]
+        return r if spacing is None else ProbeRegion(r.min_m, r.max_m, spacing)
+
+    def _make_layout(self):
+        from ibl_dr import volume as V
+
+        return V.probe_layout(
+            self.scene, self.maps.surface_id, self.relighter.far, region=self._region(),
+            M=self.options["M"], mscene=self.relighter.mscene,
+        )  # fmt: skip
+
+    def _make_distant(self):
+        """One probe at the capture point (distant IBL: its light for every point)."""
+        from ibl_dr import volume as V
+        from ibl_dr.scene import ProbeRegion
+
+        c = tuple(float(x) for x in self.scene.capture.position_m)
+        return V.probe_layout(
+            self.scene, self.maps.surface_id, self.relighter.far,
+            region=ProbeRegion(c, c, (1.0, 1.0, 1.0)), M=self.options["M"],
+            mscene=self.relighter.mscene,
+        )  # fmt: skip
+
+    def _make_gcam(self):
+        from ibl_dr import offline as O
+
+        return O.camera_gbuffer(self.scene, mscene=self.relighter.mscene)
+
+    def _make_occlusion(self):
+        if not self.options["occlusion"]:
+            return None
+        from ibl_dr.occlusion import object_sky_occlusion
+
+        return object_sky_occlusion(self.scene, camera_gbuffer=self.gcam)
+
+    def _make_gfilter(self):
+        from ibl_dr.albedo import EdgeAwareFilter
+
+        return EdgeAwareFilter.for_gbuffer(self.gcam)
+
+    def _make_bounce(self):
+        from ibl_dr import offline as O
+
+        return O.SunMapCache(
+            self._camera_bounce, threshold_deg=self.options["smooth_threshold_deg"]
+        )
+
+    def _make_planner(self):
+        from ibl_dr.planner import EffectPlanner
+
+        return EffectPlanner(
+            self.scene, self.layout, mscene=self.relighter.mscene, camera_gbuffer=self.gcam,
+            threshold_deg=self.options["sun_threshold_deg"],
+        )  # fmt: skip
+
+    def frame(self, frame, when, *, temporal=None, dt_s: float = 0.0) -> Augmented:
         """Augment ``frame`` (a :class:`~ibl_dr.frame_io.Frame` or ``(H, W, 3)`` array) taken
-        at ``when`` (ISO 8601, datetime or :class:`~ibl_dr.sun.SunPosition`)."""
+        at ``when`` (ISO 8601, datetime or :class:`~ibl_dr.sun.SunPosition`). ``temporal``: a
+        :class:`~ibl_dr.estimate.TemporalFilter` the frame's estimate is folded into
+        (``dt_s`` seconds after the previous frame) before it lights anything; the raw
+        estimate is kept in :attr:`Augmented.raw_estimate`."""
         from ibl_dr import volume as V
         from ibl_dr.frame_io import Frame
         from ibl_dr.render.realtime import Lighting, composite
@@ -110,6 +244,9 @@ class Augmenter:
         ms = {}
         t = time.perf_counter()
         r = self.estimator.estimate(frame, when)
+        raw = r.estimate
+        if temporal is not None:
+            r = dataclasses.replace(r, estimate=temporal.update(raw, dt_s))
         e = r.estimate
         ms["estimate"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
@@ -120,11 +257,16 @@ class Augmenter:
             self.volume = V.IrradianceVolume(self.layout, basis)
         elif self.volume.basis is not basis:
             self.volume.set_basis(basis)
+        if self.distant is not None:
+            if self._distant_volume is None:
+                self._distant_volume = V.IrradianceVolume(self.distant, basis)
+            elif self._distant_volume.basis is not basis:
+                self._distant_volume.set_basis(basis)
         if self.model == "3term" and sun.above_horizon:
-            misses = self.bounce.misses
             b = self.bounce.get(l)
-            if self.bounce.misses > misses:
+            if b is not self._bounce_shown:  # a new sun (this augmenter's renderer)
                 self.renderer.set_bounce(b)
+                self._bounce_shown = b
         ms["sun_maps"] = 1e3 * (time.perf_counter() - t)
         plan = None
         if self.planner is not None:
@@ -133,14 +275,14 @@ class Augmenter:
             plan = self.planner.plan(r, l, basis=B, sun_maps_recomputed=r.basis_recomputed)
             ms["plan"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
-        self.volume.update(e.Pa, e.Pd, probes=None if plan is None else plan.probes)
+        coeffs = self._ambient(e.Pa, e.Pd, None if plan is None else plan.probes)
         ms["probes"] = 1e3 * (time.perf_counter() - t)
         sun_on = e.sun_visible and sun.above_horizon
         lit = Lighting(
             Pa=e.Pa,
             Pd=e.Pd,
             l=l,
-            coeffs=self.volume.coeffs,
+            coeffs=coeffs,
             sun=sun_on if plan is None else plan.sun,
             real_shadows=True if plan is None else plan.real_shadows,
             virtual_shadows=True if plan is None else plan.virtual_shadows,
@@ -157,7 +299,25 @@ class Augmenter:
             ms=ms,
             plan=plan,
             lighting=lit,
+            raw_estimate=raw,
         )
+
+    def _ambient(self, Pa, Pd, probes) -> np.ndarray:
+        """The probe coefficients ``(P, 9, 3)`` the renderer gets for the frame's ``Pa``,
+        ``Pd`` (:data:`AMBIENTS`); the volume itself is always updated (for its metrics)."""
+        from ibl_dr.envmap import SH_Y00
+
+        self.volume.update(Pa, Pd, probes=probes)
+        if self.ambient == "volume":
+            return self.volume.coeffs
+        shape = self.volume.coeffs.shape
+        if self.ambient == "distant":
+            c = self._distant_volume.update(Pa, Pd)
+            return np.broadcast_to(c[0], shape)
+        # constant: E(n) = Pa for every normal: L00 Y00 Â0 = Pa, Â0 = π
+        c = np.zeros(shape)
+        c[:, 0, :] = np.asarray(Pa, np.float64) / (np.pi * SH_Y00)
+        return c
 
     def _camera_bounce(self, l) -> np.ndarray:
         """The camera-space sun-bounce basis ``(H, W, 3)`` for sun ``l`` (Mitsuba,

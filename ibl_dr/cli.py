@@ -6,7 +6,9 @@ Commands: ``env`` (back ends in use), ``info SCENE`` (validate a scene and summa
 ``solar`` (sun position for a site and time), ``offline SCENE`` (the offline maps),
 ``estimate SCENE FRAME`` (Pa, Pd of one camera frame), ``sun HDRI`` (the sun in a capture),
 ``preview SCENE --out DIR`` (G-buffers of the env map and the camera, a path-traced view of the
-scene under its capture lighting, a contact sheet and ``preview.json``).
+scene under its capture lighting, a contact sheet and ``preview.json``), ``render``,
+``evaluate SCENE`` (against path-traced references), ``study`` (accuracy against time),
+``bench``.
 
 Errors in the input exit with status 2 and one line naming the file/key; ``--debug`` shows the
 traceback.
@@ -26,6 +28,9 @@ import ibl_dr
 from ibl_dr import backend
 
 log = logging.getLogger("ibl_dr")
+
+#: The embedded scenes the study runs on by default.
+DEFAULT_STUDY_SCENES = ["scenes/courtyard", "scenes/parking"]
 
 
 def _cmd_env(args) -> int:
@@ -126,7 +131,7 @@ def _cmd_offline(args) -> int:
     rep = run_offline(
         Path(args.scene),
         Path(args.out) if args.out else None,
-        profile="quick" if args.quick else "full",
+        profile="quick" if args.quick else (args.profile or "full"),
         progress=not args.quiet,
         use_cache=not args.no_cache,
         results_dir=Path(args.results) if args.results else None,
@@ -255,8 +260,9 @@ def _cmd_evaluate(args) -> int:
 
     out = Path(args.out) if args.out else Path("results") / "evaluate" / Path(args.scene).name
     rep = run_evaluate(
-        args.scene, out, offline=args.offline, quick=args.quick, progress=not args.json
-    )
+        args.scene, out, offline=args.offline, quick=args.quick, progress=not args.json,
+        workers=args.workers, scheduler=args.scheduler,
+    )  # fmt: skip
     if args.json:
         print(json.dumps(rep, indent=1, allow_nan=False))
         return 0
@@ -273,6 +279,91 @@ def _cmd_evaluate(args) -> int:
         f"summary: ΔE2000 object {s['object_delta_e2000_mean']:.2f}, shadow "
         f"{s['shadow_delta_e2000_mean']:.2f}; real time {s['realtime_ms_per_frame']:.1f} ms"
     )
+    return 0
+
+
+def _cmd_study(args) -> int:
+    from ibl_dr.study import run_study
+
+    scenes = args.scene or (["scenes/courtyard"] if args.quick else DEFAULT_STUDY_SCENES)
+    out = (
+        Path(args.out) if args.out else Path("results") / "study" / ("quick" if args.quick else "")
+    )
+    rep = run_study(
+        scenes, out, quick=args.quick, offline_root=args.offline_root, progress=not args.json
+    )
+    if args.json:
+        print(json.dumps(rep["summary"], indent=1, allow_nan=False))
+        return 0
+    print(f"{len(rep['rows'])} measurements, {rep['seconds'] / 60:.1f} min → {out}")
+    for e in rep["summary"]:
+        front = "  (Pareto)" if e["pareto"] else ""
+        print(
+            f"  {e['config']:16s} ΔE2000 object {e['object_delta_e2000']:.2f}, shadow "
+            f"{e['shadow_delta_e2000'] or 0:.2f}; {e['ms']:8.1f} ms{front}"
+        )
+    return 0
+
+
+def _cmd_sequence(args) -> int:
+    from ibl_dr.sequence import generate
+
+    seq = generate(
+        args.scene, args.out, date=args.date, start=args.start, end=args.end,
+        frames=args.frames, weather=args.weather, day=args.day, spp=args.spp,
+        encoding="png" if args.png else "exr", workers=args.workers, scheduler=args.scheduler,
+        progress=not args.quiet,
+    )  # fmt: skip
+    g = seq.meta["generator"]
+    print(
+        f"{len(seq)} frames ({seq.encoding}) → {args.out}; weather: {g['weather_site']} "
+        f"({g['weather_file']}), day {g['weather_day_of_year']}"
+    )
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from ibl_dr.replay import replay
+
+    rep = replay(
+        args.scene, args.sequence, args.out, offline=args.offline, every=args.every,
+        realtime=args.realtime, speed=args.speed, filter=not args.no_filter,
+        video=not args.no_video, sun_threshold_deg=args.sun_threshold,
+        max_frames=args.max_frames, show=args.show, progress=not args.quiet,
+    )  # fmt: skip
+    if args.json:
+        print(json.dumps(rep, indent=1, allow_nan=False))
+    else:
+        err = rep["Pa_rel_error_median"]
+        steady = "—" if rep["fps_steady"] is None else f"{rep['fps_steady']:.1f}"
+        print(
+            f"{rep['processed']} of {rep['frames']} frames in {rep['seconds']:.1f} s "
+            f"({rep['fps']:.2f} fps; {steady} fps while the sun maps hold), "
+            f"{len(rep['skipped'])} skipped, {rep['dropped']} dropped → {args.out}"
+            + ("" if err is None else f"; Pa error median {100 * err:.1f} %")
+            + (
+                ""
+                if rep["Pd_rel_error_median"] is None
+                else f", Pd {100 * rep['Pd_rel_error_median']:.1f} %"
+            )
+        )
+    return 130 if rep["interrupted"] else 0
+
+
+def _cmd_demo(args) -> int:
+    from ibl_dr.demo import run_demo
+
+    r = run_demo(
+        args.out, scene_path=args.scene, frames=args.frames, spp=args.spp,
+        workers=args.workers, progress=not args.quiet,
+    )  # fmt: skip
+    rp = r["replay"]
+    print(
+        f"demo: {r['seconds'] / 60:.1f} min → {Path(args.out) / 'report.html'}; replay "
+        f"{rp['processed']} frames, Pa error median {100 * (rp['Pa_rel_error_median'] or 0):.1f} %"
+    )
+    for k, v in r["timings_s"].items():
+        print(f"  {k:28s} {v:7.1f} s")
     return 0
 
 
@@ -333,7 +424,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("offline", help="all offline maps of a scene (EXR, contact sheet, JSON)")
     sp.add_argument("scene")
     sp.add_argument("--out", help="output folder (default results/offline/<scene>)")
-    sp.add_argument("--quick", action="store_true", help="low sample counts (tests, CI)")
+    grp = sp.add_mutually_exclusive_group()
+    grp.add_argument("--quick", action="store_true", help="low sample counts (tests, CI)")
+    grp.add_argument(
+        "--profile", choices=("full", "pipeline", "quick"),
+        help="full (default), pipeline (the maps as full, cheaper ground truths), quick",
+    )  # fmt: skip
     sp.add_argument("--no-cache", action="store_true", help="recompute even if cached")
     sp.add_argument("--results", help="also write the albedo convergence curve here")
     sp.add_argument(
@@ -400,7 +496,98 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--quick", action="store_true", help="two states, fewer reference samples")
     sp.add_argument("--json", action="store_true", help="print the report as JSON")
+    grp = sp.add_mutually_exclusive_group()
+    grp.add_argument("--workers", type=int, help="path-trace the references on N local processes")
+    grp.add_argument("--scheduler", help="path-trace the references on a Dask cluster")
     sp.set_defaults(func=_cmd_evaluate)
+
+    sp = sub.add_parser(
+        "sequence",
+        help="generate a day's image sequence (sun model, real weather, Mitsuba frames)",
+        description="Frames of SCENE from --start to --end local time on --date (default the "
+        "capture's), the sun from the sun model, sun and sky scaled by the clearness of a TMY3 "
+        "day (default pvlib's 703165TY.csv and its most variable summer day), path-traced by "
+        "Mitsuba with 1 %% sensor noise; writes the folder format of docs/SEQUENCE.md.",
+    )
+    sp.add_argument("scene")
+    sp.add_argument("--out", required=True)
+    sp.add_argument("--date", help="YYYY-MM-DD (default the capture's date)")
+    sp.add_argument("--start", default="09:00", help="local clock time of the first frame")
+    sp.add_argument("--end", default="18:00", help="local clock time of the last frame")
+    sp.add_argument("--frames", type=int, default=24)
+    sp.add_argument("--weather", help="TMY3 file (default pvlib's 703165TY.csv)")
+    sp.add_argument("--day", type=int, help="day of the year in the weather file")
+    sp.add_argument("--spp", type=int, default=64, help="samples per pixel per frame")
+    sp.add_argument("--png", action="store_true", help="8-bit sRGB frames (camera response)")
+    grp = sp.add_mutually_exclusive_group()
+    grp.add_argument("--workers", type=int, help="render on a local Dask cluster of N processes")
+    grp.add_argument("--scheduler", help="render on an existing Dask cluster (tcp://HOST:PORT)")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=_cmd_sequence)
+
+    sp = sub.add_parser(
+        "replay",
+        help="augment a sequence frame by frame: MP4, PNGs, per-frame CSV, summary",
+        description="Per frame: estimate (temporally filtered), plan, per-sun maps when the sun "
+        "moved, probes, render, composite. Writes replay.csv, replay.mp4, frames/*.png and "
+        "replay.json to --out (docs/SEQUENCE.md).",
+    )
+    sp.add_argument("scene")
+    sp.add_argument("sequence", help="a sequence folder (ibl-dr sequence)")
+    sp.add_argument("--out", required=True)
+    sp.add_argument(
+        "--offline", help="folder of `ibl-dr offline` (default results/offline/<scene>)"
+    )
+    sp.add_argument("--every", type=int, default=10, help="write a PNG every N frames")
+    sp.add_argument("--realtime", action="store_true", help="pace frames to their timestamps")
+    sp.add_argument(
+        "--speed", type=float, default=600.0,
+        help="with --realtime: sequence seconds per wall-clock second",
+    )  # fmt: skip
+    sp.add_argument("--no-filter", action="store_true", help="no temporal filter on Pa, Pd")
+    sp.add_argument("--no-video", action="store_true")
+    sp.add_argument(
+        "--sun-threshold", type=float, default=0.5,
+        help="degrees the sun moves before the per-sun maps are rebuilt",
+    )  # fmt: skip
+    sp.add_argument("--max-frames", type=int)
+    sp.add_argument("--show", action="store_true", help="a live window when a display exists")
+    sp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=_cmd_replay)
+
+    sp = sub.add_parser(
+        "demo",
+        help="the whole system from nothing on the default scene, with an HTML report",
+        description="Offline maps, a generated hour of frames (sun moving, a cloud passing), "
+        "the replay, references for a few frames, and results/demo/report.html (ibl_dr.demo).",
+    )
+    sp.add_argument("--out", default="results/demo")
+    sp.add_argument("--scene", default="scenes/courtyard")
+    sp.add_argument("--frames", type=int, help="frames in the sequence (default 36)")
+    sp.add_argument("--spp", type=int, help="samples per pixel of the frames (default 24)")
+    sp.add_argument("--workers", type=int, help="render the frames on N local Dask processes")
+    sp.add_argument("--quiet", action="store_true", help="no progress bars")
+    sp.set_defaults(func=_cmd_demo)
+
+    sp = sub.add_parser(
+        "study",
+        help="accuracy against time for a matrix of configurations (CSV, Markdown, Pareto plot)",
+        description="ΔE2000 against path-traced references and ms per frame for the "
+        "configurations of ibl_dr.study (ambient model, probe spacing and directions, lookup, "
+        "estimate model, darkening, env-map resolution, path-traced spp) on the states of "
+        "`ibl-dr evaluate`. Writes study.csv, study.md, pareto.png, study.json to --out "
+        "(default results/study, or results/study/quick). --quick: the courtyard, two states, "
+        "a subset (≤ 5 minutes here once the offline maps exist).",
+    )
+    sp.add_argument("--scene", action="append", help="a scene folder (repeatable; default both)")
+    sp.add_argument("--out")
+    sp.add_argument(
+        "--offline-root", help="folder holding `ibl-dr offline` per scene (default results/offline)"
+    )
+    sp.add_argument("--quick", action="store_true")
+    sp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sp.set_defaults(func=_cmd_study)
 
     sp = sub.add_parser(
         "bench",

@@ -21,6 +21,8 @@ import numpy as np
 
 from ibl_dr.conventions import check_equirect_shape, pixel_directions, pixel_solid_angles
 
+#: The constant real SH basis function ``Y_00 = 1/(2√π)``.
+SH_Y00 = 0.5 / np.sqrt(np.pi)
 #: Convolution of a clamped cosine with band l (R&H 2001, eq. 8): Â_0 = π, Â_1 = 2π/3, Â_2 = π/4.
 A_HAT = np.array([np.pi, 2 * np.pi / 3, 2 * np.pi / 3, 2 * np.pi / 3] + [np.pi / 4] * 5)
 

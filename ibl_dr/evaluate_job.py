@@ -77,15 +77,39 @@ def _vertex_sample(scene, n: int, seed: int = 0):
     return p[k] + 1e-3 * q, q
 
 
-def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, cache: Path):
-    """One frame's entry (module docstring); writes its images under ``out/label``."""
+def reference_task(state, *, scene_path: str, quick: bool, spp=None, passes=None):
+    """``(ReferenceLayer, ReferencePair)`` of ``state``: the masks (Mitsuba ray tracing) and the
+    converged crop renders with and without the objects (:func:`ibl_dr.differential.
+    render_pair`; ``spp`` per pass and at most ``passes`` passes, by default those of
+    ``quick``). Needs only the scene, so it runs anywhere (a Dask worker, see
+    :func:`ibl_dr.sequence.run_tasks`)."""
+    from ibl_dr import differential as DF
+    from ibl_dr.frames import true_lighting
+    from ibl_dr.render.mitsuba_check import reference_layer
+    from ibl_dr.render.realtime import Lighting
+    from ibl_dr.scene import load_scene
+
+    scene = load_scene(scene_path)
+    truth = true_lighting(state)
+    lit = Lighting(Pa=truth["Pa"], Pd=truth["Pd"], l=np.asarray(state.l), coeffs=None,
+                   sun=state.sun_scale > 0)  # fmt: skip
+    layer = reference_layer(scene, None, lit)  # the masks; the references are path-traced
+    pair = DF.render_pair(
+        scene, state, layer.virtual, layer.shadow_on_real,
+        spp=spp or (128 if quick else 256), max_passes=passes or (2 if quick else 8), seed=3,
+    )  # fmt: skip
+    return layer, pair
+
+
+def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, cache: Path,
+                   reference=None):  # fmt: skip
+    """One frame's entry (module docstring); writes its images under ``out/label``.
+    ``reference``: the frame's :func:`reference_task` result, if made elsewhere."""
     from ibl_dr import differential as DF
     from ibl_dr.display import auto_exposure, to_display
     from ibl_dr.evaluate import delta_e2000, region_metrics, secondary_irradiance_truth
     from ibl_dr.frames import cached_frame, true_lighting
     from ibl_dr.io import write_exr, write_png
-    from ibl_dr.render.mitsuba_check import reference_layer
-    from ibl_dr.render.realtime import Lighting
 
     truth = true_lighting(state)
     B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=cache)
@@ -94,15 +118,9 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
     a = aug.frame(B, when)
     ms_frame = 1e3 * (time.perf_counter() - t0)
     e = a.result.estimate
-    lit_true = Lighting(
-        Pa=truth["Pa"], Pd=truth["Pd"], l=np.asarray(state.l), coeffs=aug.volume.coeffs,
-        sun=state.sun_scale > 0,
-    )  # fmt: skip
-    ref_layer = reference_layer(scene, aug.layout, lit_true)
-    pair = DF.render_pair(
-        scene, state, ref_layer.virtual, ref_layer.shadow_on_real,
-        spp=128 if quick else 256, max_passes=2 if quick else 8, seed=3,
-    )  # fmt: skip
+    if reference is None:
+        reference = reference_task(state, scene_path=str(scene.root), quick=quick)
+    ref_layer, pair = reference
     R = DF.composite(pair, B)
     k = auto_exposure(R)
     test8, ref8 = to_display(a.hdr, exposure=k), to_display(R, exposure=k)
@@ -207,9 +225,13 @@ def _mean(entries, path):
     return float(np.mean(vals)) if vals else None
 
 
-def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress: bool = True):
+def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress: bool = True,
+                 workers=None, scheduler=None):  # fmt: skip
     """Evaluate ``scene_path``'s states (:data:`STATES`; ``quick``: two states, fewer samples)
-    into ``out``; returns the report (also ``out/evaluate.json``)."""
+    into ``out``; returns the report (also ``out/evaluate.json``). ``workers`` / ``scheduler``:
+    path-trace the references as Dask tasks first (:func:`reference_task`), on a local cluster
+    of that many processes or on the cluster at that address; the results equal a serial
+    run's."""
     from tqdm import tqdm
 
     from ibl_dr.augment import Augmenter
@@ -234,15 +256,28 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
     cache = Path(__file__).resolve().parents[1] / ".cache" / "frames"
     t_start = time.perf_counter()
     entries = []
+    todo = []
+    for label, clock, sun_scale, sky_scale in states:
+        when = f"{day}T{clock}:00"
+        sp = sun_position(scene.site, when)
+        state = SkyState.of_scene(scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale)
+        todo.append((label, when, state))
+    refs = [None] * len(todo)
+    if workers or scheduler:
+        from ibl_dr.sequence import run_tasks
+
+        refs = run_tasks(
+            reference_task, [t[2] for t in todo], workers=workers, scheduler=scheduler,
+            progress=progress, desc="references", scene_path=str(scene.root), quick=quick,
+        )  # fmt: skip
     with Augmenter(scene, offline) as aug:
-        for label, clock, sun_scale, sky_scale in tqdm(
-            states, disable=not progress, desc="evaluate"
+        for (label, when, state), ref in tqdm(
+            list(zip(todo, refs, strict=True)), disable=not progress, desc="evaluate"
         ):
-            when = f"{day}T{clock}:00"
-            sp = sun_position(scene.site, when)
-            state = SkyState.of_scene(scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale)
             entries.append(
-                evaluate_frame(aug, scene, label, when, state, out, quick=quick, cache=cache)
+                evaluate_frame(
+                    aug, scene, label, when, state, out, quick=quick, cache=cache, reference=ref
+                )
             )
     abl = {}
     for eff in EFFECTS:

@@ -40,7 +40,8 @@ from ibl_dr.sun import sun_position
 
 log = logging.getLogger(__name__)
 
-#: Settings of a full run and of ``--quick`` (tests, CI).
+#: Settings of a full run, of the per-frame pipeline's maps alone (``pipeline``: the demo) and
+#: of ``--quick`` (tests, CI).
 PROFILES = {
     "full": dict(
         inverse_spp=32,
@@ -69,6 +70,9 @@ PROFILES = {
         disc_rays=4,
     ),
 }
+# the maps the per-frame pipeline reads exactly as "full"; only the ground truths that score
+# them (path-traced sky weights, the true-albedo env map) at fewer samples
+PROFILES["pipeline"] = {**PROFILES["full"], "c_gt_spp": 64, "truth_spp": 128, "truth_passes": 1}
 
 
 def _file_hash(path: Path) -> str:

@@ -176,7 +176,12 @@ class FrameEstimator:
     sky : ``"shape"`` or ``"uniform"`` — which sky weight ``c`` (module docstring).
     seed : picks the candidates and seeds the per-frame draws (a generator that advances from
         frame to frame: the same sequence of calls gives the same results).
-    threshold_deg : the sun moves this far (degrees) before the basis is recomputed.
+    threshold_deg : the sun moves this far (degrees) before the basis is recomputed: its sharp
+        terms (the sun visibility ``s``, ``n·l``) are traced again for the new sun.
+    smooth_threshold_deg : the sun moves this far before the smooth terms (the path-traced
+        ``b`` and ``c_shape``, ~96 % of the recompute's time) are traced again; in between they
+        are the nearest earlier sun's. Over 1.4° they change by about their own Monte Carlo
+        noise (1 % per candidate, < 0.3 % in the mean, courtyard; docs/PERFRAME.md).
     spp, disc_rays : Mitsuba settings of :func:`ibl_dr.samples.sample_basis` (samples per
         candidate of ``b`` and ``c_shape``; shadow rays over the solar disc).
     check_cache_key : refuse offline maps made from another version of the scene.
@@ -201,6 +206,7 @@ class FrameEstimator:
         sky: str = "shape",
         seed: int = 0,
         threshold_deg: float = 0.5,
+        smooth_threshold_deg: float = 2.0,
         spp: int = 2048,
         disc_rays: int = 1,
         check_cache_key: bool = True,
@@ -255,7 +261,14 @@ class FrameEstimator:
             self.rows, self.cols = candidate_pixels(
                 self.maps.diffuse, n=int(n_candidates), seed=seed
             )
+        if not smooth_threshold_deg >= threshold_deg:
+            raise ValueError(
+                f"FrameEstimator: smooth_threshold_deg ({smooth_threshold_deg}) must be ≥ "
+                f"threshold_deg ({threshold_deg})"
+            )
         self.cache = SunMapCache(self._compute_basis, threshold_deg=threshold_deg)
+        self.smooth_cache = SunMapCache(self._compute_smooth, threshold_deg=smooth_threshold_deg)
+        self._real = None  # the real scene for the shadow rays
         self._packed = None  # (basis, its packed inputs)
         self._night = None
         self.rng = np.random.default_rng((int(seed), 1))
@@ -267,6 +280,27 @@ class FrameEstimator:
         return h, w
 
     def _compute_basis(self, l: np.ndarray) -> SampleBasis:
+        """The basis for ``l``: the smooth terms of the nearest earlier sun within
+        ``smooth_threshold_deg`` (:attr:`smooth_cache`), the sharp ones (``s``, ``n·l``) for
+        ``l`` itself."""
+        misses = self.smooth_cache.misses
+        B = self.smooth_cache.get(l)
+        if self.smooth_cache.misses > misses:
+            return B  # everything was just traced for this l
+        from ibl_dr import mitsuba_scene as MS
+        from ibl_dr import reference as R
+
+        if self._real is None:
+            self._real = MS.build(self.scene)
+        r, q = self.rows, self.cols
+        p, n = self.maps.position[r, q], self.maps.normal[r, q]
+        if self.groups is not None:
+            s = group_sun_visibility(self.scene, self.maps, self.groups, l)
+        else:
+            s = R.sun_visibility(self._real, p, n, l, disc_rays=self.disc_rays, seed=self.seed)
+        return dataclasses.replace(B, l=np.asarray(l, dtype=np.float64), s=s, n_dot_l=n @ l)
+
+    def _compute_smooth(self, l: np.ndarray) -> SampleBasis:
         B = sample_basis(
             self.scene,
             self.maps,

@@ -18,6 +18,7 @@ unit ``Pd`` (``d``); ``Pa``, ``Pd`` ``(3,)`` RGB irradiance.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -145,6 +146,45 @@ class EnvMaps:
     surface_albedo: dict
     sky_turbidity: float
 
+    def downsampled(self, f: int) -> EnvMaps:
+        """The maps at ``1/f`` of the resolution (``f`` divides ``H`` and ``W``): radiometric
+        maps (``rho``, ``L_sky``, ``c_*``, ``s``, ``b``) box-averaged over ``f × f`` texels, as a
+        coarser capture would record them; geometric ones (``normal``, ``position``,
+        ``distance``, ``surface_id``) taken at the texel nearest each block's centre, so every
+        coarse texel keeps one surface's geometry."""
+        from ibl_dr.offline import normalised_sky
+
+        f = int(f)
+        H, W = self.surface_id.shape
+        if f < 1 or H % f or W % f:
+            raise ValueError(f"EnvMaps.downsampled: factor {f} must divide the map size {H}×{W}")
+        if f == 1:
+            return self
+
+        def box(x):
+            return x.reshape(H // f, f, W // f, f, *x.shape[2:]).mean(axis=(1, 3))
+
+        def pick(x):
+            return x[f // 2 :: f, f // 2 :: f]
+
+        sid = pick(self.surface_id)
+        L_sky = box(self.L_sky)
+        return dataclasses.replace(
+            self,
+            rho=box(self.rho),
+            normal=pick(self.normal),
+            position=pick(self.position),
+            surface_id=sid,
+            surface=sid >= 0,
+            L_sky=L_sky,
+            sky_shape=normalised_sky(L_sky)[0],
+            c_uniform=box(self.c_uniform),
+            c_shape=box(self.c_shape),
+            s=box(self.s),
+            b=box(self.b),
+            distance=pick(self.distance),
+        )
+
 
 def load_envmaps(offline_dir: str | Path) -> EnvMaps:
     """Read the env maps written by ``ibl-dr offline`` into ``offline_dir``; a missing file is a
@@ -215,7 +255,10 @@ class SunRelighter:
     texel; binary per ray as in the paper, averaged over the footprint), the bounce basis ``b(l)``
     (Mitsuba path tracing, ``b_spp`` per texel, edge-aware smoothing) and, for ``sky="shape"``,
     the sky shape of the fitted sky model for ``l`` with its sky weight ``c`` (the fast radiosity,
-    :func:`ibl_dr.offline.sky_weight_fast`). The capture's own sun reuses the offline maps."""
+    :func:`ibl_dr.offline.sky_weight_fast`). The capture's own sun reuses the offline maps.
+    ``s`` is traced for every sun past ``threshold_deg``; the smooth, path-traced ``b``, sky
+    shape and ``c`` only past ``smooth_threshold_deg`` (:attr:`smooth_cache`), as in
+    :class:`ibl_dr.perframe.FrameEstimator`."""
 
     def __init__(
         self,
@@ -225,6 +268,7 @@ class SunRelighter:
         sky: str = "shape",
         model: str = "3term",
         threshold_deg: float = 0.5,
+        smooth_threshold_deg: float = 2.0,
         b_spp: int = 64,
         c_rays: int = 32,
         sub: int = 2,
@@ -239,7 +283,13 @@ class SunRelighter:
         self.mscene = O.real_scene(scene)
         self.g = O.envmap_gbuffer(scene, height=H, width=W, mscene=self.mscene)
         _, self.far = O.footprint_distance_range(scene, height=H, width=W, mscene=self.mscene)
+        if not smooth_threshold_deg >= threshold_deg:
+            raise ValueError(
+                f"SunRelighter: smooth_threshold_deg ({smooth_threshold_deg}) must be ≥ "
+                f"threshold_deg ({threshold_deg})"
+            )
         self.cache = O.SunMapCache(self._compute, threshold_deg=threshold_deg)
+        self.smooth_cache = O.SunMapCache(self._smooth, threshold_deg=smooth_threshold_deg)
 
     def basis(self, l) -> RelightBasis:
         """The relight basis for sun direction ``l`` (cached while the sun moves ≤ threshold)."""
@@ -247,8 +297,6 @@ class SunRelighter:
 
     def _compute(self, l: np.ndarray) -> RelightBasis:
         from ibl_dr import offline as O
-        from ibl_dr.albedo import EdgeAwareFilter
-        from ibl_dr.sky import sunsky_sky_map
 
         m = self.maps
         if np.degrees(np.arccos(np.clip(l @ m.l_capture, -1, 1))) <= self.cache.threshold_deg:
@@ -257,6 +305,19 @@ class SunRelighter:
         s = O.footprint_sun_visibility(
             self.scene, l, height=H, width=W, sub=self.sub, mscene=self.mscene
         )
+        self._s = s  # the guide of b's filter when the smooth terms are traced for this l
+        b, shape, c = self.smooth_cache.get(l)  # the nearest earlier sun's, within its threshold
+        return relight_basis(m.rho, c, s, m.normal, l, shape, m.surface, b=b, model=self.model)
+
+    def _smooth(self, l: np.ndarray):
+        """``(b, sky shape, c)`` for sun ``l``: the path-traced, slowly varying terms."""
+        from ibl_dr import offline as O
+        from ibl_dr.albedo import EdgeAwareFilter
+        from ibl_dr.sky import sunsky_sky_map
+
+        m = self.maps
+        H, W = m.surface.shape
+        s = self._s
         b = None
         if self.model == "3term":
             b, _ = O.sun_bounce_basis(self.scene, self.g, m.surface_albedo, l, spp=self.b_spp)
@@ -276,4 +337,4 @@ class SunRelighter:
             )
         else:
             shape, c = O.uniform_sky(H, W), m.c_uniform
-        return relight_basis(m.rho, c, s, m.normal, l, shape, m.surface, b=b, model=self.model)
+        return b, shape, c

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up ibl_dr on a fresh Debian/Ubuntu machine: system libraries (libLLVM >= 17 for Dr.Jit,
-# Mesa EGL for headless OpenGL, python3-venv) when missing, then .venv/ with the package and its
-# dev tools. Safe to re-run; installs system packages only when they are missing, through apt
+# Mesa EGL for headless OpenGL, python3-venv, Chromium for the report test) when missing, then
+# .venv/ with the package and its dev tools. Safe to re-run; installs system packages only when they are missing, through apt
 # as root (or sudo without a password); as a plain user with the packages present it needs no
 # privileges.
 set -euo pipefail
@@ -60,6 +60,11 @@ for f in /usr/lib/*/dri/swrast_dri.so /usr/lib/dri/swrast_dri.so; do
 done
 if [ "$have_swrast" -eq 0 ]; then need_pkgs+=(libgl1-mesa-dri); fi
 
+# 4. Headless Chromium: the demo report's test loads report.html in it (tests/test_report.py).
+if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then
+  need_pkgs+=(chromium)
+fi
+
 if [ "${#need_pkgs[@]}" -gt 0 ]; then
   say "installing system packages: ${need_pkgs[*]}"
   apt_install "${need_pkgs[@]}" || {
@@ -67,7 +72,7 @@ if [ "${#need_pkgs[@]}" -gt 0 ]; then
     say "ask an administrator for: apt-get install -y ${need_pkgs[*]}"; exit 1; }
 fi
 
-# 4. The virtual environment (re-installed when pyproject.toml changes).
+# 5. The virtual environment (re-installed when pyproject.toml changes).
 stamp="$VENV/.ibl_dr-installed"
 if [ ! -x "$VENV/bin/python" ]; then
   say "creating $VENV"

@@ -36,6 +36,27 @@ class Case:
     check: object = None
 
 
+def _sequence(tmp: Path, times, *, camera=None) -> Path:
+    """A parking sequence folder with one row per time in ``times`` (its frame files are not
+    read: the folder is refused first)."""
+    from ibl_dr.scene import load_scene
+
+    c = load_scene(ROOT / "scenes" / "parking").camera
+    d = tmp / "seq"
+    d.mkdir()
+    cam = camera or {"resolution": list(c.resolution), "vfov_deg": c.vfov_deg,
+                     "world_from_camera": np.asarray(c.world_from_camera).tolist()}  # fmt: skip
+    meta = {"format": 1, "scene": "parking", "encoding": "exr", "camera": cam}
+    (d / "sequence.json").write_text(json.dumps(meta))
+    rows = "".join(f"{k},frames/{k:06d}.exr,{t}\n" for k, t in enumerate(times))
+    (d / "frames.csv").write_text("index,file,time_utc\n" + rows)
+    return d
+
+
+def _replay_argv(t: Path, seq: Path) -> list[str]:
+    return ["replay", "scenes/parking", str(seq), "--out", str(t / "out")]
+
+
 def _scene_copy(tmp: Path, edit=None) -> Path:
     """A copy of ``scenes/parking``'s scene.toml (+ its files), ``edit(text) -> text``."""
     src = ROOT / "scenes" / "parking"
@@ -242,6 +263,89 @@ CASES = [
         "error",
         ("elsewhere", "lighting states"),
     ),
+    Case(
+        "study: a scene without lighting states",
+        "study",
+        lambda t: [
+            "study",
+            "--scene",
+            str(_scene_copy(t, lambda s: s.replace('name = "parking"', 'name = "elsewhere"'))),
+            "--out",
+            str(t / "st"),
+        ],
+        "error",
+        ("elsewhere", "lighting states"),
+    ),
+    # ---- sequences (ibl-dr sequence, ibl-dr replay)
+    Case(
+        "sequence: frames with the sun below the horizon",
+        "sequence",
+        lambda t: [
+            "sequence",
+            "scenes/parking",
+            "--out",
+            str(t / "s"),
+            "--start",
+            "22:00",
+            "--end",
+            "23:00",
+            "--frames",
+            "2",
+        ],
+        "error",
+        ("below the horizon",),
+    ),
+    Case(
+        "sequence: no such weather file",
+        "sequence",
+        lambda t: [
+            "sequence",
+            "scenes/parking",
+            "--out",
+            str(t / "s"),
+            "--weather",
+            str(t / "nowhere.csv"),
+        ],
+        "error",
+        ("nowhere.csv", "TMY3"),
+    ),
+    Case(
+        "replay: timestamps out of order",
+        "replay",
+        lambda t: _replay_argv(t, _sequence(t, ["2026-10-15T10:00:00Z", "2026-10-15T09:00:00Z"])),
+        "error",
+        ("frames.csv", "line 3", "increasing time order"),
+    ),
+    Case(
+        "replay: a timestamp missing",
+        "replay",
+        lambda t: _replay_argv(t, _sequence(t, ["2026-10-15T10:00:00Z", ""])),
+        "error",
+        ("frames.csv", "line 3", "time_utc is missing"),
+    ),
+    Case(
+        "replay: timestamps without a time zone",
+        "replay",
+        lambda t: _replay_argv(t, _sequence(t, ["2026-10-15T10:00:00"])),
+        "error",
+        ("frames.csv", "line 2", "no time zone"),
+    ),
+    Case(
+        "replay: frames of the wrong size (sequence camera)",
+        "replay",
+        lambda t: _replay_argv(
+            t, _sequence(t, ["2026-10-15T10:00:00Z"], camera={"resolution": [320, 240]})
+        ),
+        "error",
+        ("sequence.json", "[320, 240]", "[640, 480]"),
+    ),
+    Case(
+        "replay: not a sequence folder",
+        "replay",
+        lambda t: _replay_argv(t, t),
+        "error",
+        ("sequence.json", "not a sequence folder"),
+    ),
     # ---- augmented frame (ibl-dr render)
     Case(
         "render: frame of the wrong size",
@@ -298,7 +402,8 @@ def test_bad_input(case: Case, tmp_path, capsys):
 
 def test_corpus_covers_every_entry_point_so_far():
     entries = {c.entry for c in CASES}
-    assert {"info", "sun", "solar", "estimate", "render", "evaluate"} <= entries
+    assert {"info", "sun", "solar", "estimate", "render", "evaluate", "study", "sequence",
+            "replay"} <= entries  # fmt: skip
     assert len(CASES) >= 20
 
 

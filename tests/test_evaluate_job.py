@@ -109,3 +109,29 @@ def test_evaluate_quick_runs_end_to_end(offline_quick_parking, tmp_path):
     for f in rep["frames"]:
         d = out / f["label"]
         assert (d / "augmented.png").is_file() and (d / "reference.exr").is_file()
+
+
+@pytest.mark.mitsuba
+@pytest.mark.slow
+def test_references_on_a_dask_cluster_equal_a_serial_run():
+    """The references ``ibl-dr evaluate --workers N`` path-traces as tasks equal the serial
+    ones, bit for bit (masks, both renders, their halves)."""
+    from ibl_dr.evaluate_job import reference_task
+    from ibl_dr.frames import SkyState
+    from ibl_dr.scene import load_scene
+    from ibl_dr.sequence import run_tasks
+    from ibl_dr.sun import sun_position
+
+    scene = load_scene(ROOT / "scenes" / "parking")
+    l = sun_position(scene.site, "2026-10-15T13:00:00").direction
+    states = [SkyState.of_scene(scene, l), SkyState.of_scene(scene, l, sun_scale=0.2)]
+    kw = dict(scene_path=str(scene.root), quick=True, spp=4, passes=2)
+    serial = run_tasks(reference_task, states, progress=False, **kw)
+    dask = run_tasks(reference_task, states, workers=2, progress=False, **kw)
+    for (la, pa), (lb, pb) in zip(serial, dask, strict=True):
+        np.testing.assert_array_equal(la.shadow_on_real, lb.shadow_on_real)
+        np.testing.assert_array_equal(la.virtual, lb.virtual)
+        np.testing.assert_array_equal(pa.L_obj, pb.L_obj)
+        np.testing.assert_array_equal(pa.L_noobj, pb.L_noobj)
+        np.testing.assert_array_equal(pa.halves[1], pb.halves[1])
+        assert pa.spp == pb.spp == 8 and pa.box == pb.box

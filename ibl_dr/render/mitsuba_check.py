@@ -62,7 +62,8 @@ def darkening_factor(Pa, Pd, c, n_dot_l, mode: str) -> np.ndarray:
 def reference_layer(scene, layout, lighting, *, darkening: str = "normal", sky_weight=None):
     """The :class:`ReferenceLayer` of ``scene``'s camera for ``lighting``
     (:class:`~ibl_dr.render.realtime.Lighting`, its ``coeffs`` on the probes of ``layout``,
-    a :class:`~ibl_dr.volume.ProbeLayout`); ``sky_weight`` ``(H, W, 3)`` the camera G-buffer's
+    a :class:`~ibl_dr.volume.ProbeLayout`; ``layout=None``: no ambient on the objects, for
+    callers that need only the masks); ``sky_weight`` ``(H, W, 3)`` the camera G-buffer's
     ``c`` (1 when None)."""
     from ibl_dr import mitsuba_scene as MS
     from ibl_dr.envmap import sh9_irradiance
@@ -96,7 +97,9 @@ def reference_layer(scene, layout, lighting, *, darkening: str = "normal", sky_w
         blocked_real[idx] = R.sun_visibility(real, p[idx], n[idx], l) < 0.5
         blocked_virtual[idx] = R.sun_visibility(virt, p[idx], n[idx], l) < 0.5
     vi = np.flatnonzero(virtual)
-    E = sh9_irradiance(interpolate(layout, np.asarray(lighting.coeffs), p[vi]), n[vi])
+    E = 0.0
+    if layout is not None:
+        E = sh9_irradiance(interpolate(layout, np.asarray(lighting.coeffs), p[vi]), n[vi])
     rho = np.stack([albedo[ids[k]] for k in hits.shape_index[vi]])
     s = (~blocked_real[vi] & ~blocked_virtual[vi]) if sun else np.zeros(len(vi), bool)
     direct = (Pd[None] * (np.maximum(nl[vi], 0.0) * s)[:, None]) if sun else 0.0

@@ -1,0 +1,476 @@
+"""``ibl-dr study``: what each step of accuracy costs in time.
+
+For a matrix of configurations of the real-time pipeline (:class:`ibl_dr.augment.Augmenter`
+options) and of the path tracer, on the lighting states of ``ibl-dr evaluate``
+(:data:`ibl_dr.evaluate_job.STATES`): the augmented frame's ΔE2000 against the converged
+reference composite (differential rendering, :mod:`ibl_dr.differential`) in the object and
+shadow regions (:func:`ibl_dr.evaluate_job._regions`), and the time per frame.
+
+The matrix varies one thing at a time from the default (irradiance volume at the scene's
+spacing, ``M = 512`` directions, per-vertex lookup, 3-term estimate, normal-aware darkening,
+the offline env map's resolution):
+
+- ambient: the paper's basic rendering (Phong sun + the constant ambient ``Pa``), distant IBL
+  (one probe at the capture point for every point), the volume;
+- the volume's spacing (×½, ×2, ×4) and direction count (128, 2048);
+- per-pixel instead of per-vertex lookup;
+- the 2-term estimate (the paper's model, no sun bounce);
+- the paper's shadow darkening; no sky occlusion by the objects;
+- the env map at ½ and ¼ of its resolution;
+- the path tracer itself at 16, 64, 256 spp (one pass, another seed) — what a reference costs.
+
+Time: the real-time pipeline's median wall time per frame (estimate + probes + render +
+composite; the per-sun maps are rebuilt when the sun moves and timed apart), after a warm-up;
+a path-traced configuration's wall time of its two crop renders (with and without objects).
+
+Writes ``study.csv`` (one row per scene, frame and configuration), ``study.md`` (the table per
+configuration with the Pareto front and what each step on it costs), ``pareto.png`` (error vs
+ms) and ``study.json`` into the output folder. References are kept in ``.cache/references``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Config:
+    """One configuration: ``name`` (short id), ``label`` (for the table), ``group`` (what it
+    varies), ``options`` the :class:`~ibl_dr.augment.Augmenter` options changed from the
+    default, or ``spp`` for a path-traced configuration."""
+
+    name: str
+    label: str
+    group: str
+    options: dict = field(default_factory=dict)
+    spp: int | None = None
+
+    @property
+    def realtime(self) -> bool:
+        return self.spp is None
+
+
+def configurations(scene, *, quick: bool = False) -> list[Config]:
+    """The study's matrix for ``scene`` (module docstring); ``quick``: a subset."""
+    h = float(np.min(np.asarray(scene.probes.spacing_m, dtype=np.float64)))
+
+    def spacing(f):
+        return Config(
+            f"volume-{h * f:g}m", f"volume, spacing {h * f:g} m", "spacing",
+            {"probe_spacing": (h * f,) * 3},
+        )  # fmt: skip
+
+    full = [
+        Config("basic", "Phong + constant ambient (paper's basic)", "ambient",
+               {"ambient": "constant"}),
+        Config("distant", "distant IBL (one probe at the capture point)", "ambient",
+               {"ambient": "distant"}),
+        Config("default", f"volume, spacing {h:g} m, M 512, per vertex (default)", "default"),
+        spacing(0.5),
+        spacing(2.0),
+        spacing(4.0),
+        Config("M128", "volume, M 128 directions", "directions", {"M": 128}),
+        Config("M2048", "volume, M 2048 directions", "directions", {"M": 2048}),
+        Config("pixel", "per-pixel lookup", "lookup", {"lookup": "pixel"}),
+        Config("2term", "2-term estimate (paper's model)", "estimate", {"model": "2term"}),
+        Config("paper-darkening", "paper's shadow darkening", "darkening",
+               {"darkening": "paper"}),
+        Config("no-occlusion", "no sky occlusion by the objects", "darkening",
+               {"occlusion": False}),
+        Config("env-half", "env map at 1/2 resolution", "env", {"env_scale": 2}),
+        Config("env-quarter", "env map at 1/4 resolution", "env", {"env_scale": 4}),
+        Config("pt16", "path traced, 16 spp", "reference", spp=16),
+        Config("pt64", "path traced, 64 spp", "reference", spp=64),
+        Config("pt256", "path traced, 256 spp", "reference", spp=256),
+    ]  # fmt: skip
+    if quick:
+        keep = {"basic", "distant", "default", f"volume-{2 * h:g}m", "M128", "pixel", "2term",
+                "paper-darkening", "env-half", "pt16"}  # fmt: skip
+        full = [c for c in full if c.name in keep]
+    return full
+
+
+# --------------------------------------------------------------------------- reference
+
+
+@dataclass
+class Reference:
+    """The converged reference composite ``R`` ``(H, W, 3)`` of a frame, with the masks the
+    regions need (:class:`~ibl_dr.render.mitsuba_check.ReferenceLayer` fields ``virtual``,
+    ``shadow_on_real``, ``labels``), its ``spp`` and relative standard error ``rel_se``."""
+
+    R: np.ndarray
+    virtual: np.ndarray
+    shadow_on_real: np.ndarray
+    labels: np.ndarray
+    spp: int
+    rel_se: float
+
+
+def cached_reference(scene, layout, state, lit_true, B, *, spp, max_passes, cache) -> Reference:
+    """The reference of ``state`` over the frame ``B`` (differential rendering, ``spp`` per
+    pass up to ``max_passes`` passes, seed 3 as in ``ibl-dr evaluate``), kept in ``cache`` (a
+    folder) under a digest of the state, the sampling and the frame's pixels."""
+    import hashlib
+    import io
+
+    from ibl_dr import differential as DF
+    from ibl_dr.io import write_bytes_atomic
+    from ibl_dr.render.mitsuba_check import reference_layer
+
+    key = repr((scene.name, tuple(round(float(x), 9) for x in state.l), state.turbidity,
+                state.sun_scale, state.sky_scale, state.ground_albedo, spp, max_passes,
+                scene.camera.resolution))  # fmt: skip
+    h = hashlib.sha1(key.encode())
+    h.update(np.ascontiguousarray(B, dtype=np.float32).tobytes())
+    f = Path(cache) / f"{scene.name}_{h.hexdigest()[:12]}.npz"
+    if f.is_file():
+        with np.load(f) as z:
+            return Reference(
+                z["R"], z["virtual"], z["shadow_on_real"], z["labels"], int(z["spp"]),
+                float(z["rel_se"]),
+            )  # fmt: skip
+    layer = reference_layer(scene, layout, lit_true)
+    pair = DF.render_pair(
+        scene, state, layer.virtual, layer.shadow_on_real, spp=spp, max_passes=max_passes, seed=3
+    )
+    ref = Reference(
+        DF.composite(pair, B), layer.virtual, layer.shadow_on_real, layer.labels, pair.spp,
+        pair.rel_se,
+    )  # fmt: skip
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in vars(ref).items()})
+    f.parent.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(f, buf.getvalue())
+    return ref
+
+
+# --------------------------------------------------------------------------- the study
+
+
+def _errors(test, ref: Reference, regions, exposure) -> dict:
+    from ibl_dr.display import to_display
+    from ibl_dr.evaluate import delta_e2000, region_metrics
+
+    dE = delta_e2000(to_display(test, exposure=exposure), to_display(ref.R, exposure=exposure))
+    out = {}
+    for name in ("object", "shadow"):
+        m = region_metrics(test, ref.R, dE, regions[name])
+        out[f"{name}_delta_e2000"] = m["delta_e2000_mean"]
+        out[f"{name}_rmse_rel"] = m["rmse_rel"]
+    return out
+
+
+def _time_round_robin(rows, variants, B, when, reps: int) -> None:
+    """Set each row's ``ms``: the median of ``reps`` frames of its variant, the variants taking
+    turns (so a slow spell of the machine falls on all of them alike)."""
+    ts = {r["config"]: [] for r in rows}
+    for _ in range(reps):
+        for r in rows:
+            aug = variants[r["config"]]
+            t = time.perf_counter()
+            aug.frame(B, when)
+            ts[r["config"]].append(1e3 * (time.perf_counter() - t))
+    for r in rows:
+        r["ms"] = float(np.median(ts[r["config"]]))
+        r["ms_p25"], r["ms_p75"] = (float(x) for x in np.percentile(ts[r["config"]], [25, 75]))
+
+
+def _checked_scene(scene_path):
+    """The scene at ``scene_path``, which must have lighting states (:data:`ibl_dr.
+    evaluate_job.STATES`)."""
+    from ibl_dr.evaluate_job import STATES
+    from ibl_dr.scene import load_scene
+
+    scene = load_scene(scene_path)
+    if scene.name not in STATES:
+        raise ValueError(
+            f"study: {scene.file}: no lighting states for scene {scene.name!r}; "
+            f"known: {list(STATES)}"
+        )
+    return scene
+
+
+def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=True) -> list[dict]:
+    """The study's rows for one scene (module docstring)."""
+    from tqdm import tqdm
+
+    from ibl_dr import differential as DF
+    from ibl_dr.augment import Augmenter
+    from ibl_dr.display import auto_exposure
+    from ibl_dr.evaluate_job import FRAME_SPP, STATES, _regions
+    from ibl_dr.frames import SkyState, cached_frame, true_lighting
+    from ibl_dr.render.realtime import Lighting
+    from ibl_dr.sun import sun_position
+
+    scene = _checked_scene(scene_path)
+    offline = Path(offline) if offline else Path("results") / "offline" / scene.name
+    states = STATES[scene.name]
+    if quick:
+        states = [states[1], states[3]]
+    reps = reps or (5 if quick else 15)
+    cfgs = configurations(scene, quick=quick)
+    root = Path(__file__).resolve().parents[1] / ".cache"
+    day = scene.capture.time.date().isoformat()
+    rows = []
+    with Augmenter(scene, offline) as base:
+        variants = {}
+        try:
+            bar = tqdm(total=len(states) * len(cfgs), disable=not progress, desc=scene.name)
+            for label, clock, sun_scale, sky_scale in states:
+                when = f"{day}T{clock}:00"
+                sp = sun_position(scene.site, when)
+                state = SkyState.of_scene(
+                    scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale
+                )
+                B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=root / "frames")
+                a0 = base.frame(B, when)
+                truth = true_lighting(state)
+                lit_true = Lighting(
+                    Pa=truth["Pa"], Pd=truth["Pd"], l=np.asarray(state.l),
+                    coeffs=base.volume.coeffs, sun=state.sun_scale > 0,
+                )  # fmt: skip
+                ref = cached_reference(
+                    scene, base.layout, state, lit_true, B, spp=128 if quick else 256,
+                    max_passes=2 if quick else 8, cache=root / "references",
+                )  # fmt: skip
+                regions = _regions(ref, a0.layer, ref.R, B)
+                exposure = auto_exposure(ref.R)
+                for i, cfg in enumerate(cfgs):
+                    row = {"scene": scene.name, "frame": label, "config": cfg.name,
+                           "label": cfg.label, "group": cfg.group}  # fmt: skip
+                    if cfg.realtime:
+                        if cfg.name not in variants:
+                            variants[cfg.name] = (
+                                base.variant(**cfg.options) if cfg.options else base
+                            )
+                        aug = variants[cfg.name]
+                        aug.frame(B, when)  # the per-sun maps of this variant (timed apart)
+                        a = aug.frame(B, when)
+                        ms = None  # timed below, all variants in turn
+                        test = a.hdr
+                        row["Pa_rel_error"] = float(
+                            np.abs(a.result.estimate.Pa / truth["Pa"] - 1).max()
+                        )
+                    else:
+                        t = time.perf_counter()
+                        pair = DF.render_pair(
+                            scene, state, ref.virtual, ref.shadow_on_real, spp=cfg.spp,
+                            max_passes=1, seed=101 + i,
+                        )  # fmt: skip
+                        ms = 1e3 * (time.perf_counter() - t)
+                        test = DF.composite(pair, B)
+                        row["Pa_rel_error"] = None
+                    row.update(_errors(test, ref, regions, exposure))
+                    row["ms"] = ms
+                    row["reference_spp"] = ref.spp
+                    rows.append(row)
+                    bar.update()
+                _time_round_robin(
+                    [r for r in rows[-len(cfgs) :] if r["ms"] is None], variants, B, when, reps
+                )
+            bar.close()
+        finally:
+            for v in variants.values():
+                if v is not base:
+                    v.close()
+    return rows
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """One entry per configuration (in the rows' order): the mean over frames of the object and
+    shadow ΔE2000, their mean (``delta_e2000``, the study's error), the mean ms per frame, per
+    scene figures, and ``pareto`` — on the front of error against time."""
+    names = list(dict.fromkeys(r["config"] for r in rows))
+    out = []
+    for n in names:
+        rs = [r for r in rows if r["config"] == n]
+
+        def mean(key, rs=rs):
+            v = [r[key] for r in rs if r.get(key) is not None]
+            return float(np.mean(v)) if v else None
+
+        e = {"config": n, "label": rs[0]["label"], "group": rs[0]["group"],
+             "frames": len(rs), "object_delta_e2000": mean("object_delta_e2000"),
+             "shadow_delta_e2000": mean("shadow_delta_e2000"), "ms": mean("ms")}  # fmt: skip
+        parts = [x for x in (e["object_delta_e2000"], e["shadow_delta_e2000"]) if x is not None]
+        e["delta_e2000"] = float(np.mean(parts)) if parts else None
+        e["scenes"] = {}
+        for sc in dict.fromkeys(r["scene"] for r in rs):
+            rs_s = [r for r in rs if r["scene"] == sc]
+            e["scenes"][sc] = {
+                k: mean(k, rs_s) for k in ("object_delta_e2000", "shadow_delta_e2000")
+            }
+        out.append(e)
+    front = pareto_front([(e["ms"], e["delta_e2000"]) for e in out], rel_tol=TIME_TOLERANCE)
+    for i, e in enumerate(out):
+        e["pareto"] = i in front
+    return out
+
+
+#: Timings here scatter by about this much between runs: a configuration less than this
+#: fraction faster than another counts as no faster (the front is not drawn through noise).
+TIME_TOLERANCE = 0.10
+
+
+def pareto_front(points, *, rel_tol: float = 0.0) -> list[int]:
+    """Indices of the points ``(cost, error)`` that no other point beats — lower error at a
+    cost at most ``(1 + rel_tol)`` times theirs — ordered by cost."""
+    front = []
+    for i, (c, e) in enumerate(points):
+        beaten = any(
+            (e2 < e and c2 <= c * (1 + rel_tol)) or (e2 == e and c2 < c)
+            for j, (c2, e2) in enumerate(points)
+            if j != i
+        )
+        if not beaten:
+            front.append(i)
+    return sorted(front, key=lambda i: (points[i][0], points[i][1]))
+
+
+def _fmt(x, f="{:.2f}"):
+    return "—" if x is None else f.format(x)
+
+
+def markdown(summary: list[dict], meta: dict) -> str:
+    """The study's Markdown: the table per configuration and the steps along the front."""
+    lines = [
+        "# Accuracy–time study",
+        "",
+        f"Command: `{meta['command']}` ({meta['seconds'] / 60:.1f} min). Machine: "
+        f"{meta['machine']}. Scenes: {', '.join(meta['scenes'])}; frames: "
+        f"{meta['frames']} (the states of `ibl-dr evaluate`); references: differential "
+        f"rendering to ≤ 1 % relative standard error or {meta['reference_max_spp']} spp.",
+        "",
+        "Error: mean ΔE2000 of the display images against the reference, over the virtual "
+        "object's pixels and over its shadow on the real scene (off the silhouettes); "
+        "`mean` is the two averaged. Time: the real-time pipeline's median ms per frame "
+        "(estimate + probes + render + composite) or, for the path tracer, its crop renders. "
+        "**P**: on the Pareto front — no configuration is more accurate at a time less than "
+        f"{100 * TIME_TOLERANCE:.0f} % above its own (timings here scatter by about that much).",
+        "",
+        "| configuration | varies | object ΔE | shadow ΔE | mean ΔE | ms / frame | P |",
+        "|---|---|---:|---:|---:|---:|:-:|",
+    ]
+    for e in summary:
+        lines.append(
+            f"| {e['label']} | {e['group']} | {_fmt(e['object_delta_e2000'])} | "
+            f"{_fmt(e['shadow_delta_e2000'])} | {_fmt(e['delta_e2000'])} | "
+            f"{_fmt(e['ms'], '{:.1f}')} | {'**P**' if e['pareto'] else ''} |"
+        )
+    front = sorted((e for e in summary if e["pareto"]), key=lambda e: e["ms"])
+    lines += ["", "## Along the front: what each step of accuracy costs", "",
+              "| step | mean ΔE | ms / frame | ΔE gained | ms added |",
+              "|---|---:|---:|---:|---:|"]  # fmt: skip
+    prev = None
+    for e in front:
+        gain = "" if prev is None else f"{prev['delta_e2000'] - e['delta_e2000']:.2f}"
+        cost = "" if prev is None else f"{e['ms'] - prev['ms']:.1f}"
+        lines.append(f"| {e['label']} | {e['delta_e2000']:.2f} | {e['ms']:.1f} | {gain} | {cost} |")
+        prev = e
+    scenes = meta["scenes"]
+    lines += ["", "## Per scene (object / shadow ΔE)", "",
+              "| configuration | " + " | ".join(scenes) + " |",
+              "|---|" + "---:|" * len(scenes)]  # fmt: skip
+    for e in summary:
+        cells = []
+        for s in scenes:
+            v = e["scenes"].get(s, {})
+            cells.append(
+                f"{_fmt(v.get('object_delta_e2000'))} / {_fmt(v.get('shadow_delta_e2000'))}"
+            )
+        lines.append(f"| {e['label']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def pareto_plot(path, summary: list[dict], meta: dict) -> None:
+    """Mean ΔE2000 against ms per frame (log), the front joined, each point named."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ibl_dr.io import write_figure
+
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    for e in summary:
+        c = "tab:blue" if e["group"] != "reference" else "tab:orange"
+        ax.scatter(e["ms"], e["delta_e2000"], color=c, zorder=3,
+                   edgecolors="k" if e["pareto"] else "none")  # fmt: skip
+        ax.annotate(e["config"], (e["ms"], e["delta_e2000"]), textcoords="offset points",
+                    xytext=(4, 3), fontsize=7)  # fmt: skip
+    front = sorted((e for e in summary if e["pareto"]), key=lambda e: e["ms"])
+    ax.step([e["ms"] for e in front], [e["delta_e2000"] for e in front], where="post",
+            color="k", lw=0.8, label="Pareto front")  # fmt: skip
+    ax.scatter([], [], color="tab:blue", label="real time")
+    ax.scatter([], [], color="tab:orange", label="path traced (Mitsuba)")
+    ax.set_xscale("log")
+    ax.set_xlabel("ms per frame")
+    ax.set_ylabel("mean ΔE2000 (object and shadow regions)")
+    ax.set_title(f"Accuracy vs time — {', '.join(meta['scenes'])}\n{meta['machine']}",
+                 fontsize=8)  # fmt: skip
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    write_figure(path, fig)
+
+
+def write_csv(path, rows: list[dict]) -> None:
+    import csv
+    import io
+
+    from ibl_dr.io import write_text_atomic
+
+    cols = ["scene", "frame", "config", "group", "label", "object_delta_e2000",
+            "shadow_delta_e2000", "object_rmse_rel", "shadow_rmse_rel", "Pa_rel_error", "ms",
+            "ms_p25", "ms_p75",
+            "reference_spp"]  # fmt: skip
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r[k]) for k in cols})
+    write_text_atomic(path, buf.getvalue())
+
+
+def run_study(scenes, out, *, quick=False, offline_root=None, progress=True) -> dict:
+    """The study on ``scenes`` (paths) into ``out`` (module docstring); returns the report."""
+    import sys
+
+    from ibl_dr.io import json_safe, write_json_atomic, write_text_atomic
+    from ibl_dr.machine import one_line
+
+    t0 = time.perf_counter()
+    for s in scenes:  # every scene checked before any work or output
+        _checked_scene(s)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for s in scenes:
+        off = Path(offline_root) / Path(s).name if offline_root else None
+        rows += study_scene(s, offline=off, quick=quick, progress=progress)
+    summary = summarise(rows)
+    meta = {
+        "command": "ibl-dr " + " ".join(sys.argv[1:])
+        if sys.argv[0].endswith("ibl-dr")
+        else "ibl-dr study" + (" --quick" if quick else ""),
+        "machine": one_line(),
+        "scenes": list(dict.fromkeys(r["scene"] for r in rows)),
+        "frames": len({(r["scene"], r["frame"]) for r in rows}),
+        "reference_max_spp": max(r["reference_spp"] for r in rows),
+        "quick": quick,
+        "seconds": time.perf_counter() - t0,
+    }
+    report = json_safe({**meta, "summary": summary, "rows": rows})
+    write_csv(out / "study.csv", rows)
+    write_text_atomic(out / "study.md", markdown(summary, meta))
+    pareto_plot(out / "pareto.png", summary, meta)
+    write_json_atomic(out / "study.json", report)
+    return report

@@ -1,0 +1,160 @@
+"""Sequences: real-weather clearness, the folder format and its checks, the 8-bit camera
+response, and frames rendered on a Dask cluster equal to a serial run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --------------------------------------------------------------------------- weather
+
+
+def test_clearness_of_the_shipped_tmy_file():
+    from ibl_dr.weather import clearness, passing_cloud_day
+
+    c = clearness("703165TY.csv")
+    assert len(c.times) == 8760 and str(c.times.tz) == "UTC"
+    ok = np.isfinite(c.kb)
+    assert 1000 < ok.sum() < 5000  # hours with the clear-sky DNI above 300 W/m²
+    assert np.all(c.kb[ok] >= 0) and np.all(c.kd[ok] > 0)
+    # the normalisation: in the clear hours the measured beam is the clear-sky model's
+    k = c.kb[ok]
+    assert np.median(k[k > 0.7]) == pytest.approx(1.0, abs=0.05)
+    d = passing_cloud_day(c)
+    assert 121 <= d <= 243
+
+
+def test_scales_follow_solar_time_and_interpolate():
+    from ibl_dr.weather import _solar_time, clearness, scales_at
+
+    c = clearness()
+    doy, hours = _solar_time(c.times, c.longitude_deg)
+    sel = np.flatnonzero((doy == 132) & np.isfinite(c.kb))
+    i, j = sel[len(sel) // 2], sel[len(sel) // 2 + 1]
+    # a frame at Aalborg (9.92° E) at the same apparent solar time as hour i gets hour i's
+    # clearness exactly, and halfway to hour j the mean of the two
+    import pvlib
+
+    day = pd.Timestamp("2026-05-12", tz="UTC")  # day 132 of 2026
+    eot_h = float(pvlib.solarposition.equation_of_time_spencer71(132)) / 60.0
+    for h, want in ((hours[i], c.kb[i]), ((hours[i] + hours[j]) / 2, (c.kb[i] + c.kb[j]) / 2)):
+        t = day + pd.Timedelta(hours=h - 9.921 / 15.0 - eot_h)
+        kb, _ = scales_at(c, 132, pd.DatetimeIndex([t]), 9.921)
+        assert kb[0] == pytest.approx(want, abs=2e-3)
+    with pytest.raises(ValueError, match="time zone"):
+        scales_at(c, 132, pd.DatetimeIndex([pd.Timestamp("2026-05-12 12:00")]), 9.921)
+    with pytest.raises(FileNotFoundError, match="pvlib ships"):
+        clearness("no_such_tmy.csv")
+
+
+# --------------------------------------------------------------------------- format
+
+
+def _folder(tmp_path, rows, *, meta=None, scene=None):
+    """A sequence folder with ``rows`` ``(file, time_utc)`` (files not written)."""
+    from ibl_dr.scene import load_scene
+
+    scene = scene or load_scene(ROOT / "scenes" / "parking")
+    c = scene.camera
+    d = tmp_path / "seq"
+    d.mkdir()
+    m = {"format": 1, "scene": scene.name, "encoding": "exr",
+         "camera": {"resolution": list(c.resolution), "vfov_deg": c.vfov_deg,
+                    "world_from_camera": np.asarray(c.world_from_camera).tolist()}}  # fmt: skip
+    m.update(meta or {})
+    (d / "sequence.json").write_text(json.dumps(m))
+    lines = ["index,file,time_utc"] + [f"{k},{f},{t}" for k, (f, t) in enumerate(rows)]
+    (d / "frames.csv").write_text("\n".join(lines) + "\n")
+    return d, scene
+
+
+def test_a_well_formed_folder_reads_back(tmp_path):
+    from ibl_dr.sequence import read_sequence
+
+    d, scene = _folder(tmp_path, [("a.exr", "2026-06-21T10:00:00Z"),
+                                  ("b.exr", "2026-06-21T12:00:01+02:00")])  # fmt: skip
+    seq = read_sequence(d, scene=scene)
+    assert len(seq) == 2 and seq.resolution == tuple(scene.camera.resolution)
+    assert seq.frames[1].time == pd.Timestamp("2026-06-21T10:00:01Z")
+    assert seq.frames[0].path == d / "a.exr" and seq.truth == {}
+
+
+@pytest.mark.parametrize(
+    ("rows", "meta", "match"),
+    [
+        ([("a.exr", "2026-06-21T10:00:00Z"), ("b.exr", "2026-06-21T09:59:59Z")], None,
+         r"line 3: .*not after the previous frame"),
+        ([("a.exr", "2026-06-21T10:00:00Z"), ("b.exr", "2026-06-21T10:00:00Z")], None,
+         r"line 3: .*increasing time order"),
+        ([("a.exr", "2026-06-21T10:00:00")], None, r"line 2: .*no time zone"),
+        ([("a.exr", "")], None, r"line 2: time_utc is missing"),
+        ([("a.exr", "tomorrow")], None, r"line 2: .*not an ISO 8601"),
+        ([("a.exr", "2026-06-21T10:00:00Z")], {"format": 2}, r"sequence.json: format 2"),
+        ([("a.exr", "2026-06-21T10:00:00Z")], {"encoding": "tiff"}, r"encoding"),
+        ([("a.exr", "2026-06-21T10:00:00Z")], {"encoding": "png"}, r"exposure"),
+        ([("a.exr", "2026-06-21T10:00:00Z")], {"camera": {"resolution": [320, 240]}},
+         r"resolution \[320, 240\] differs"),
+        ([], None, r"frames.csv: no frames"),
+    ],
+)  # fmt: skip
+def test_bad_folders_name_the_file_and_line(tmp_path, rows, meta, match):
+    from ibl_dr.sequence import read_sequence
+
+    d, scene = _folder(tmp_path, rows, meta=meta)
+    with pytest.raises(ValueError, match=match):
+        read_sequence(d, scene=scene)
+
+
+def test_missing_files_are_named(tmp_path):
+    from ibl_dr.sequence import read_sequence
+
+    with pytest.raises(FileNotFoundError, match=r"sequence\.json: missing"):
+        read_sequence(tmp_path)
+    d, _ = _folder(tmp_path, [("a.exr", "2026-06-21T10:00:00Z")])
+    (d / "frames.csv").unlink()
+    with pytest.raises(FileNotFoundError, match=r"frames\.csv: missing"):
+        read_sequence(d)
+
+
+def test_srgb_camera_response_round_trips_within_a_code_value():
+    import colour
+
+    from ibl_dr.sequence import srgb8
+
+    L = np.geomspace(1e-3, 3.0, 300).reshape(10, 10, 3)
+    v = srgb8(L, exposure=0.5)
+    back = colour.cctf_decoding(v / 255.0, function="sRGB")
+    lin = 0.5 * L
+    under = lin < 1
+    # decoding recovers k·L to half a code step of the sRGB curve; clipped values read 1
+    step = colour.cctf_decoding(np.minimum(v / 255.0 + 0.5 / 255, 1), function="sRGB") - back
+    assert np.all(np.abs(back - lin)[under] <= step[under] + 1e-6)
+    assert np.all(back[~under] == 1.0)
+
+
+# --------------------------------------------------------------------------- generating
+
+
+@pytest.mark.mitsuba
+@pytest.mark.slow
+def test_frames_on_a_dask_cluster_equal_a_serial_run(tmp_path):
+    from ibl_dr.sequence import generate
+
+    kw = dict(frames=2, start="12:00", end="12:01", spp=2, progress=False)
+    scene = ROOT / "scenes" / "parking"
+    a = generate(scene, tmp_path / "serial", **kw)
+    b = generate(scene, tmp_path / "dask", workers=2, **kw)
+    for fa, fb in zip(a.frames, b.frames, strict=True):
+        assert fa.path.read_bytes() == fb.path.read_bytes()
+    assert (a.root / "truth.csv").read_text() == (b.root / "truth.csv").read_text()
+    assert a.meta == b.meta
+    t = a.truth[1]
+    assert float(t["sun_scale"]) >= 0 and float(t["Pa_g"]) > 0
+    assert not list(a.root.rglob("*.tmp"))
