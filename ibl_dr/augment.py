@@ -241,18 +241,26 @@ class Augmenter:
 
         if not isinstance(frame, Frame):
             frame = Frame.from_array(frame)
+        from ibl_dr.sun import SunPosition
+
         ms = {}
+        sun = when if isinstance(when, SunPosition) else self.estimator.sun_at(when)
         t = time.perf_counter()
-        r = self.estimator.estimate(frame, when)
+        rebuilt = False  # the per-sun maps first, all timed as such (the estimator's too)
+        if sun.above_horizon:
+            _, rebuilt = self.estimator.basis(sun.direction)
+        l = sun.direction if sun.above_horizon else self.maps.l_capture
+        basis = self.relighter.basis(l)
+        t_maps = time.perf_counter() - t
+        t = time.perf_counter()
+        r = self.estimator.estimate(frame, sun)
+        r = dataclasses.replace(r, basis_recomputed=rebuilt)
         raw = r.estimate
         if temporal is not None:
             r = dataclasses.replace(r, estimate=temporal.update(raw, dt_s))
         e = r.estimate
         ms["estimate"] = 1e3 * (time.perf_counter() - t)
-        t = time.perf_counter()
-        sun = r.sun
-        l = sun.direction if sun.above_horizon else self.maps.l_capture
-        basis = self.relighter.basis(l)
+        t = time.perf_counter() - t_maps
         if self.volume is None:
             self.volume = V.IrradianceVolume(self.layout, basis)
         elif self.volume.basis is not basis:

@@ -34,7 +34,7 @@ def _eval_indices(seq, n: int) -> list[int]:
 
     idx = [e.index for e in seq.frames]
     k = np.array([truth_of(seq, i)["sun_scale"] for i in idx])
-    pick = [idx[int(np.argmin(k))], idx[int(np.argmax(k))]]
+    pick = list(dict.fromkeys([idx[int(np.argmin(k))], idx[int(np.argmax(k))]]))
     for j in np.linspace(0, len(idx) - 1, max(n, 2)).round().astype(int):
         if len(pick) >= n:
             break

@@ -119,7 +119,7 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
     ms_frame = 1e3 * (time.perf_counter() - t0)
     e = a.result.estimate
     if reference is None:
-        reference = reference_task(state, scene_path=str(scene.root), quick=quick)
+        reference = reference_task(state, scene_path=str(scene.file), quick=quick)
     ref_layer, pair = reference
     R = DF.composite(pair, B)
     k = auto_exposure(R)
@@ -268,7 +268,7 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
 
         refs = run_tasks(
             reference_task, [t[2] for t in todo], workers=workers, scheduler=scheduler,
-            progress=progress, desc="references", scene_path=str(scene.root), quick=quick,
+            progress=progress, desc="references", scene_path=str(scene.file), quick=quick,
         )  # fmt: skip
     with Augmenter(scene, offline) as aug:
         for (label, when, state), ref in tqdm(

@@ -180,8 +180,10 @@ class FrameEstimator:
         terms (the sun visibility ``s``, ``n·l``) are traced again for the new sun.
     smooth_threshold_deg : the sun moves this far before the smooth terms (the path-traced
         ``b`` and ``c_shape``, ~96 % of the recompute's time) are traced again; in between they
-        are the nearest earlier sun's. Over 1.4° they change by about their own Monte Carlo
-        noise (1 % per candidate, < 0.3 % in the mean, courtyard; docs/PERFRAME.md).
+        are an earlier sun's (at most ``smooth_threshold_deg + threshold_deg`` away: they are
+        looked at when the sharp terms are rebuilt). Over 1.4° they change by about their own
+        Monte Carlo noise (1 % per candidate, < 0.3 % in the mean, courtyard;
+        docs/SEQUENCE.md).
     spp, disc_rays : Mitsuba settings of :func:`ibl_dr.samples.sample_basis` (samples per
         candidate of ``b`` and ``c_shape``; shadow rays over the solar disc).
     check_cache_key : refuse offline maps made from another version of the scene.
@@ -317,6 +319,11 @@ class FrameEstimator:
                 B, s=group_sun_visibility(self.scene, self.maps, self.groups, B.l)
             )
         return B
+
+    def reset_draws(self) -> None:
+        """Restart the per-frame sample draws from ``seed`` (the next frames draw what a fresh
+        estimator's would: common random numbers for comparisons)."""
+        self.rng = np.random.default_rng((self.seed, 1))
 
     def sun_at(self, when: str | _dt.datetime) -> SunPosition:
         """The solar position at the site at ``when`` (ISO 8601 or datetime; a time without an

@@ -193,13 +193,17 @@ class _Stats:
         self.steady_ms = []
         self.rebuilds = {"sharp": 0, "smooth": 0}
 
+    def frame_wall(self, row: dict, ms: float) -> None:
+        """The whole loop body's ms of a processed frame (read to the last write): the
+        frames with no sun-map rebuild of any tier make the steady fps."""
+        if not row["sun_maps_rebuilt"] and not row.get("smooth_maps_rebuilt"):
+            self.steady_ms.append(ms)
+
     def add(self, row: dict, cloud_threshold: float) -> None:
         self.processed += 1
         for k in ("read", "estimate", "sun_maps", "plan", "probes", "render", "total"):
             if row.get(f"ms_{k}") is not None:
                 self.ms.setdefault(k, []).append(row[f"ms_{k}"])
-        if not row["sun_maps_rebuilt"]:
-            self.steady_ms.append(row["ms_total"])
         self.rebuilds["sharp"] += bool(row["sun_maps_rebuilt"])
         self.rebuilds["smooth"] += bool(row.get("smooth_maps_rebuilt"))
         for k in self.err:
@@ -247,43 +251,47 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
         raise ValueError(f"realtime replay needs speed > 0 (sequence s per wall s), got {speed}")
     scene = load_scene(scene_path)
     seq = read_sequence(seq_path, scene=scene)
-    offline = Path(offline) if offline else Path("results") / "offline" / scene.name
-    out = Path(out)
-    (out / "frames").mkdir(parents=True, exist_ok=True)
-    W, H = scene.camera.resolution
-    stats = _Stats()
-    temporal = TemporalFilter() if filter else None
-    exposure = float(seq.meta["exposure"]) if seq.encoding == "png" else None
-    rows = _RowWriter(out / "replay.csv")
-    vid = _Video(out / "replay.mp4", (W, H), fps) if video else None
-    win = None
-    if show:
-        if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
-            win = _Window()
-        else:
-            log.warning("replay: no display ($DISPLAY unset): no live window")
-    n_total = len(seq) if max_frames is None else min(len(seq), int(max_frames))
-    interrupted = False
     evaluate_at = {int(i) for i in evaluate_at}
     if evaluate_at and (seq.encoding != "exr" or not seq.truth):
         raise ValueError(
             f"{seq.root}: evaluation needs an EXR sequence with truth.csv (ibl-dr sequence)"
         )
+    offline = Path(offline) if offline else Path("results") / "offline" / scene.name
+    out = Path(out)
+    _clear_outputs(out)
+    W, H = scene.camera.resolution
+    stats = _Stats()
+    temporal = TemporalFilter() if filter else None
+    # one display exposure for the whole replay (PNG frames are already relative to their
+    # clipping level; an EXR sequence's unit is arbitrary): the first frame's log-average
+    exposure = None
+    n_total = len(seq) if max_frames is None else min(len(seq), int(max_frames))
+    interrupted = False
     evaluations, eval_s = [], 0.0
     prev_t = None
     t_setup = time.perf_counter()
     t_wall0 = t_setup
     t_seq0 = seq.frames[0].time
+    rows = vid = win = None
     bar = tqdm(total=n_total, disable=not progress, desc="replay", unit="frame")
     try:
+        if show:
+            if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+                win = _Window()
+            else:
+                log.warning("replay: no display ($DISPLAY unset): no live window")
+        rows = _RowWriter(out / "replay.csv")
+        vid = _Video(out / "replay.mp4", (W, H), fps) if video else None
         with Augmenter(scene, offline, sun_threshold_deg=sun_threshold_deg,
                        **(options or {})) as aug:  # fmt: skip
             if realtime:  # pre-roll: the first frame's sun maps, before the clock starts
                 _warm(aug, seq, (H, W))
             t_wall0 = time.perf_counter()
 
+            t_clock0 = [t_wall0]  # the pacing clock: moved on by the evaluations' time
+
             def _due(seq, k):  # wall-clock time frame k is due at
-                return t_wall0 + (seq.frames[k].time - t_seq0).total_seconds() / speed
+                return t_clock0[0] + (seq.frames[k].time - t_seq0).total_seconds() / speed
 
             for k in range(n_total):
                 entry = seq.frames[k]
@@ -297,7 +305,7 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
                         continue
                     if (wait := _due(seq, k) - time.perf_counter()) > 0:
                         time.sleep(wait)
-                t0 = time.perf_counter()
+                t0 = t_frame = time.perf_counter()
                 frame = read_or_error(entry, (H, W))
                 ms_read = 1e3 * (time.perf_counter() - t0)
                 if isinstance(frame, Exception):
@@ -309,9 +317,9 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
                     bar.update()
                     continue
                 dt = 0.0 if prev_t is None else (entry.time - prev_t).total_seconds()
-                smooth0 = aug.estimator.smooth_cache.misses + aug.relighter.smooth_cache.misses
+                smooth0 = _smooth_misses(aug)
                 a = aug.frame(frame, entry.time, temporal=temporal, dt_s=dt)
-                smooth = aug.estimator.smooth_cache.misses + aug.relighter.smooth_cache.misses
+                smooth = _smooth_misses(aug)
                 prev_t = entry.time
                 if exposure is None:
                     exposure = auto_exposure(frame.I)
@@ -332,18 +340,22 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
                         evaluate_frame(aug, scene, seq, entry, frame, a, out / "eval",
                                        spp=reference_spp, passes=reference_passes)
                     )  # fmt: skip
-                    eval_s += time.perf_counter() - t_ev
+                    dt_ev = time.perf_counter() - t_ev
+                    eval_s += dt_ev
+                    t_clock0[0] += dt_ev  # frames due meanwhile are not dropped for it
                 if win is not None:
                     win.show(
                         rgb8, f"{entry.time.isoformat()}  Pa {np.round(a.result.estimate.Pa, 3)}"
                     )
+                stats.frame_wall(row, 1e3 * (time.perf_counter() - t_frame))
                 bar.update()
     except KeyboardInterrupt:
         interrupted = True
         log.warning("replay: interrupted; the outputs so far are complete")
     finally:
         bar.close()
-        rows.close()
+        if rows is not None:
+            rows.close()
         if vid is not None:
             vid.close()
         if win is not None:
@@ -382,6 +394,28 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
     summary = json_safe(summary)
     write_json_atomic(out / "replay.json", summary)
     return summary
+
+
+def _smooth_misses(aug) -> int:
+    """How often the smooth per-sun terms were traced so far (estimator, relighter, camera
+    bounce)."""
+    return (
+        aug.estimator.smooth_cache.misses + aug.relighter.smooth_cache.misses + (aug.bounce.misses)
+    )
+
+
+def _clear_outputs(out: Path) -> None:
+    """Make ``out`` and drop what an earlier replay left there (its frame PNGs and
+    evaluation folders), so nothing stale is mistaken for this run's."""
+    import shutil
+
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    for p in (out / "frames").glob("[0-9]" * 6 + ".png"):
+        p.unlink()
+    if (out / "eval").is_dir():
+        for d in (out / "eval").glob("[0-9]" * 6):
+            shutil.rmtree(d)
+    (out / "replay.json").unlink(missing_ok=True)
 
 
 def _warm(aug, seq, hw) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import html
+import os
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,11 @@ def _table(header: list[str], rows: list[list]) -> str:
     return f"<table><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
 
 
+def _src(p: Path) -> str:
+    """A relative path as an attribute value (URL separators, HTML-escaped)."""
+    return html.escape(p.as_posix(), quote=True)
+
+
 def _pct(x) -> str:
     return "—" if x is None else f"{100 * x:.2f} %"
 
@@ -143,7 +149,7 @@ def write_report(out: Path, *, replay_dir: Path, summary: dict, timings: dict, m
     rows = _read_rows(replay_dir / "replay.csv")
     lighting_plot(out / "lighting.png", rows)
     error_plot(out / "errors.png", rows)
-    rel = Path(replay_dir).resolve().relative_to(out.resolve())
+    rel = Path(os.path.relpath(Path(replay_dir).resolve(), out.resolve()))
     parts = [
         "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
         f"<title>ibl_dr demo — {html.escape(meta['scene'])}</title>",
@@ -214,7 +220,7 @@ def write_report(out: Path, *, replay_dir: Path, summary: dict, timings: dict, m
         ))  # fmt: skip
     for e in ev:
         figs = "".join(
-            f"<figure><img src='{rel / e['images'][n]}' alt='{n} {e['index']}' width='420'>"
+            f"<figure><img src='{_src(rel / e['images'][n])}' alt='{n} {e['index']}' width='420'>"
             f"<figcaption>{n}, frame {e['index']}</figcaption></figure>"
             for n in ("augmented", "reference", "delta_e")
         )
@@ -223,15 +229,15 @@ def write_report(out: Path, *, replay_dir: Path, summary: dict, timings: dict, m
     if pngs:
         parts.append("<h2>Replayed frames</h2><div class='row'>")
         parts += [
-            f"<figure><img src='{rel / 'frames' / p.name}' alt='frame {p.stem}' width='320'>"
+            f"<figure><img src='{_src(rel / 'frames' / p.name)}' alt='frame {p.stem}' width='320'>"
             f"<figcaption>frame {int(p.stem)}</figcaption></figure>"
             for p in pngs
         ]
         parts.append("</div>")
     video = Path(replay_dir) / "replay.mp4"
     if video.is_file():
-        parts.append(f"<p>Video of the whole replay: <a href='{rel / 'replay.mp4'}'>replay.mp4</a>"
-                     "</p>")  # fmt: skip
+        href = _src(rel / "replay.mp4")
+        parts.append(f"<p>Video of the whole replay: <a href='{href}'>replay.mp4</a></p>")
     parts.append("</body></html>\n")
     f = out / "report.html"
     write_text_atomic(f, "\n".join(parts))

@@ -25,6 +25,7 @@ result either way (each frame's sampler and noise seeds are its index).
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -55,8 +56,8 @@ class FrameEntry:
 @dataclass(frozen=True)
 class Sequence:
     """A sequence folder read by :func:`read_sequence`: ``root``, ``meta`` (``sequence.json``),
-    ``frames`` (:class:`FrameEntry`, in time order), ``truth`` (index → row dict, empty when
-    there is no ``truth.csv``)."""
+    ``frames`` (:class:`FrameEntry`, in time order), ``truth`` (index → the row's floats, empty
+    when there is no ``truth.csv``)."""
 
     root: Path
     meta: dict
@@ -146,13 +147,34 @@ def read_sequence(path, *, scene=None) -> Sequence:
             frames.append(FrameEntry(index, root / row["file"], t))
     if not frames:
         raise ValueError(f"{frames_f}: no frames")
+    seen = set()
+    for e in frames:
+        if e.index in seen:
+            raise ValueError(f"{frames_f}: index {e.index} appears twice")
+        seen.add(e.index)
+    return Sequence(root, meta, tuple(frames), _read_truth(root / "truth.csv"))
+
+
+def _read_truth(truth_f: Path) -> dict:
+    """``truth.csv`` (optional) as index → row of floats; errors name the file and line."""
     truth = {}
-    truth_f = root / "truth.csv"
-    if truth_f.is_file():
-        with open(truth_f, newline="") as f:
-            for row in csv.DictReader(f):
-                truth[int(row["index"])] = row
-    return Sequence(root, meta, tuple(frames), truth)
+    if not truth_f.is_file():
+        return truth
+    with open(truth_f, newline="") as f:
+        rd = csv.DictReader(f)
+        missing = set(TRUTH_COLUMNS) - set(rd.fieldnames or [])
+        if missing:
+            raise ValueError(f"{truth_f}: missing columns {sorted(missing)}")
+        for n, row in enumerate(rd, start=2):
+            try:
+                k = int(row["index"])
+                vals = {c: float(row[c]) for c in TRUTH_COLUMNS[2:]}
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{truth_f}, line {n}: {exc}") from exc
+            if not all(math.isfinite(v) for v in vals.values()):
+                raise ValueError(f"{truth_f}, line {n}: a value is not finite")
+            truth[k] = vals
+    return truth
 
 
 def _check_camera(where: Path, cam: dict, scene) -> None:
@@ -175,10 +197,9 @@ def _check_camera(where: Path, cam: dict, scene) -> None:
 def truth_of(seq: Sequence, index: int) -> dict | None:
     """``{"Pa": (3,), "Pd": (3,), "l": (3,), "sun_scale", "sky_scale"}`` of frame ``index``
     from ``truth.csv`` (the frames' unit), or None."""
-    r = seq.truth.get(int(index))
-    if r is None:
+    f = seq.truth.get(int(index))
+    if f is None:
         return None
-    f = {k: float(r[k]) for k in TRUTH_COLUMNS[2:]}
     return {
         "Pa": np.array([f["Pa_r"], f["Pa_g"], f["Pa_b"]]),
         "Pd": np.array([f["Pd_r"], f["Pd_g"], f["Pd_b"]]),
@@ -330,7 +351,11 @@ def _client(workers, scheduler):
         return Client(scheduler), None
     cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                            dashboard_address=None)  # fmt: skip
-    return Client(cluster), cluster
+    try:
+        return Client(cluster), cluster
+    except BaseException:
+        cluster.close()
+        raise
 
 
 def run_tasks(fn, items, *, workers=None, scheduler=None, progress=True, desc="frames", **kw):
@@ -344,7 +369,8 @@ def run_tasks(fn, items, *, workers=None, scheduler=None, progress=True, desc="f
 
     client, cluster = _client(workers, scheduler)
     try:
-        futs = [client.submit(fn, it, pure=False, **kw) for it in items]
+        task = functools.partial(fn, **kw)  # kw for fn, never for submit
+        futs = [client.submit(task, it, pure=False) for it in items]
         bar = tqdm(total=len(futs), disable=not progress, desc=desc)
         for _ in as_completed(futs):
             bar.update()
@@ -378,6 +404,7 @@ def generate(scene_path, out, *, date=None, start="09:00", end="18:00", frames=2
     exposure = png_exposure(specs, scene) if encoding == "png" else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / "sequence.json").unlink(missing_ok=True)  # the folder is incomplete until the end
     rows = run_tasks(
         _frame_task, specs, workers=workers, scheduler=scheduler, progress=progress,
         scene_path=str(Path(scene_path).resolve()), spp=int(spp), encoding=encoding,
@@ -404,6 +431,12 @@ def generate(scene_path, out, *, date=None, start="09:00", end="18:00", frames=2
             "seeds": "sampler: frame index; noise: 10000 + index",
         },
     }
+    lost = [r["frame"]["file"] for r in rows if not (out / r["frame"]["file"]).is_file()]
+    if lost:
+        raise FileNotFoundError(
+            f"{out}: {len(lost)} frames the workers wrote are not here (first {lost[0]}); with "
+            f"--scheduler, {out.resolve()} must be on a filesystem the workers share"
+        )
     frame_cols = ["index", "file", "time_utc"]
     write_text_atomic(out / "frames.csv", _csv([r["frame"] for r in rows], frame_cols))
     write_text_atomic(out / "truth.csv", _csv([r["truth"] for r in rows], TRUTH_COLUMNS))

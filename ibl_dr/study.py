@@ -114,17 +114,20 @@ class Reference:
 def cached_reference(scene, layout, state, lit_true, B, *, spp, max_passes, cache) -> Reference:
     """The reference of ``state`` over the frame ``B`` (differential rendering, ``spp`` per
     pass up to ``max_passes`` passes, seed 3 as in ``ibl-dr evaluate``), kept in ``cache`` (a
-    folder) under a digest of the state, the sampling and the frame's pixels."""
+    folder) under a digest of the scene's files and the package version, the state, the
+    sampling and the frame's pixels."""
     import hashlib
     import io
 
     from ibl_dr import differential as DF
     from ibl_dr.io import write_bytes_atomic
+    from ibl_dr.offline_job import cache_key
     from ibl_dr.render.mitsuba_check import reference_layer
 
-    key = repr((scene.name, tuple(round(float(x), 9) for x in state.l), state.turbidity,
-                state.sun_scale, state.sky_scale, state.ground_albedo, spp, max_passes,
-                scene.camera.resolution))  # fmt: skip
+    # the scene's files (objects included) and the package version, the state, the sampling
+    key = repr((cache_key(scene, "full"), tuple(round(float(x), 9) for x in state.l),
+                state.turbidity, state.sun_scale, state.sky_scale, state.ground_albedo, spp,
+                max_passes, scene.camera.resolution))  # fmt: skip
     h = hashlib.sha1(key.encode())
     h.update(np.ascontiguousarray(B, dtype=np.float32).tobytes())
     f = Path(cache) / f"{scene.name}_{h.hexdigest()[:12]}.npz"
@@ -250,6 +253,7 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                             )
                         aug = variants[cfg.name]
                         aug.frame(B, when)  # the per-sun maps of this variant (timed apart)
+                        aug.estimator.reset_draws()  # every configuration: the same samples
                         a = aug.frame(B, when)
                         ms = None  # timed below, all variants in turn
                         test = a.hdr
@@ -322,7 +326,8 @@ TIME_TOLERANCE = 0.10
 
 def pareto_front(points, *, rel_tol: float = 0.0) -> list[int]:
     """Indices of the points ``(cost, error)`` that no other point beats — lower error at a
-    cost at most ``(1 + rel_tol)`` times theirs — ordered by cost."""
+    cost at most ``(1 + rel_tol)`` times theirs — ordered by cost. (With ``rel_tol > 0`` this
+    is not transitive: a point can be beaten only by one that is itself beaten.)"""
     front = []
     for i, (c, e) in enumerate(points):
         beaten = any(

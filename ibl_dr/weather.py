@@ -68,7 +68,9 @@ def clearness(name: str | Path = PVLIB_TMY[0], *, min_clear_dni: float = 300.0) 
 
     f = tmy_path(name)
     try:
-        df, meta = pvlib.iotools.read_tmy3(f, map_variables=True)
+        # a TMY takes each month from a different year: put them all in one non-leap year, or
+        # a day of the year would mix two calendar days
+        df, meta = pvlib.iotools.read_tmy3(f, coerce_year=2021, map_variables=True)
     except Exception as exc:  # pvlib raises whatever pandas does on a malformed file
         raise ValueError(f"{f}: not a readable TMY3 file ({exc})") from exc
     for col in ("dni", "dhi"):
@@ -133,10 +135,14 @@ def scales_at(c: Clearness, day_of_year: int, times_utc, longitude_deg: float):
     if not sel.any():
         raise ValueError(f"{c.file}: no hours on day {day_of_year}")
     _, dst_h = _solar_time(t, longitude_deg)
+    h = src_h[sel]
+    order = np.argsort(h)
+    if np.any(np.diff(h[order]) <= 0):
+        raise ValueError(f"{c.file}: day {day_of_year} repeats an hour (not one calendar day)")
     out = []
-    for k in (c.kb[sel], c.kd[sel]):
+    for k in (c.kb[sel][order], c.kd[sel][order]):
         ok = np.isfinite(k)
         if not ok.any():
             raise ValueError(f"{c.file}: day {day_of_year} has no reliable hour")
-        out.append(np.interp(dst_h, src_h[sel][ok], k[ok]))  # holds the end values outside
+        out.append(np.interp(dst_h, h[order][ok], k[ok]))  # holds the end values outside
     return out[0], out[1]

@@ -29,6 +29,15 @@ def test_clearness_of_the_shipped_tmy_file():
     assert np.median(k[k > 0.7]) == pytest.approx(1.0, abs=0.05)
     d = passing_cloud_day(c)
     assert 121 <= d <= 243
+    # one calendar year: the file takes each month from another year (1991, 1996 — a leap
+    # year —, 1999 …); read as they are, a day of the year would hold two calendar days
+    from ibl_dr.weather import _solar_time
+
+    doy, hours = _solar_time(c.times, c.longitude_deg)
+    for day in range(2, 365):
+        h = np.sort(hours[doy == day])
+        # 24 hours (± one at a solar midnight the equation of time moves past a half hour)
+        assert 23 <= len(h) <= 25 and np.all(np.diff(h) > 0.99), day
 
 
 def test_scales_follow_solar_time_and_interpolate():
@@ -110,6 +119,30 @@ def test_bad_folders_name_the_file_and_line(tmp_path, rows, meta, match):
     d, scene = _folder(tmp_path, rows, meta=meta)
     with pytest.raises(ValueError, match=match):
         read_sequence(d, scene=scene)
+
+
+def test_duplicate_indices_and_a_bad_truth_file_are_refused(tmp_path):
+    from ibl_dr.sequence import TRUTH_COLUMNS, read_sequence
+
+    d, _ = _folder(tmp_path, [("a.exr", "2026-06-21T10:00:00Z"), ("b.exr", "2026-06-21T10:01:00Z")])
+    (d / "frames.csv").write_text(
+        "index,file,time_utc\n0,a.exr,2026-06-21T10:00:00Z\n0,b.exr,2026-06-21T10:01:00Z\n"
+    )
+    with pytest.raises(ValueError, match="index 0 appears twice"):
+        read_sequence(d)
+    (d / "frames.csv").write_text("index,file,time_utc\n0,a.exr,2026-06-21T10:00:00Z\n")
+    row = ["0", "2026-06-21T10:00:00Z"] + ["0.5"] * (len(TRUTH_COLUMNS) - 2)
+    (d / "truth.csv").write_text(",".join(TRUTH_COLUMNS[:-1]) + "\n" + ",".join(row[:-1]) + "\n")
+    with pytest.raises(ValueError, match=r"truth\.csv: missing columns \['Pd_b'\]"):
+        read_sequence(d)
+    row[5] = "cloudy"
+    (d / "truth.csv").write_text(",".join(TRUTH_COLUMNS) + "\n" + ",".join(row) + "\n")
+    with pytest.raises(ValueError, match=r"truth\.csv, line 2: .*cloudy"):
+        read_sequence(d)
+    row[5] = "nan"
+    (d / "truth.csv").write_text(",".join(TRUTH_COLUMNS) + "\n" + ",".join(row) + "\n")
+    with pytest.raises(ValueError, match=r"line 2: a value is not finite"):
+        read_sequence(d)
 
 
 def test_missing_files_are_named(tmp_path):
