@@ -405,12 +405,24 @@ def pareto_plot(path, summary: list[dict], meta: dict) -> None:
     from ibl_dr.io import write_figure
 
     fig, ax = plt.subplots(figsize=(8, 5.5))
-    for e in summary:
+    groups = []  # points that sit on each other share one label
+    for e in sorted(summary, key=lambda e: e["delta_e2000"]):
         c = "tab:blue" if e["group"] != "reference" else "tab:orange"
         ax.scatter(e["ms"], e["delta_e2000"], color=c, zorder=3,
                    edgecolors="k" if e["pareto"] else "none")  # fmt: skip
-        ax.annotate(e["config"], (e["ms"], e["delta_e2000"]), textcoords="offset points",
-                    xytext=(4, 3), fontsize=7)  # fmt: skip
+        for g in groups:
+            if abs(g[0]["delta_e2000"] - e["delta_e2000"]) < 0.1 and (
+                max(g[0]["ms"], e["ms"]) / min(g[0]["ms"], e["ms"]) < 1.2
+            ):
+                g.append(e)
+                break
+        else:
+            groups.append([e])
+    for g in groups:
+        names = [e["config"] for e in g]
+        text = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+        ax.annotate(text, (g[0]["ms"], g[0]["delta_e2000"]), textcoords="offset points",
+                    xytext=(4, -10 if len(g) > 1 else 3), fontsize=7)  # fmt: skip
     front = sorted((e for e in summary if e["pareto"]), key=lambda e: e["ms"])
     ax.step([e["ms"] for e in front], [e["delta_e2000"] for e in front], where="post",
             color="k", lw=0.8, label="Pareto front")  # fmt: skip
