@@ -56,7 +56,10 @@ def darkening_factor(Pa, Pd, c, n_dot_l, mode: str) -> np.ndarray:
     if mode == "paper":
         return np.broadcast_to(Pa / (Pa + Pd), (len(n_dot_l), 3)).copy()
     amb = c * Pa
-    return amb / np.maximum(amb + Pd * np.maximum(n_dot_l, 0.0)[:, None], 1e-30)
+    direct = Pd * np.maximum(n_dot_l, 0.0)[:, None]
+    # no direct light to block: nothing to darken (1, also where the ambient is ~0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(direct > 0, amb / (amb + direct), 1.0)
 
 
 def reference_layer(scene, layout, lighting, *, darkening: str = "normal", sky_weight=None):

@@ -233,10 +233,13 @@ void main() {
         // the light a blocked sun leaves: sky (c·Pa) and the sun's bounce off the scene (b·Pd)
         vec3 amb = texture(c_tex, uv).rgb * Pa + texture(b_tex, uv).rgb * Pd;
         vec3 direct = Pd * max(nl, 0.0);
+        // the ambient's share of the light, 1 where there is no direct light (any ambient)
+        vec3 share = mix(vec3(1.0), amb / max(amb + direct, vec3(1e-30)),
+                         step(vec3(1e-30), direct));
         if (st == 0)  // the sun blocked, and the hidden sky
-            k = (1.0 - ao) * amb / max(amb + direct, vec3(1e-30));
+            k = (1.0 - ao) * share;
         else if (st == 1)  // sunlit: only the hidden sky
-            k = 1.0 - ao * amb / max(amb + direct, vec3(1e-30));
+            k = 1.0 - ao * share;
         else
             k = vec3(1.0 - ao);
     }
