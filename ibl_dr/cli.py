@@ -88,7 +88,7 @@ def _cmd_info(args) -> int:
             }
             for x in s.surfaces
         ],
-        "virtual_objects": [v.name for v in s.virtual_objects],
+        "virtual_objects": [_mesh_summary(v.name, v.mesh_file) for v in s.virtual_objects],
         "probe_grid": list(s.probes.grid_shape()),
     }
     if s.capture.resolution and tuple(s.capture.resolution) != (cap["width"], cap["height"]):
@@ -98,6 +98,25 @@ def _cmd_info(args) -> int:
         )
     print(json.dumps(out, indent=2))
     return 0
+
+
+def _mesh_summary(name: str, path) -> dict:
+    """A virtual object's mesh as loaded (``load_mesh`` refuses a missing, empty or all-degenerate
+    one by name): counts, degenerate/duplicate faces (the renderer drops them), watertightness
+    (a caster that is not closed casts through a shadow map, not a shadow volume)."""
+    from ibl_dr.io import load_mesh, mesh_report
+
+    r = mesh_report(load_mesh(path))
+    return {
+        "name": name,
+        "mesh": str(path),
+        "vertices": r.n_vertices,
+        "faces": r.n_faces,
+        "degenerate_faces": r.n_degenerate,
+        "duplicate_faces": r.n_duplicate,
+        "watertight": r.watertight,
+        "shadows": "shadow volume" if r.watertight else "repair (trimesh), else a shadow map",
+    }
 
 
 def _cmd_solar(args) -> int:

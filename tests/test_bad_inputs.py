@@ -68,6 +68,27 @@ def _scene_copy(tmp: Path, edit=None) -> Path:
     return dst
 
 
+#: OBJ bodies for the mesh cases: a tetrahedron, plus a duplicate and a degenerate face
+_TETRA = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n"
+_OBJ = {
+    "empty.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\n",
+    "flat.obj": "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n",
+    "messy.obj": _TETRA + "f 1 3 2\nf 1 1 2\n",
+}
+
+
+def _scene_with_mesh(tmp: Path, name: str) -> Path:
+    """The parking scene with its virtual object's mesh replaced by ``_OBJ[name]`` (or by a
+    file of that name, for the unsupported-format case)."""
+    d = _scene_copy(tmp, lambda s: s.replace('mesh = "models/suzi.glb"', f'mesh = "models/{name}"'))
+    (d / "models" / name).write_text(_OBJ.get(name, "not a mesh"))
+    return d
+
+
+def _info(out: str) -> dict:
+    return json.loads(out)["virtual_objects"][0]
+
+
 def _frame_exr(tmp: Path, shape, value=0.1, name="frame.exr") -> Path:
     f = tmp / name
     write_exr(f, np.full(shape, value, np.float32))
@@ -275,6 +296,45 @@ CASES = [
         ],
         "error",
         ("elsewhere", "lighting states"),
+    ),
+    # ---- meshes (ibl-dr info loads every virtual object's mesh)
+    Case(
+        "mesh: no faces",
+        "info",
+        lambda t: ["info", str(_scene_with_mesh(t, "empty.obj"))],
+        "error",
+        ("empty.obj", "0 faces"),
+    ),
+    Case(
+        "mesh: only degenerate faces",
+        "info",
+        lambda t: ["info", str(_scene_with_mesh(t, "flat.obj"))],
+        "error",
+        ("flat.obj", "degenerate"),
+    ),
+    Case(
+        "mesh: degenerate and duplicate faces among good ones: documented fallback",
+        "info",
+        lambda t: ["info", str(_scene_with_mesh(t, "messy.obj"))],
+        "fallback",
+        check=lambda out: (
+            (_info(out)["degenerate_faces"], _info(out)["duplicate_faces"], _info(out)["faces"])
+            == (1, 1, 6)
+        ),
+    ),
+    Case(
+        "mesh: a caster that is not watertight (suzi.glb): documented fallback",
+        "info",
+        lambda t: ["info", "scenes/parking"],
+        "fallback",
+        check=lambda out: not _info(out)["watertight"] and "shadow map" in _info(out)["shadows"],
+    ),
+    Case(
+        "mesh: unsupported format",
+        "info",
+        lambda t: ["info", str(_scene_with_mesh(t, "statue.fbx"))],
+        "error",
+        ("statue.fbx",),
     ),
     # ---- sequences (ibl-dr sequence, ibl-dr replay)
     Case(
