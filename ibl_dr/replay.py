@@ -323,7 +323,8 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
                 prev_t = entry.time
                 if exposure is None:
                     exposure = auto_exposure(frame.I)
-                rgb8 = to_display(a.hdr, exposure=exposure)
+                shown = vid is not None or win is not None or k % every == 0
+                rgb8 = to_display(a.hdr, exposure=exposure) if shown else None  # only if used
                 row = _row_for(entry, a, truth_of(seq, entry.index), ms_read, cloud_threshold)
                 row["smooth_maps_rebuilt"] = smooth > smooth0
                 rows.write(row)
@@ -337,7 +338,7 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
                 if entry.index in evaluate_at:
                     t_ev = time.perf_counter()
                     evaluations.append(
-                        evaluate_frame(aug, scene, seq, entry, frame, a, out / "eval",
+                        evaluate_frame(scene, seq, entry, frame, a, out / "eval",
                                        spp=reference_spp, passes=reference_passes)
                     )  # fmt: skip
                     dt_ev = time.perf_counter() - t_ev
@@ -429,7 +430,7 @@ def _warm(aug, seq, hw) -> None:
             return
 
 
-def evaluate_frame(aug, scene, seq, entry, frame, a, out: Path, *, spp: int, passes: int) -> dict:
+def evaluate_frame(scene, seq, entry, frame, a, out: Path, *, spp: int, passes: int) -> dict:
     """The replayed frame ``a`` against a reference by differential rendering under the frame's
     true lighting (``truth.csv``): ΔE2000 over the object and its shadow
     (:func:`ibl_dr.evaluate_job._regions`); writes ``augmented.png``, ``reference.png``,
@@ -439,17 +440,13 @@ def evaluate_frame(aug, scene, seq, entry, frame, a, out: Path, *, spp: int, pas
     from ibl_dr.evaluate_job import _heat, _regions
     from ibl_dr.frames import SkyState
     from ibl_dr.io import write_png
-    from ibl_dr.render.realtime import Lighting
     from ibl_dr.sequence import truth_of
     from ibl_dr.study import cached_reference
 
     t = truth_of(seq, entry.index)
     state = SkyState.of_scene(scene, t["l"], sun_scale=t["sun_scale"], sky_scale=t["sky_scale"])
-    lit = Lighting(Pa=t["Pa"], Pd=t["Pd"], l=t["l"], coeffs=a.lighting.coeffs,
-                   sun=t["sun_scale"] > 0)  # fmt: skip
     cache = Path(__file__).resolve().parents[1] / ".cache" / "references"
-    ref = cached_reference(scene, aug.layout, state, lit, frame.I, spp=spp, max_passes=passes,
-                           cache=cache)  # fmt: skip
+    ref = cached_reference(scene, state, frame.I, spp=spp, max_passes=passes, cache=cache)
     regions = _regions(ref, a.layer, ref.R, frame.I)
     k = auto_exposure(ref.R)
     test8, ref8 = to_display(a.hdr, exposure=k), to_display(ref.R, exposure=k)

@@ -111,18 +111,18 @@ class Reference:
     rel_se: float
 
 
-def cached_reference(scene, layout, state, lit_true, B, *, spp, max_passes, cache) -> Reference:
-    """The reference of ``state`` over the frame ``B`` (differential rendering, ``spp`` per
-    pass up to ``max_passes`` passes, seed 3 as in ``ibl-dr evaluate``), kept in ``cache`` (a
+def cached_reference(scene, state, B, *, spp, max_passes, cache) -> Reference:
+    """The reference of ``state`` over the frame ``B`` (:func:`ibl_dr.evaluate_job.
+    reference_task`: ``spp`` per pass up to ``max_passes`` passes), kept in ``cache`` (a
     folder) under a digest of the scene's files and the package version, the state, the
     sampling and the frame's pixels."""
     import hashlib
     import io
 
     from ibl_dr import differential as DF
+    from ibl_dr.evaluate_job import reference_task
     from ibl_dr.io import write_bytes_atomic
     from ibl_dr.offline_job import cache_key
-    from ibl_dr.render.mitsuba_check import reference_layer
 
     # the scene's files (objects included) and the package version, the state, the sampling
     key = repr((cache_key(scene, "full"), tuple(round(float(x), 9) for x in state.l),
@@ -137,9 +137,8 @@ def cached_reference(scene, layout, state, lit_true, B, *, spp, max_passes, cach
                 z["R"], z["virtual"], z["shadow_on_real"], z["labels"], int(z["spp"]),
                 float(z["rel_se"]),
             )  # fmt: skip
-    layer = reference_layer(scene, layout, lit_true)
-    pair = DF.render_pair(
-        scene, state, layer.virtual, layer.shadow_on_real, spp=spp, max_passes=max_passes, seed=3
+    layer, pair = reference_task(
+        state, scene_path=str(scene.file), quick=False, spp=spp, passes=max_passes
     )
     ref = Reference(
         DF.composite(pair, B), layer.virtual, layer.shadow_on_real, layer.labels, pair.spp,
@@ -207,7 +206,6 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
     from ibl_dr.display import auto_exposure
     from ibl_dr.evaluate_job import FRAME_SPP, STATES, _regions
     from ibl_dr.frames import SkyState, cached_frame, true_lighting
-    from ibl_dr.render.realtime import Lighting
     from ibl_dr.sun import sun_position
 
     scene = _checked_scene(scene_path)
@@ -233,13 +231,9 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                 B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=root / "frames")
                 a0 = base.frame(B, when)
                 truth = true_lighting(state)
-                lit_true = Lighting(
-                    Pa=truth["Pa"], Pd=truth["Pd"], l=np.asarray(state.l),
-                    coeffs=base.volume.coeffs, sun=state.sun_scale > 0,
-                )  # fmt: skip
                 ref = cached_reference(
-                    scene, base.layout, state, lit_true, B, spp=128 if quick else 256,
-                    max_passes=2 if quick else 8, cache=root / "references",
+                    scene, state, B, spp=128 if quick else 256, max_passes=2 if quick else 8,
+                    cache=root / "references",
                 )  # fmt: skip
                 regions = _regions(ref, a0.layer, ref.R, B)
                 exposure = auto_exposure(ref.R)

@@ -124,12 +124,14 @@ def test_realtime_pacing_drops_frames_it_cannot_keep_up_with(
     kw = dict(offline=offline_quick_parking, progress=False, video=False, realtime=True)
     # 1× speed: frames due every 0.5 s, each takes far less once the sun maps exist
     slow = replay(ROOT / "scenes" / "parking", seq, tmp_path / "slow", speed=1.0, **kw)
-    assert slow["seconds"] >= 11 * 0.5 * 0.95
+    assert slow["seconds"] >= 11 * 0.5  # paced: the last frame waits for its due time
     # 10 000×: a frame is due every 50 µs — nearly all are dropped, and the count says so
     fast = replay(ROOT / "scenes" / "parking", seq, tmp_path / "fast", speed=1e4, **kw)
     rows = _rows(tmp_path / "fast" / "replay.csv")
-    assert fast["dropped"] == sum(r["status"] == "dropped" for r in rows) >= 8
-    assert fast["processed"] + fast["dropped"] == 12
+    assert fast["dropped"] == sum(r["status"] == "dropped" for r in rows)
+    # every frame but the last (never dropped: no successor) and at most the first, which may
+    # start before its successor is due, is dropped
+    assert fast["processed"] + fast["dropped"] == 12 and fast["processed"] <= 2
     assert slow["dropped"] == 0  # the pre-roll built the sun maps before the clock started
 
 
@@ -173,7 +175,9 @@ def test_kill_9_leaves_valid_files(parking_sequence, offline_quick_parking, tmp_
     p.wait(timeout=30)
     rows = _rows(out / "replay.csv")
     assert len(rows) >= 20
-    # fragmented MP4: readable, up to the last whole fragment (a keyframe every 8 frames)
+    # fragmented MP4: readable, up to the last whole fragment. A fragment closes at each
+    # keyframe (every 8 frames), so ≤ 8 frames wait in the open fragment, and ≤ 8 more may be
+    # in the pipe to ffmpeg or its encoder when both are killed
     n = _video_frames(out / "replay.mp4")
     assert len(rows) - 16 <= n <= len(rows)
     for png in (out / "frames").glob("*.png"):  # atomic: each PNG is whole

@@ -3,6 +3,7 @@ the screenshot is not blank."""
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -82,11 +83,14 @@ def test_report_refers_only_to_files_that_exist(tmp_path):
     assert not list(tmp_path.rglob("*.tmp"))
 
 
-@pytest.mark.skipif(
-    CHROMIUM is None, reason="chromium not installed (scripts/setup.sh installs it)"
-)
 def test_report_renders_in_headless_chromium(tmp_path):
     import imageio.v3 as iio
+
+    if CHROMIUM is None:
+        # scripts/setup.sh installs it; under CI (CI=true) its absence is a failure, not a skip
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing: scripts/setup.sh should have installed it")
+        pytest.skip("chromium not installed (scripts/setup.sh installs it, as root)")
 
     f = _write(tmp_path)
     n_img = len(re.findall(r"<img ", f.read_text()))

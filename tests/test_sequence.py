@@ -24,7 +24,9 @@ def test_clearness_of_the_shipped_tmy_file():
     ok = np.isfinite(c.kb)
     assert 1000 < ok.sum() < 5000  # hours with the clear-sky DNI above 300 W/m²
     assert np.all(c.kb[ok] >= 0) and np.all(c.kd[ok] > 0)
-    # the normalisation: in the clear hours the measured beam is the clear-sky model's
+    # the normalisation: in the clear hours the measured beam is the clear-sky model's. The
+    # model's Linke turbidity 3 is a generic clear sky; this site's clear hours are 2.6 %
+    # hazier (median 0.974), and a wrong normalisation (W vs kW, hour-ending times) is ≥ 20 %
     k = c.kb[ok]
     assert np.median(k[k > 0.7]) == pytest.approx(1.0, abs=0.05)
     d = passing_cloud_day(c)
@@ -56,7 +58,7 @@ def test_scales_follow_solar_time_and_interpolate():
     for h, want in ((hours[i], c.kb[i]), ((hours[i] + hours[j]) / 2, (c.kb[i] + c.kb[j]) / 2)):
         t = day + pd.Timedelta(hours=h - 9.921 / 15.0 - eot_h)
         kb, _ = scales_at(c, 132, pd.DatetimeIndex([t]), 9.921)
-        assert kb[0] == pytest.approx(want, abs=2e-3)
+        assert kb[0] == pytest.approx(want, abs=1e-9)  # Timedelta rounds to 1 ns
     with pytest.raises(ValueError, match="time zone"):
         scales_at(c, 132, pd.DatetimeIndex([pd.Timestamp("2026-05-12 12:00")]), 9.921)
     with pytest.raises(FileNotFoundError, match="pvlib ships"):
