@@ -167,8 +167,15 @@ def _register_bsdf():
 class InverseGIResult:
     """``rho`` ``(H, W, 3)`` the albedo env map (NaN where no diffuse surface is seen),
     ``surface_mean`` per surface RGB (prior/fill for unseen surfaces), ``unseen`` surface names,
-    ``history`` per iteration: ``iteration``, ``seconds``, ``loss`` and, when a truth map is given,
-    ``mean_abs_rel_error``."""
+    ``history`` per iteration: ``iteration``, ``seconds``, ``mean_abs_change`` (mean |Δρ| over
+    the fitted texels and channels since the previous iteration), ``loss`` (Adam) and, when a
+    truth map is given, ``mean_abs_rel_error``.
+
+    What the fit could not do, counted over the fitted texels (never repaired silently):
+    ``clipped_at_1`` — a channel's fit asked for ρ > 1 (the capture is brighter than any diffuse
+    surface under the modelled light: a saturated capture or a wrong model) and was clamped to 1;
+    ``unlit`` — the capture shows light there but no modelled light reaches the texel, so nothing
+    was divided and ρ kept its start value (ratio method only)."""
 
     rho: np.ndarray
     surface_mean: dict
@@ -177,6 +184,8 @@ class InverseGIResult:
     seconds: float = 0.0
     iterations: int = 0
     method: str = ""
+    clipped_at_1: int = 0
+    unlit: int = 0
 
 
 def sky_emitter_map(L: np.ndarray, sky: np.ndarray) -> np.ndarray:
@@ -426,8 +435,14 @@ def inverse_gi(
         bsdf.data = mi.TensorXf(np.ascontiguousarray(value, dtype=np.float32))
         _set_fallbacks(bsdf, mscenes, scene, value, fit_mask, gbuffer.surface_id)
 
+    prev = [rho]
+
     def record(it, **extra):
         h = {"iteration": it, "seconds": round(time.perf_counter() - t0, 3), **extra}
+        h["mean_abs_change"] = (
+            float(np.abs(rho - prev[0])[fit_mask].mean()) if fit_mask.any() else 0.0
+        )
+        prev[0] = rho
         if truth is not None:
             m = score_mask if score_mask is not None else fit_mask
             h["mean_abs_rel_error"] = _mare(rho, truth, m)
@@ -446,6 +461,7 @@ def inverse_gi(
         # ones see a better albedo for the bounces) lets the noise average out, which a plain
         # ρ ← ρ·L/I update would not.
         integrator = mi.load_dict({"type": "path", "max_depth": max_depth})
+        clipped = unlit = 0
         E_sum = np.zeros_like(rho)
         w_sum = 0.0
         smooth = None
@@ -471,11 +487,11 @@ def inverse_gi(
             if smooth is not None:
                 E_bar = smooth(E_bar)
             lit = E_bar > 1e-10  # no light reaches these texels: they carry no information
-            rho = np.where(
-                fit_mask[..., None] & lit,
-                np.clip(target / np.where(lit, E_bar, 1.0), 0.0, 1.0),
-                rho,
-            )
+            wanted = target / np.where(lit, E_bar, 1.0)
+            fit = fit_mask[..., None] & lit
+            clipped = int(np.count_nonzero(np.any(fit & (wanted > 1.0), axis=-1)))
+            unlit = int(np.count_nonzero(np.any(fit_mask[..., None] & ~lit & (target > 0), -1)))
+            rho = np.where(fit, np.clip(wanted, 0.0, 1.0), rho)
             set_rho(rho)
             record(it)
             if out_of_time():
@@ -486,6 +502,7 @@ def inverse_gi(
         integrator = mi.load_dict({"type": "prb", "max_depth": max_depth})
         params = [mi.traverse(ms) for ms in mscenes]
         key = next(k for k in params[0].keys() if k.endswith("bsdf.data"))
+        clipped = unlit = 0
         opt = mi.ad.Adam(lr=lr)
         opt["theta"] = mi.TensorXf(np.log(np.clip(rho, 1e-3, 1.0)).astype(np.float32))
         m3 = np.repeat(fit_mask[..., None], 3, axis=2)
@@ -512,7 +529,9 @@ def inverse_gi(
             dr.backward(loss)
             opt.step()
             opt["theta"] = dr.minimum(opt["theta"], 0.0)  # ρ ≤ 1
-            rho = np.clip(np.exp(np.array(opt["theta"], dtype=np.float64)), 0.0, 1.0)
+            theta = np.array(opt["theta"], dtype=np.float64)
+            rho = np.clip(np.exp(theta), 0.0, 1.0)
+            clipped = int(np.count_nonzero(np.any(m3 & (theta >= 0.0), axis=-1)))
             _set_fallbacks(bsdf, mscenes, scene, rho, fit_mask, gbuffer.surface_id)
             record(it, loss=float(np.array(loss).ravel()[0]))
             if out_of_time():
@@ -534,4 +553,6 @@ def inverse_gi(
         seconds=time.perf_counter() - t0,
         iterations=hist[-1]["iteration"],
         method=method,
+        clipped_at_1=clipped,
+        unlit=unlit,
     )

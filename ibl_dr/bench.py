@@ -13,7 +13,8 @@ them with the machine described. Figures so far:
   linear basis, goal ≥ 100× at 4096 probes (the whole-frame ratio, with the estimate common to
   both, is reported beside it).
 - ``env_relight``: :func:`ibl_dr.relight.relight` at 512×256, 1024×512 and 2048×1024 against a
-  copy of the same bytes (the memory-bandwidth bound); goal ≤ 2× the copy.
+  copy of the same bytes (the memory-bandwidth bound); goal ≤ 2× the copy. Timed in alternating
+  pairs (:func:`paired_times`): the ratio is the median of the pairs', with its quartiles.
 - ``sun_move``: regeneration of the per-sun maps when the sun moved (env-map relight basis:
   footprint shadows, bounce basis, shaped-sky c; sample basis at the estimate's candidates).
 - ``object_ambient``: the volume lookup at 1e3…1e5 vertices (scaling with the vertex count).
@@ -22,7 +23,7 @@ them with the machine described. Figures so far:
   own ``SHADOWS_DIRECTIONAL`` render of the same meshes in the same context; goal ≥ 30 fps and
   ≥ 2×.
 - ``mitsuba_wrapper_overhead``: a camera render through :func:`ibl_dr.reference.render` against
-  raw ``mi.render``; goal ≤ 10 %.
+  raw ``mi.render``; goal ≤ 10 % (alternating pairs, as above).
 - offline: inverse GI seconds to ≤ 2 % albedo error, sky weight path-traced and fast (from the
   offline run's own ``offline.json``).
 
@@ -77,6 +78,27 @@ def median_time(fn, *, repeats: int, warmup: int = 2) -> float:
         fn()
         t.append(time.perf_counter() - t0)
     return float(np.median(t))
+
+
+def paired_times(a, b, *, repeats: int, warmup: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Wall times ``(repeats,)`` of ``a()`` and ``b()`` in seconds, run alternately (the order
+    swapped every pair) after ``warmup`` runs of each, so that drift of the machine (frequency,
+    other load, cache state) falls on both alike; a ratio is then the median of the pairs'."""
+    for _ in range(warmup):
+        a(), b()
+    ta, tb = np.empty(repeats), np.empty(repeats)
+    for i in range(repeats):
+        for fn, t in ((a, ta), (b, tb)) if i % 2 == 0 else ((b, tb), (a, ta)):
+            t0 = time.perf_counter()
+            fn()
+            t[i] = time.perf_counter() - t0
+    return ta, tb
+
+
+def _ratio_detail(ta: np.ndarray, tb: np.ndarray) -> dict:
+    r = ta / tb
+    q1, q3 = np.percentile(r, [25, 75])
+    return {"pairs": len(r), "ratio_quartiles": [float(q1), float(q3)]}
 
 
 def offline_maps(scene, *, quick: bool) -> Path:
@@ -196,20 +218,23 @@ def env_relight(sizes=((256, 512), (512, 1024), (1024, 2048)), *, repeats=20) ->
             model="3term",
         )
         buf = np.empty((H, W, 3))
-        t_relight = median_time(
-            lambda b=basis, o=buf: RL.relight(b, Pa, Pd, out=o), repeats=repeats
-        )
         src = basis.a.copy()
-        t_copy = median_time(lambda s=src, o=buf: np.copyto(o, s), repeats=repeats)
-        out.append(Figure(f"env_relight_{W}x{H}", 1e3 * t_relight, "ms"))
-        out.append(Figure(f"env_copy_{W}x{H}", 1e3 * t_copy, "ms"))
+        ta, tb = paired_times(
+            lambda b=basis, o=buf: RL.relight(b, Pa, Pd, out=o),
+            lambda s=src, o=buf: np.copyto(o, s),
+            repeats=repeats,
+        )
+        ratio = float(np.median(ta / tb))
+        out.append(Figure(f"env_relight_{W}x{H}", 1e3 * float(np.median(ta)), "ms"))
+        out.append(Figure(f"env_copy_{W}x{H}", 1e3 * float(np.median(tb)), "ms"))
         out.append(
             Figure(
                 f"env_relight_over_copy_{W}x{H}",
-                t_relight / t_copy,
+                ratio,
                 "×",
                 "≤ 2× a copy of the same bytes",
-                t_relight / t_copy <= 2.0,
+                ratio <= 2.0,
+                detail=_ratio_detail(ta, tb),
             )
         )
     return out
@@ -241,7 +266,7 @@ def sun_move(scene, off: Path) -> list[Figure]:
     ]
 
 
-def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 5) -> list[Figure]:
+def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 7) -> list[Figure]:
     """A Mitsuba render of the scene's camera view through :func:`ibl_dr.reference.render`
     against raw ``mi.render`` + the same conversion to numpy; goal ≤ 10 % overhead."""
     from ibl_dr import mitsuba_scene as MS
@@ -260,18 +285,21 @@ def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 5) -> list[Figure]:
     def raw():
         np.asarray(mi.render(ms, spp=spp, seed=1), dtype=np.float32)
 
-    t_ours = median_time(lambda: R.render(ms, spp=spp, seed=1), repeats=repeats, warmup=1)
-    t_raw = median_time(raw, repeats=repeats, warmup=1)
+    ta, tb = paired_times(lambda: R.render(ms, spp=spp, seed=1), raw, repeats=repeats, warmup=1)
+    over = float(np.median(ta / tb)) - 1
     w, h = scene.camera.resolution
     return [
-        Figure("mitsuba_render_ours", t_ours, "s", detail={"spp": spp, "size": [w, h]}),
-        Figure("mitsuba_render_raw", t_raw, "s"),
+        Figure(
+            "mitsuba_render_ours", float(np.median(ta)), "s", detail={"spp": spp, "size": [w, h]}
+        ),
+        Figure("mitsuba_render_raw", float(np.median(tb)), "s"),
         Figure(
             "mitsuba_wrapper_overhead",
-            100 * (t_ours / t_raw - 1),
+            100 * over,
             "%",
             "≤ 10 %",
-            t_ours / t_raw - 1 <= 0.10,
+            over <= 0.10,
+            detail=_ratio_detail(ta, tb),
         ),
     ]
 

@@ -53,7 +53,7 @@ def _cmd_env(args) -> int:
 
 def _cmd_info(args) -> int:
     from ibl_dr.io import exr_info
-    from ibl_dr.scene import load_scene
+    from ibl_dr.scene import load_scene, probe_grid_coverage
     from ibl_dr.sun import sun_position
 
     s = load_scene(args.scene)
@@ -91,6 +91,8 @@ def _cmd_info(args) -> int:
         "virtual_objects": [_mesh_summary(v.name, v.mesh_file) for v in s.virtual_objects],
         "probe_grid": list(s.probes.grid_shape()),
     }
+    for v, n_out in zip(out["virtual_objects"], probe_grid_coverage(s).values(), strict=True):
+        v["vertices_outside_probe_grid"] = n_out  # their ambient is clamped to the grid
     if s.capture.resolution and tuple(s.capture.resolution) != (cap["width"], cap["height"]):
         raise ValueError(
             f"{s.file}: capture.resolution {list(s.capture.resolution)} does not "

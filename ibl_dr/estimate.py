@@ -26,7 +26,8 @@ Method (:func:`estimate`)
    albedo below ``min_albedo``, ``c`` or ``b`` outside [0, 1e6], ``s ∉ [0, 1]``, receiving no
    light under the model (``c = g = 0``) or brighter than 1e100 × the median are dropped and
    counted by reason (``Estimate.dropped``; nothing is repaired silently). A zero intensity is
-   a valid measurement (for a lit model pixel it is a gross outlier and rejected as such).
+   a valid measurement (for a lit model pixel it is a gross outlier and rejected as such); a
+   channel in which every sample is 0 gives ``Pa = Pd = 0`` there, said in ``reason``.
    Fewer than ``min_samples`` valid samples raise :class:`ValueError` with the counts. The
    observations are then expressed in units of their median (per channel), so every weight
    below is representable whatever the exposure.
@@ -990,6 +991,12 @@ def _solve(
     outlier_fraction = float(np.count_nonzero(outl)) / n
     if robust and outlier_fraction > 0.5:
         notes.append(f"weak consensus: {outlier_fraction:.0%} of the samples rejected")
+    dark = ~np.any(D[0] > 0, axis=1)  # (3,): every sample 0 in that channel
+    if dark.any():
+        names = "".join("RGB"[k] for k in np.flatnonzero(dark))
+        notes.append(
+            f"no light in {names}: every sample is 0 there (a black frame or a covered lens?)"
+        )
     Pa, Pd = fit.Pa * zscale, fit.Pd * zscale  # back to the capture's unit
     Pa_sigma, Pd_sigma = Pa_sigma * zscale, Pd_sigma * zscale
     lit = direct > 0

@@ -258,16 +258,25 @@ def hypotheses(z, C, G, direct, pd_free_any, table, n_pairs, n_singles):
 
 
 @njit(cache=True, error_model="numpy")
-def relight(packed, Pa, Pd, out):
-    """``out[i, k] = a[i, k]·Pa[k] + d[i, k]·Pd[k]`` for the ``(N, 6)`` basis ``[a | d]``
-    (:func:`ibl_dr.relight.relight`): one pass, read 6 and write 3 values per texel — the
-    general ``(N, 6)·(6, 3)`` BLAS product it replaces is 5–7× slower on this skinny shape."""
-    pa0, pa1, pa2 = Pa[0], Pa[1], Pa[2]
-    pd0, pd1, pd2 = Pd[0], Pd[1], Pd[2]
-    for i in range(packed.shape[0]):
-        out[i, 0] = packed[i, 0] * pa0 + packed[i, 3] * pd0
-        out[i, 1] = packed[i, 1] * pa1 + packed[i, 4] * pd1
-        out[i, 2] = packed[i, 2] * pa2 + packed[i, 5] * pd2
+def relight(a, d, PA, PD, out):
+    """``out[j] = a[j]·PA[j mod T] + d[j]·PD[j mod T]`` over the flat ``(3N,)`` texel channels
+    (:func:`ibl_dr.relight.relight`); ``PA``, ``PD`` ``(T,)``: ``Pa``, ``Pd`` tiled ``T/3``
+    times. ``a``, ``d`` float32, products and ``out`` float64.
+
+    The inner loop runs over one tile with a runtime trip count, so LLVM vectorises it (4 lanes)
+    instead of unrolling it into scalar code; the per-texel loop over ``(N, 6)`` it replaces was
+    store-bound at one scalar store a cycle (2.0–2.8× a copy at 512×256 against 1.0–1.4×
+    for this one, ``docs/PERFRAME.md``)."""
+    n = out.shape[0]
+    T = PA.shape[0]
+    nb = n // T
+    for b in range(nb):
+        o = b * T
+        for t in range(T):
+            out[o + t] = np.float64(a[o + t]) * PA[t] + np.float64(d[o + t]) * PD[t]
+    o = nb * T
+    for t in range(n - o):
+        out[o + t] = np.float64(a[o + t]) * PA[t] + np.float64(d[o + t]) * PD[t]
 
 
 @njit(cache=True, error_model="numpy")

@@ -90,6 +90,20 @@ def surface_shapes(
     return shapes
 
 
+#: The lowest sun elevation handed to Mitsuba's ``sunsky`` (:func:`sunsky_dict`).
+MIN_SUNSKY_ELEVATION_DEG = 1e-4
+
+
+def _raise_to_min_elevation(d: np.ndarray) -> np.ndarray:
+    """Unit world direction ``d`` (Y up) with its elevation raised to at least
+    :data:`MIN_SUNSKY_ELEVATION_DEG`, azimuth kept."""
+    s = np.sin(np.radians(MIN_SUNSKY_ELEVATION_DEG))
+    if d[1] >= s:
+        return d
+    h = np.array([d[0], 0.0, d[2]])
+    return np.array([0.0, s, 0.0]) + np.sqrt(1 - s * s) * h / np.linalg.norm(h)
+
+
 def sunsky_dict(
     sun_direction_world,
     *,
@@ -102,14 +116,21 @@ def sunsky_dict(
     our Y-up world frame), its Z-up local frame rotated by :data:`SUNSKY_TO_WORLD`.
 
     Mitsuba 3.9.1 takes ``sun_direction`` in *world* coordinates and applies ``to_world⁻¹``
-    itself (measured: ``tests/test_sun.py``)."""
+    itself (measured: ``tests/test_sun.py``).
+
+    A sun at or below the horizon is refused (``ValueError``). One above it by less than
+    :data:`MIN_SUNSKY_ELEVATION_DEG` is raised to that elevation, same azimuth: Mitsuba's float32
+    model gives a black sky below ≈ 1e−6° (measured), while the sky it gives is continuous down
+    to 1e−5° and changes < 1 % per 10× there (``tests/test_stability.py``)."""
     mi = R.mi()
     d = np.asarray(sun_direction_world, dtype=np.float64)
+    d = d / np.linalg.norm(d)
     if sunsky_local_from_world(d)[2] <= 0:
         raise ValueError(f"sunsky_dict: sun direction {d.tolist()} is below the horizon")
+    d = _raise_to_min_elevation(d)
     return {
         "type": "sunsky",
-        "sun_direction": [float(x) for x in d / np.linalg.norm(d)],
+        "sun_direction": [float(x) for x in d],
         "turbidity": float(turbidity),
         "albedo": float(ground_albedo),
         "sun_scale": float(sun_scale),

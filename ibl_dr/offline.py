@@ -78,17 +78,10 @@ def envmap_gbuffer(
     Raises ``ValueError`` when the capture position is inside the model (most rays hit the
     inside of a closed surface, or none escapes)."""
     mscene = mscene or real_scene(scene)
-    o, d = R.equirect_rays(scene.capture.position_m, height, width)
-    g = _gbuffer(mscene, scene, o, d, (height, width))
     if check_inside:
-        inside = inside_fraction(mscene, scene.capture.position_m, d)
-        if inside > 0.5 or g.sky.mean() == 0:
-            raise ValueError(
-                f"{scene.file}: capture.position_m {list(scene.capture.position_m)} lies inside "
-                f"the model ({100 * inside:.0f} % of the env-map rays hit a surface from behind, "
-                f"{100 * g.sky.mean():.1f} % see sky)"
-            )
-    return g
+        check_outside_model(mscene, scene.capture.position_m, f"{scene.file}: capture.position_m")
+    o, d = R.equirect_rays(scene.capture.position_m, height, width)
+    return _gbuffer(mscene, scene, o, d, (height, width))
 
 
 def inside_fraction(mscene, origin, directions: np.ndarray) -> float:
@@ -96,6 +89,21 @@ def inside_fraction(mscene, origin, directions: np.ndarray) -> float:
     normal facing along the ray): ≈ 1 inside a closed, outward-oriented surface."""
     o = np.broadcast_to(np.asarray(origin, dtype=np.float64), directions.shape)
     return float(R.cast_rays(mscene, o, directions).back.mean())
+
+
+def check_outside_model(mscene, point, what: str, *, height: int = 64, width: int = 128) -> None:
+    """Raise ``ValueError`` naming ``what`` when ``point`` (m) lies inside the model: more than
+    half of the rays of a ``(height, width)`` sphere of directions from it hit a surface from
+    behind, or none escapes to the sky (an enclosure, e.g. a box open at the bottom)."""
+    o, d = R.equirect_rays(point, height, width)
+    hits = R.cast_rays(mscene, o, d)
+    back, sky = float(hits.back.mean()), float((~hits.valid).mean())
+    if back > 0.5 or sky == 0:
+        raise ValueError(
+            f"{what} {[round(float(x), 4) for x in point]} lies inside the model "
+            f"({100 * back:.0f} % of the rays from it hit a surface from behind, "
+            f"{100 * sky:.1f} % see sky)"
+        )
 
 
 def camera_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
@@ -112,9 +120,15 @@ def camera_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     return np.broadcast_to(m[:3, 3], d.shape), d
 
 
-def camera_gbuffer(scene: Scene, *, mscene=None) -> GBuffer:
-    """G-buffer of the scene's camera (``(H, W)`` = its resolution)."""
+def camera_gbuffer(scene: Scene, *, mscene=None, check_inside: bool = True) -> GBuffer:
+    """G-buffer of the scene's camera (``(H, W)`` = its resolution).
+
+    Raises ``ValueError`` when the camera's eye is inside the model
+    (:func:`check_outside_model`): its frames would show the back of a surface."""
     mscene = mscene or real_scene(scene)
+    if check_inside:
+        eye = scene.camera.world_from_camera[:3, 3]
+        check_outside_model(mscene, eye, f"{scene.file}: the [camera]'s eye")
     o, d = camera_rays(scene.camera)
     w, h = scene.camera.resolution
     return _gbuffer(mscene, scene, o, d, (h, w))

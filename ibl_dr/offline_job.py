@@ -34,7 +34,7 @@ from ibl_dr.albedo import EdgeAwareFilter, inverse_gi, naive_albedo
 from ibl_dr.hdri_sun import detect_sun, remove_sun
 from ibl_dr.io import read_exr, write_exr, write_figure, write_json_atomic, write_png
 from ibl_dr.preview import read_capture
-from ibl_dr.scene import Scene, load_scene
+from ibl_dr.scene import Scene, load_scene, probe_grid_coverage
 from ibl_dr.sky import complete_sky, fit_sky, horizontal_sky_irradiance
 from ibl_dr.sun import sun_position
 
@@ -164,7 +164,10 @@ def run_offline(
         raise ValueError(f"unknown profile {profile!r}: choose {', '.join(PROFILES)}")
     P = PROFILES[profile]
     scene = load_scene(scene_path)
+    outside_grid = probe_grid_coverage(scene)  # an object beyond the probe grid is an error
     out = Path(out) if out else Path("results") / "offline" / scene.name
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder (the offline maps' output)")
     out.mkdir(parents=True, exist_ok=True)
     key = cache_key(scene, profile)
     cached = out / "offline.json"
@@ -180,6 +183,7 @@ def run_offline(
         "cache_key": key,
         "variant": None,
         "settings": P,
+        "virtual_vertices_outside_probe_grid": outside_grid,
     }
 
     L, pix = st("read_capture", lambda: read_capture(scene))
@@ -227,7 +231,15 @@ def run_offline(
     # ---- sky
     def sky():
         L_nosun = remove_sun(L, det) if det.sun_visible else L.copy()
-        fit = fit_sky(L_nosun, g.sky, l)
+        if not np.any(L_nosun[g.sky] > 0):
+            raise ValueError(
+                f"{scene.capture.file}: every sky texel of the capture is 0: no skylight to fit "
+                "(a black or unexposed capture?)"
+            )
+        try:
+            fit = fit_sky(L_nosun, g.sky, l)
+        except ValueError as e:
+            raise ValueError(f"{scene.capture.file}: {e}") from e
         L_sky = complete_sky(L_nosun, g.sky, fit)
         Pa = horizontal_sky_irradiance(L_sky)
         return L_nosun, fit, L_sky, Pa
@@ -325,6 +337,8 @@ def run_offline(
             "seconds": round(inv.seconds, 3),
             "iterations": inv.iterations,
             "method": inv.method,
+            "clipped_at_1_texels": inv.clipped_at_1,
+            "unlit_texels": inv.unlit,
             "unseen_surfaces": inv.unseen,
             "surface_mean": alb_means,
         },

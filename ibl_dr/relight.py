@@ -28,6 +28,7 @@ import numpy as np
 from ibl_dr.io import read_exr
 
 MODELS = ("2term", "3term")
+_TILE = 128  # texels per vectorised inner loop of the relight kernel
 
 
 @dataclass(frozen=True)
@@ -52,11 +53,16 @@ class RelightBasis:
         return self.surface.shape
 
     @functools.cached_property
-    def packed(self) -> np.ndarray:
-        """``[a_r a_g a_b d_r d_g d_b]`` per texel ``(H·W, 6)``: a relit map is then one
-        ``(H·W × 6)·(6 × 3)`` matrix product (4× faster than two broadcast passes here)."""
-        H, W = self.shape
-        return np.ascontiguousarray(np.concatenate([self.a, self.d], axis=2).reshape(H * W, 6))
+    def planes(self) -> tuple[np.ndarray, np.ndarray]:
+        """``a`` and ``d`` as flat float32 channels ``(3·H·W,)``, what :func:`relight` reads.
+
+        Float32 halves the bytes a relit map reads (the relight is bandwidth-bound: it reads two
+        bases to write one map) at a relative rounding of ≤ 2⁻²⁴ per term — below the precision
+        of the half/float EXR captures the bases are made from."""
+        return (
+            np.ascontiguousarray(self.a, dtype=np.float32).reshape(-1),
+            np.ascontiguousarray(self.d, dtype=np.float32).reshape(-1),
+        )
 
 
 def relight_basis(
@@ -104,8 +110,10 @@ def relight_basis(
 
 
 def relight(basis: RelightBasis, Pa, Pd, *, out: np.ndarray | None = None) -> np.ndarray:
-    """The relit env map ``P = a·Pa + d·Pd`` ``(H, W, 3)`` (the paper's equation when the basis
-    is 2-term). ``out``: an ``(H, W, 3)`` array to write into (no allocation per frame)."""
+    """The relit env map ``P = a·Pa + d·Pd`` ``(H, W, 3)`` float64 (the paper's equation when
+    the basis is 2-term), from the float32 :attr:`RelightBasis.planes`: relative error ≤ 2⁻²³
+    against the float64 product. ``out``: an ``(H, W, 3)`` array to write into (no allocation
+    per frame)."""
     Pa = np.asarray(Pa, dtype=np.float64).reshape(3)
     Pd = np.asarray(Pd, dtype=np.float64).reshape(3)
     H, W = basis.shape
@@ -115,7 +123,8 @@ def relight(basis: RelightBasis, Pa, Pd, *, out: np.ndarray | None = None) -> np
         raise ValueError(f"out: expected a C-contiguous float64 {(H, W, 3)} array")
     from ibl_dr.kernels import relight as relight_kernel
 
-    relight_kernel(basis.packed, Pa, Pd, out.reshape(H * W, 3))
+    a, d = basis.planes
+    relight_kernel(a, d, np.tile(Pa, _TILE), np.tile(Pd, _TILE), out.reshape(-1))
     return out
 
 

@@ -149,6 +149,11 @@ class ProbeRegion:
         ext = np.asarray(self.max_m) - np.asarray(self.min_m)
         return tuple(int(k) for k in np.floor(ext / np.asarray(self.spacing_m) + 1e-9) + 1)
 
+    def grid_max_m(self) -> np.ndarray:
+        """The far corner of the probe grid (m): ``min_m`` + (shape − 1)·spacing, ≤ ``max_m``."""
+        n = np.asarray(self.grid_shape()) - 1
+        return np.asarray(self.min_m) + n * np.asarray(self.spacing_m)
+
 
 @dataclass(frozen=True)
 class Scene:
@@ -586,6 +591,33 @@ def surface_mesh(surface: Surface) -> TriangleMesh:
     else:
         m = _mesh_from_file(surface.mesh_file)
     return m.transformed(surface.pose.matrix())
+
+
+def probe_grid_coverage(scene: Scene) -> dict[str, dict]:
+    """Which vertices of each virtual object's posed mesh lie outside the probe grid:
+    ``{name: {"vertices": count, "max_distance_m": farthest}}``. Their ambient is read at the
+    grid's nearest face (clamped, :func:`ibl_dr.volume.trilinear_weights`) — a documented
+    fallback, harmless while the distance is small against the spacing (the embedded scenes:
+    the bottom 5 cm below a grid that starts 5 cm above the ground). An object with every vertex
+    outside raises :class:`SceneError` naming ``[probes]``: its ambient would come from probes
+    that are not where it is."""
+    lo = np.asarray(scene.probes.min_m)
+    hi = scene.probes.grid_max_m()
+    out = {}
+    for obj in scene.virtual_objects:
+        v = virtual_mesh(obj).vertices
+        dist = np.maximum(np.maximum(lo - v, v - hi), 0.0).max(axis=1)
+        outside = dist > 1e-9
+        if outside.all():
+            vlo, vhi = v.min(axis=0).round(3).tolist(), v.max(axis=0).round(3).tolist()
+            raise SceneError(
+                f"{scene.file}: [probes] grid {np.round(lo, 3).tolist()}–"
+                f"{np.round(hi, 3).tolist()} m does not reach virtual object {obj.name!r} "
+                f"(its mesh spans {vlo}–{vhi} m)"
+            )
+        far = float(dist.max())
+        out[obj.name] = {"vertices": int(outside.sum()), "max_distance_m": round(far, 6)}
+    return out
 
 
 def virtual_mesh(obj: VirtualObject) -> TriangleMesh:

@@ -27,7 +27,8 @@ Linear basis (ours, beyond the paper): the relit map is ``a·Pa + d·Pd`` (:mod:
 so every probe's coefficients are ``A·Pa + B(l)·Pd`` per channel, with ``A``, ``B`` the gathers of
 the two bases: computed when the sun moves, after which a frame's update is ``O(probes)`` instead
 of ``O(probes × M)``. The paper's path (relight, then re-gather) is kept
-(:meth:`IrradianceVolume.regather`); the two agree to float64 rounding.
+(:meth:`IrradianceVolume.regather`); the two agree to the float32 rounding of the relit map it
+re-gathers (≤ 2⁻²³ of ``L_00`` per coefficient).
 
 Probes inside geometry (most of their rays hit the back of a surface) are flagged and left out
 of interpolation. Lookup: trilinear over the 8 probes of the cell around a point, weights of the

@@ -25,8 +25,9 @@ HDRI = ROOT / "tests" / "data" / "hdri"
 
 @dataclass(frozen=True)
 class Case:
-    """``make(tmp) -> argv``; ``expect``: ``"error"`` (status 2 naming ``names``) or
-    ``"fallback"`` (status 0; ``check(stdout)`` asserts the documented result)."""
+    """``make(tmp) -> argv`` (``make(tmp, offline)`` with ``offline``: the quick offline maps of
+    the parking scene); ``expect``: ``"error"`` (status 2 naming ``names``) or ``"fallback"``
+    (status 0; ``check(stdout, tmp)`` asserts the documented result)."""
 
     id: str
     entry: str
@@ -34,6 +35,7 @@ class Case:
     expect: str
     names: tuple[str, ...] = ()
     check: object = None
+    offline: bool = False
 
 
 def _sequence(tmp: Path, times, *, camera=None) -> Path:
@@ -58,14 +60,128 @@ def _replay_argv(t: Path, seq: Path) -> list[str]:
 
 
 def _scene_copy(tmp: Path, edit=None) -> Path:
-    """A copy of ``scenes/parking``'s scene.toml (+ its files), ``edit(text) -> text``."""
+    """A copy of ``scenes/parking``'s scene.toml (+ its files), ``edit(text) -> text`` (which
+    must change it: an edit that no longer applies would test nothing)."""
     src = ROOT / "scenes" / "parking"
     dst = tmp / "parking"
     shutil.copytree(src, dst)
     if edit:
         f = dst / "scene.toml"
-        f.write_text(edit(f.read_text()))
+        text = f.read_text()
+        edited = edit(text)
+        assert edited != text, "the case's edit of scene.toml did not apply"
+        f.write_text(edited)
     return dst
+
+
+def _edit(old: str, new: str):
+    return lambda s: s.replace(old, new)
+
+
+def _offline_argv(scene: Path, t: Path, *extra: str) -> list[str]:
+    return ["offline", str(scene), "--out", str(t / "off"), "--quick", "--quiet", *extra]
+
+
+def _capture_copy(tmp: Path, change) -> Path:
+    """The parking scene with its capture replaced by ``change(L, g)`` (``L`` ``(H, W, 3)``
+    float64, ``g`` its env-map g-buffer)."""
+    from ibl_dr import offline as O
+    from ibl_dr.io import read_exr
+    from ibl_dr.scene import load_scene
+
+    d = _scene_copy(tmp)
+    scene = load_scene(d)
+    L = read_exr(scene.capture.file).astype(np.float64)
+    g = O.envmap_gbuffer(scene, height=L.shape[0], width=L.shape[1])
+    write_exr(scene.capture.file, change(L, g).astype(np.float32))
+    return d
+
+
+def _surface(g, name: str) -> np.ndarray:
+    return g.surface_id == g.surface_names.index(name)
+
+
+def _black_and_too_bright(L, g):
+    """The low wall black (albedo 0) and the building 8× brighter than its brick (> 1)."""
+    L = L.copy()
+    L[_surface(g, "low_wall")] = 0.0
+    L[_surface(g, "building")] *= 8.0
+    return L
+
+
+def _capture_nan_exr(tmp: Path) -> Path:
+    import OpenEXR
+
+    from ibl_dr.io import read_exr
+
+    d = _scene_copy(tmp)
+    a = read_exr(d / "capture.exr").astype(np.float32)
+    a[10, 20, 0] = np.nan
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION}, {"RGB": a}).write(str(d / "capture.exr"))
+    return d
+
+
+def _albedo_0_and_1(out: str, t: Path) -> bool:
+    """The documented result: finite maps, ρ in [0, 1]; ρ = 0 inside the black wall, ρ = 1
+    (clamped, and counted) on the building; the naive division's unreliable texels counted."""
+    from ibl_dr import offline as O
+    from ibl_dr.io import read_exr
+    from ibl_dr.scene import load_scene
+
+    inv = json.loads(out)["albedo"]["inverse_gi"]
+    rho = read_exr(t / "off" / "albedo_inverse_gi.exr", negative="keep")
+    scene = load_scene(t / "parking")
+    g = O.envmap_gbuffer(scene, height=rho.shape[0], width=rho.shape[1])
+    inner = O.non_edge_mask(np.where(g.sky, -1, g.surface_id))
+    wall, building = _surface(g, "low_wall") & inner, _surface(g, "building") & inner
+    return (
+        np.all(np.isfinite(rho))
+        and rho.min() >= 0.0
+        and rho.max() <= 1.0
+        and wall.sum() > 20
+        and rho[wall].max() < 0.01
+        and np.mean(rho[building] == 1.0) > 0.9
+        and inv["clipped_at_1_texels"] >= building.sum()
+        and "unreliable_texels" in json.loads(out)["albedo"]["naive"]
+    )
+
+
+def _model_frame(tmp: Path, off: Path, *, sun: bool, shadows: bool, name: str) -> Path:
+    """A parking frame made from the offline camera maps at the capture's ``Pa``, ``Pd``:
+    ``ρ/π·(c·Pa + Pd·(s·max(n·l, 0) + b))``; ``sun=False``: the sky alone (every pixel in
+    shadow); ``shadows=False``: ``s = 1`` everywhere (no shadow where the model casts one)."""
+    from ibl_dr.io import read_exr
+
+    rep = json.loads((off / "offline.json").read_text())
+    Pa, Pd = np.array(rep["sky"]["Pa"]), np.array(rep["sun"]["Pd"])
+    l = np.array(rep["sun"]["model_direction"])
+
+    def m(f):
+        return read_exr(off / f, negative="keep").astype(np.float64)
+
+    rho, c, n, b = (m(f"camera_{k}.exr") for k in ("albedo", "sky_weight_shape", "normal",
+                                                   "sun_bounce"))  # fmt: skip
+    s = m("camera_shadow_fractional.exr") if shadows else np.ones(rho.shape[:2])
+    s = s[..., 0] if s.ndim == 3 else s
+    direct = (s * np.maximum(n @ l, 0.0))[..., None] + b
+    I = rho / np.pi * (c * Pa + (Pd * direct if sun else 0.0))
+    f = tmp / name
+    write_exr(f, I.astype(np.float32))
+    (tmp / "Pa.json").write_text(json.dumps(Pa.tolist()))  # the frame's truth, for the check
+    return f
+
+
+def _estimate_argv(frame: Path, off: Path, *extra: str) -> list[str]:
+    return ["estimate", "scenes/parking", str(frame), "--offline", str(off), "--json", *extra]
+
+
+def _frame_Pa(t: Path) -> np.ndarray:
+    return np.array(json.loads((t / "Pa.json").read_text()))
+
+
+#: A time at which the parking site's sun is within 1e−7° of the horizon (true elevation, above
+#: it by bisection with pvlib; a later pvlib may put it just below: the outcome is the same)
+AT_HORIZON = "2026-10-15T16:11:29.142476Z"
 
 
 #: OBJ bodies for the mesh cases: a tetrahedron, plus a duplicate and a degenerate face
@@ -109,6 +225,16 @@ def _nan_exr(tmp: Path) -> Path:
     f = tmp / "nan.exr"
     import OpenEXR
 
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION}, {"RGB": a}).write(str(f))
+    return f
+
+
+def _nan_inf_frame(tmp: Path) -> Path:
+    import OpenEXR
+
+    a = np.full((480, 640, 3), 0.05, np.float32)
+    a[10, 10, 0], a[20, 20, 1] = np.nan, np.inf
+    f = tmp / "naninf.exr"
     OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION}, {"RGB": a}).write(str(f))
     return f
 
@@ -188,7 +314,7 @@ CASES = [
         "sun",
         lambda t: ["sun", str(HDRI / "park.exr"), "--json"],
         "fallback",
-        check=lambda out: json.loads(out)["clipped"] is True,
+        check=lambda out, t: json.loads(out)["clipped"] is True,
     ),
     # ---- sun model (ibl-dr solar)
     Case(
@@ -210,7 +336,7 @@ CASES = [
         "solar",
         lambda t: ["solar", "--lat", "80", "--lon", "0", "--time", "2026-12-21T12:00+00:00"],
         "fallback",
-        check=lambda out: json.loads(out)["direction"] is None,
+        check=lambda out, t: json.loads(out)["direction"] is None,
     ),
     # ---- per-frame estimate (ibl-dr estimate): input errors found before the offline maps
     Case(
@@ -317,7 +443,7 @@ CASES = [
         "info",
         lambda t: ["info", str(_scene_with_mesh(t, "messy.obj"))],
         "fallback",
-        check=lambda out: (
+        check=lambda out, t: (
             (_info(out)["degenerate_faces"], _info(out)["duplicate_faces"], _info(out)["faces"])
             == (1, 1, 6)
         ),
@@ -327,7 +453,7 @@ CASES = [
         "info",
         lambda t: ["info", "scenes/parking"],
         "fallback",
-        check=lambda out: not _info(out)["watertight"] and "shadow map" in _info(out)["shadows"],
+        check=lambda out, t: not _info(out)["watertight"] and "shadow map" in _info(out)["shadows"],
     ),
     Case(
         "mesh: unsupported format",
@@ -406,6 +532,203 @@ CASES = [
         "error",
         ("sequence.json", "not a sequence folder"),
     ),
+    # ---- per-frame estimate on frames that are hard, not malformed (the quick offline maps)
+    Case(
+        "frame: black (every pixel 0): documented fallback",
+        "estimate",
+        lambda t, off: _estimate_argv(_frame_exr(t, (480, 640, 3), 0.0, "black.exr"), off),
+        "fallback",
+        check=lambda out, t: (
+            json.loads(out)["Pa"] == [0.0] * 3
+            and json.loads(out)["Pd"] == [0.0] * 3
+            and "no light in RGB" in json.loads(out)["reason"]
+        ),
+        offline=True,
+    ),
+    Case(
+        "frame: saturated (8-bit, every pixel 255)",
+        "estimate",
+        lambda t, off: _estimate_argv(
+            _png(t, np.full((480, 640, 3), 255, np.uint8), "sat.png"), off
+        ),
+        "error",
+        ("sat.png", "saturated"),
+        offline=True,
+    ),
+    Case(
+        "frame: all in shadow (sky light only): documented fallback",
+        "estimate",
+        lambda t, off: _estimate_argv(
+            _model_frame(t, off, sun=False, shadows=True, name="shade.exr"), off
+        ),
+        "fallback",
+        # the estimator's own sample basis (footprint means, its own rays) differs from the
+        # per-pixel maps the frame is made of by ≈ 0.5 %: Pa to 2 %
+        check=lambda out, t: (
+            json.loads(out)["sun_visible"] is False
+            and np.allclose(json.loads(out)["Pa"], _frame_Pa(t), rtol=0.02)
+        ),
+        offline=True,
+    ),
+    Case(
+        "frame: all lit (no shadow where the model casts one): read as an overcast sky",
+        "estimate",
+        lambda t, off: _estimate_argv(
+            _model_frame(t, off, sun=True, shadows=False, name="lit.exr"), off
+        ),
+        "fallback",
+        check=lambda out, t: (
+            json.loads(out)["sun_visible"] is False
+            and json.loads(out)["Pd"] == [0.0] * 3
+            and all(np.isfinite(json.loads(out)["Pa"]))
+        ),
+        offline=True,
+    ),
+    Case(
+        "frame: sun exactly at the horizon: documented fallback",
+        "estimate",
+        lambda t, off: _estimate_argv(
+            _model_frame(t, off, sun=False, shadows=True, name="dusk.exr"),
+            off,
+            "--time",
+            AT_HORIZON,
+        ),
+        "fallback",
+        check=lambda out, t: (
+            abs(json.loads(out)["sun"]["elevation_deg"]) < 1e-5
+            and json.loads(out)["sun_visible"] is False
+            and all(np.isfinite(json.loads(out)["Pa"] + json.loads(out)["Pd"]))
+        ),
+        offline=True,
+    ),
+    Case(
+        "frame: sun below the horizon (night): documented fallback",
+        "estimate",
+        lambda t, off: _estimate_argv(
+            _model_frame(t, off, sun=False, shadows=True, name="night.exr"),
+            off,
+            "--time",
+            "2026-10-15T23:00:00+02:00",
+        ),
+        "fallback",
+        check=lambda out, t: (
+            "sun below the horizon" in json.loads(out)["reason"]
+            and json.loads(out)["Pd"] == [0.0] * 3
+        ),
+        offline=True,
+    ),
+    Case(
+        "frame: NaN and inf pixels",
+        "estimate",
+        lambda t, off: _estimate_argv(_nan_inf_frame(t), off),
+        "error",
+        ("naninf.exr", "non-finite"),
+        offline=True,
+    ),
+    Case(
+        "frame: negative pixels",
+        "estimate",
+        lambda t, off: _estimate_argv(_frame_exr(t, (480, 640, 3), -0.01, "neg.exr"), off),
+        "error",
+        ("neg.exr", "negative"),
+        offline=True,
+    ),
+    # ---- offline maps (ibl-dr offline)
+    Case(
+        "offline: the camera's eye inside geometry (in the car)",
+        "offline",
+        lambda t: _offline_argv(
+            _scene_copy(t, _edit("eye_m = [-3.0, 1.7, -5.0]", "eye_m = [1.6, 0.8, 2.4]")), t
+        ),
+        "error",
+        ("scene.toml", "[camera]'s eye", "inside the model"),
+    ),
+    Case(
+        "offline: the capture point inside geometry (in the car)",
+        "offline",
+        lambda t: _offline_argv(
+            _scene_copy(t, _edit("position_m = [0.0, 1.5, 0.0]", "position_m = [1.6, 0.8, 2.4]")),
+            t,
+        ),
+        "error",
+        ("scene.toml", "capture.position_m", "inside the model"),
+    ),
+    Case(
+        "offline: the sun below the horizon at the capture time",
+        "offline",
+        lambda t: _offline_argv(
+            _scene_copy(t, _edit("2026-10-15T11:00:00+02:00", "2026-10-15T23:00:00+02:00")), t
+        ),
+        "error",
+        ("scene.toml", "below the horizon"),
+    ),
+    Case(
+        "offline: a black capture (zero radiance)",
+        "offline",
+        lambda t: _offline_argv(_capture_copy(t, lambda L, g: 0 * L), t),
+        "error",
+        ("capture.exr", "every sky texel"),
+    ),
+    Case(
+        "offline: a capture with a NaN pixel",
+        "offline",
+        lambda t: _offline_argv(_capture_nan_exr(t), t),
+        "error",
+        ("capture.exr", "NaN"),
+    ),
+    Case(
+        "offline: --out is a file",
+        "offline",
+        lambda t: (
+            [
+                "offline",
+                "scenes/parking",
+                "--out",
+                str(_bytes(t, "taken", b"x")),
+                "--quick",
+                "--quiet",
+            ]
+        ),
+        "error",
+        ("taken", "not a folder"),
+    ),
+    Case(
+        "offline: a virtual object outside the probe grid",
+        "offline",
+        lambda t: _offline_argv(
+            _scene_copy(
+                t,
+                lambda s: s.replace(
+                    "min_m = [-1.5, 0.05, -1.5]", "min_m = [10.0, 0.05, 10.0]"
+                ).replace("max_m = [1.5, 1.55, 1.5]", "max_m = [12.0, 1.55, 12.0]"),
+            ),
+            t,
+        ),
+        "error",
+        ("scene.toml", "[probes]", "suzanne"),
+    ),
+    Case(
+        "offline: albedo 0 and 1 regions (a black wall, a building brighter than white): "
+        "documented fallback",
+        "offline",
+        lambda t: _offline_argv(_capture_copy(t, _black_and_too_bright), t),
+        "fallback",
+        check=_albedo_0_and_1,
+    ),
+    Case(
+        "scene: a virtual object partly below the probe grid: documented fallback",
+        "info",
+        lambda t: [
+            "info",
+            str(_scene_copy(t, _edit("max_m = [1.5, 1.55, 1.5]", "max_m = [1.5, 0.3, 1.5]"))),
+        ],
+        "fallback",
+        # the grid's top probes at 0.30 m; Suzanne reaches 0.602 m
+        check=lambda out, t: (
+            _info(out)["vertices_outside_probe_grid"]["vertices"] > 1000
+            and abs(_info(out)["vertices_outside_probe_grid"]["max_distance_m"] - 0.302) < 2e-3
+        ),
+    ),
     # ---- augmented frame (ibl-dr render)
     Case(
         "render: frame of the wrong size",
@@ -444,11 +767,39 @@ def _bytes(tmp: Path, name: str, data: bytes) -> Path:
     return f
 
 
-@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
-def test_bad_input(case: Case, tmp_path, capsys):
-    argv = case.make(tmp_path)
+def _assert_finite_outputs(stdout: str, written: set[Path]) -> None:
+    """No NaN/inf in what a command printed as JSON or wrote as EXR/JSON (the maps' NaN-free
+    encoding: sky texels are 0 in the files)."""
+    from ibl_dr.io import read_exr
+
+    def strict(x):
+        raise AssertionError(f"non-finite JSON value {x}")
+
+    if stdout.lstrip().startswith("{"):
+        json.loads(stdout, parse_constant=strict)
+    for f in written:
+        if f.suffix == ".exr":
+            assert np.all(np.isfinite(read_exr(f, negative="keep"))), f
+        elif f.suffix == ".json":
+            json.loads(f.read_text(), parse_constant=strict)
+
+
+def _param(c: Case):
+    heavy = c.offline or c.entry in ("offline", "render", "evaluate", "study", "replay")
+    return pytest.param(c, id=c.id, marks=[pytest.mark.mitsuba, pytest.mark.gl] if heavy else [])
+
+
+@pytest.mark.parametrize("case", [_param(c) for c in CASES])
+def test_bad_input(case: Case, tmp_path, capsys, request):
+    if case.offline:
+        argv = case.make(tmp_path, request.getfixturevalue("offline_quick_parking"))
+    else:
+        argv = case.make(tmp_path)
+    capsys.readouterr()
+    before = set(tmp_path.rglob("*"))
     rc = main(argv)
     out, err = capsys.readouterr()
+    _assert_finite_outputs(out, set(tmp_path.rglob("*")) - before)
     if case.expect == "error":
         assert rc == 2, (rc, out, err)
         lines = err.strip().splitlines()
@@ -457,14 +808,14 @@ def test_bad_input(case: Case, tmp_path, capsys):
             assert name in err, (name, err)
     else:
         assert rc == 0, err
-        assert case.check(out), out
+        assert case.check(out, tmp_path), out
 
 
 def test_corpus_covers_every_entry_point_so_far():
     entries = {c.entry for c in CASES}
-    assert {"info", "sun", "solar", "estimate", "render", "evaluate", "study", "sequence",
-            "replay"} <= entries  # fmt: skip
-    assert len(CASES) >= 20
+    assert {"info", "sun", "solar", "offline", "estimate", "render", "evaluate", "study",
+            "sequence", "replay"} <= entries  # fmt: skip
+    assert len(CASES) >= 30
 
 
 def test_readme_robustness_table_lists_every_case():

@@ -19,9 +19,20 @@ def test_figures_have_the_json_schema_and_a_markdown_table():
         assert r["value"] > 0
     ratio = rows[2]
     assert isinstance(ratio["meets_goal"], bool) and ratio["goal"]
-    assert ratio["value"] == figs[0].value / figs[1].value
+    # the median of the pairs' ratios, between their quartiles
+    q1, q3 = ratio["detail"]["ratio_quartiles"]
+    assert ratio["detail"]["pairs"] == 2 and q1 <= ratio["value"] <= q3
     md = bench.markdown(figs)
     assert all(f"| {f.name} |" in md for f in figs)
+
+
+def test_paired_times_alternate_the_order_after_the_warmup():
+    calls = []
+    ta, tb = bench.paired_times(
+        lambda: calls.append("a"), lambda: calls.append("b"), repeats=4, warmup=1
+    )
+    assert "".join(calls) == "ab" + "ab" + "ba" + "ab" + "ba"
+    assert ta.shape == tb.shape == (4,) and (ta >= 0).all() and (tb >= 0).all()
 
 
 def test_median_time_runs_warmup_and_repeats():

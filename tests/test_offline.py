@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import open_ground
+from helpers import open_ground, yard_capture
 
 from ibl_dr.albedo import naive_albedo, smooth_irradiance
 from ibl_dr.io import read_exr
@@ -134,61 +134,25 @@ def test_sky_fit_recovers_turbidity_and_scale():
 def test_inverse_gi_recovers_albedo_of_a_synthetic_capture(tmp_path):
     """A yard with a wall, rendered by Mitsuba under sunsky at 64×128: inverse GI, given the
     true sky and sun, recovers the constant albedos to within the capture's noise."""
-    from ibl_dr import mitsuba_scene as MS
     from ibl_dr import offline as O
-    from ibl_dr import reference as R
     from ibl_dr.albedo import inverse_gi
-    from ibl_dr.sun import sun_position
 
-    extra = """
-[[surfaces]]
-name = "wall"
-primitive = { type = "box", center_m = [0.0, 2.0, -3.0], size_m = [8.0, 4.0, 1.0] }
-albedo_truth = { value = [0.6, 0.4, 0.3] }
-[[surfaces]]
-name = "shed"   # behind the wall: the capture never sees it
-primitive = { type = "box", center_m = [0.0, 1.0, -6.0], size_m = [2.0, 2.0, 2.0] }
-albedo_truth = { value = [0.5, 0.5, 0.5] }
-albedo_prior = [0.25, 0.25, 0.25]
-[[surfaces]]
-name = "tar"   # a zero-albedo patch
-primitive = { type = "quad", center_m = [1.5, 0.01, 1.5], size_m = [1.0, 1.0] }
-albedo_truth = { value = [0.0, 0.0, 0.0] }
-"""
-    scene = open_ground(tmp_path, extra, shape=(64, 128))
-    H, W = 64, 128
-    sp = sun_position(scene.site, scene.capture.time)
-    ms = MS.build(
-        scene,
-        emitter=MS.sunsky_dict(sp.direction),
-        sensors={"c": R.equirect_sensor_dict(scene.capture.position_m, H, W)},
-        integrator={"type": "path", "max_depth": 8},
-    )
-    L = R.render(ms, spp=1024, passes=2).astype(np.float64)
-    g = O.envmap_gbuffer(scene, height=H, width=W)
+    y = yard_capture(tmp_path, spp=1024, passes=2)
+    scene, L, g, L_sky, sun = y.scene, y.L, y.g, y.L_sky, y.sun
+    H, W = L.shape[:2]
     albedos = np.array([[0.3] * 3, [0.6, 0.4, 0.3], [0.5] * 3, [0.0] * 3])
     truth = albedos[np.maximum(g.surface_id, 0)]
     tar = g.surface_id == 3
     assert tar.sum() > 5
     scored = ~g.sky & ~tar  # relative error is undefined at ρ = 0
-    # The true lighting, split as the pipeline splits it: the sky (sun off) as an env map and
-    # the sun as a directional light of its true irradiance (detection is tested elsewhere;
-    # at this coarse resolution it underestimates Pd by ~5 %).
-    from ibl_dr.sky import sunsky_sky_map
-
-    sun_only = R.mi().load_dict({"type": "scene", "e": MS.sunsky_dict(sp.direction, sky_scale=0.0)})
-    Pd, _ = R.emitter_irradiance(
-        sun_only, np.zeros((1, 3)), sp.direction[None], n_samples=1 << 16, test_visibility=False
-    )
-    L_sky = sunsky_sky_map(sp.direction, H, W, turbidity=3.0)
     res = inverse_gi(
         scene,
         L,
         g,
         fit_mask=~g.sky,
         rho_init=np.full((H, W, 3), 0.5),
-        L_sky=L_sky.astype(np.float32),
-        sun=(sp.direction, Pd[0]),
+        L_sky=L_sky,
+        sun=sun,
         method="ratio",
         spp=64,
         iterations=5,
@@ -276,5 +240,26 @@ name = "shed"
 primitive = { type = "box", center_m = [0.0, 1.5, 0.0], size_m = [3.0, 3.0, 3.0] }
 """
     scene = open_ground(tmp_path, extra)
-    with pytest.raises(ValueError, match="inside the model"):
+    with pytest.raises(ValueError, match=r"capture\.position_m .* inside the model"):
         O.envmap_gbuffer(scene, height=32, width=64)
+
+
+@pytest.mark.mitsuba
+@pytest.mark.parametrize("bottom", [True, False])
+def test_camera_eye_inside_geometry_is_an_error(tmp_path, bottom):
+    """A closed box, and one open at the bottom (whose floor, the ground, is seen from the
+    front): both enclose the eye."""
+    from ibl_dr import offline as O
+
+    box = 'type = "box", center_m = [2.0, 1.5, 2.0], size_m = [2.0, 3.0, 2.0]'
+    extra = f"""
+[[surfaces]]
+name = "shed"
+primitive = {{ {box}, bottom = {str(bottom).lower()} }}
+"""
+    scene = open_ground(tmp_path, extra)
+    eye = scene.camera.world_from_camera[:3, 3]
+    assert abs(eye[0] - 2) < 1 and abs(eye[2] - 2) < 1 and 0 < eye[1] < 3, eye
+    with pytest.raises(ValueError, match=r"\[camera\]'s eye .* inside the model"):
+        O.camera_gbuffer(scene)
+    O.envmap_gbuffer(scene, height=32, width=64)  # the capture point is outside the shed

@@ -26,17 +26,20 @@ ROOT = Path(__file__).resolve().parents[1]
 @given(
     h=st.sampled_from([8, 16, 32]),
     sky=st.floats(1e-4, 1.0),
-    sun=st.floats(1e3, 6e4),  # 6e4 < float16's largest, 65504
+    sun=st.floats(1e3, 1e5),
     row=st.integers(0, 31),
     col=st.integers(0, 63),
     dtype=st.sampled_from([np.float16, np.float32, np.float64]),
 )
 def test_sh_and_irradiance_of_a_sun_beside_a_dark_sky_are_finite(h, sky, sun, row, col, dtype):
-    """Radiance spanning 1e-4 … 6e4 in one map (a sun texel beside a dark sky), at the poles
-    too, stored in float16/32/64: the SH projection and both irradiances are finite, the
-    quadrature irradiance is ≥ 0, and a float16 map projects exactly as its float64 values."""
+    """Radiance spanning 1e-4 … 1e5 in one map (a sun texel beside a dark sky; 6e4 in float16,
+    whose largest value is 65504), at the poles too, stored in float16/32/64: the SH projection
+    and both irradiances are finite, the quadrature irradiance is ≥ 0, and a float16 map
+    projects exactly as its float64 values."""
     from ibl_dr.envmap import irradiance, sh9_irradiance, sh9_project
 
+    if dtype is np.float16:
+        sun = min(sun, 6e4)
     L = np.full((h, 2 * h, 3), sky)
     L[min(row, h - 1), min(col, 2 * h - 1)] = sun
     L = L.astype(dtype)
@@ -92,8 +95,8 @@ def test_darkening_is_continuous_as_the_sun_grazes(Pa, Pd, c, eps):
 def test_sky_near_the_zenith_and_at_the_horizon_is_smooth():
     """The sunsky sky's horizontal irradiance (Pa per unit sky) changes smoothly as the sun
     approaches the zenith (the pole of the equirect map) and the horizon: no jump between
-    89.9° and 90°, or between 0.1° and 0.01°; a sun exactly at the horizon is refused by
-    name (the sky model has no sun there)."""
+    89.9° and 90°, or between 0.1° and 0.01°, and none as it reaches the horizon; a sun
+    exactly at the horizon is refused by name (the sky model has no sun there)."""
     from ibl_dr.sky import horizontal_sky_irradiance, sunsky_sky_map
     from ibl_dr.sun import direction_from_angles
 
@@ -107,8 +110,98 @@ def test_sky_near_the_zenith_and_at_the_horizon_is_smooth():
         # the sky changes by < 1 % per 0.1° near the pole and < 5 % per 0.1° at the horizon
         tol = 0.01 if a > 45 else 0.05
         assert np.all(np.abs(pb / pa - 1) < tol * max(1.0, abs(b - a) / 0.1)), (a, b, pa, pb)
+    # below 0.01° the sky still changes by ≈ 2–4 % (B) per decade of elevation, with no jump:
+    # within 1e−4° of the horizon it is the sky at 1e−4° (Mitsuba's float32 sky is black below
+    # ≈ 1e−6°), the same to 3 % as Mitsuba's own at 1e−5°
+    np.testing.assert_allclose(Pa(1e-9), Pa(1e-4), rtol=1e-6)
+    assert np.all(np.abs(Pa(1e-5) / Pa(1e-4) - 1) < 0.03)
+    assert np.all(np.abs(Pa(1e-3) / Pa(1e-4) - 1) < 0.05)
     with pytest.raises(ValueError, match="below the horizon"):
         Pa(0.0)
+
+
+# --------------------------------------------------------------------------- albedo
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    den_scale=st.sampled_from([0.0, 1e-300, 1e-12, 1e-3, 1.0]),
+    Pa=st.floats(1e-6, 1e3),
+    Pd=st.floats(0.0, 1e4),
+    L=st.floats(0.0, 1e4),
+    seed=st.integers(0, 2**16),
+)
+def test_naive_albedo_never_divides_by_about_zero_without_saying_so(den_scale, Pa, Pd, L, seed):
+    """Sky weights and sun terms from 0 up (down to 1e−300 of their range): ρ is finite exactly
+    where ``reliable`` says so — the denominator clears the floor, 0.02·Pa — and NaN (never
+    inf, never a huge finite value) elsewhere."""
+    from ibl_dr.albedo import naive_albedo
+
+    rng = np.random.default_rng(seed)
+    H, W = 4, 8
+    c = den_scale * rng.random((H, W))
+    s = (rng.random((H, W)) < 0.5).astype(float)
+    ndl = den_scale * rng.uniform(-1, 1, (H, W))
+    valid = rng.random((H, W)) < 0.9
+    Pa3, Pd3 = np.full(3, Pa), np.full(3, Pd)
+    r = naive_albedo(np.full((H, W, 3), L), c=c, s=s, n_dot_l=ndl, Pa=Pa3, Pd=Pd3, valid=valid)
+    den = c * Pa + s * np.maximum(ndl, 0) * Pd
+    assert np.array_equal(r.reliable, valid & (den > 0.02 * Pa))
+    assert np.all(np.isfinite(r.rho[r.reliable])) and np.all(np.isnan(r.rho[~r.reliable]))
+    # where divided, the denominator is ≥ 0.02·Pa: ρ ≤ π·L / (0.02·Pa)
+    assert np.all(r.rho[r.reliable] <= np.pi * L / (0.02 * Pa) * (1 + 1e-12))
+
+
+@pytest.fixture(scope="module")
+def yard(tmp_path_factory):
+    from helpers import yard_capture
+
+    return yard_capture(tmp_path_factory.mktemp("yard"), spp=256)
+
+
+@pytest.mark.mitsuba
+@pytest.mark.parametrize("capture", ["zero", "clipped", "too bright"])
+def test_inverse_gi_does_not_diverge(yard, capture):
+    """Inverse GI on a capture that its model cannot explain — black (zero radiance), clipped at
+    its median (a saturated sensor), 5× too bright (ρ > 1 asked for) — stays finite and in
+    [0, 1], says what it clamped, and settles: its steps shrink instead of growing."""
+    from ibl_dr.albedo import inverse_gi
+
+    L, g = yard.L, yard.g
+    srf = ~g.sky
+    if capture == "zero":
+        L = np.where(srf[..., None], 0.0, L)
+    elif capture == "clipped":
+        L = np.minimum(L, np.median(L[srf]))
+    else:
+        L = np.where(srf[..., None], 5 * L, L)
+    r = inverse_gi(
+        yard.scene,
+        L,
+        g,
+        fit_mask=srf,
+        rho_init=np.full(L.shape, 0.5),
+        L_sky=yard.L_sky,
+        sun=yard.sun,
+        method="ratio",
+        spp=16,
+        iterations=6,
+    )
+    rho = r.rho[srf]
+    assert np.all(np.isfinite(rho)) and rho.min() >= 0 and rho.max() <= 1
+    steps = [h["mean_abs_change"] for h in r.history[1:]]
+    assert all(np.isfinite(steps))
+    assert r.unlit == 0  # every texel the capture sees lit is lit in the model
+    if capture == "zero":
+        assert rho.max() == 0 and steps[1:] == [0.0] * (len(steps) - 1) and r.clipped_at_1 == 0
+    else:
+        # the first step moves from the start value; later ones are Monte Carlo noise that the
+        # running mean of the irradiance averages down (weights 1, 2, …: ≈ 1/k)
+        assert steps[-1] < 0.5 * steps[1] and steps[-1] < 0.1 * steps[0], steps
+    if capture == "too bright":
+        assert r.clipped_at_1 > 0.9 * srf.sum() and np.mean(rho == 1.0) > 0.9
+    if capture == "clipped":
+        assert r.clipped_at_1 < 0.05 * srf.sum()
 
 
 # --------------------------------------------------------------------------- nothing lost

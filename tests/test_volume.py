@@ -86,9 +86,11 @@ def _random_basis_inputs(rng, H=16, W=32):
     )
 
 
-def test_relight_is_the_papers_equation_plus_bounce():
+# 16×32 is whole tiles of the relight kernel; 7×9 leaves a remainder, 1×1 is only one
+@pytest.mark.parametrize("H, W", [(16, 32), (7, 9), (1, 1)])
+def test_relight_is_the_papers_equation_plus_bounce(H, W):
     rng = np.random.default_rng(1)
-    x = _random_basis_inputs(rng)
+    x = _random_basis_inputs(rng, H, W)
     l = np.array([0.3, 0.8, -0.5])
     l /= np.linalg.norm(l)
     Pa, Pd = np.array([0.2, 0.3, 0.45]), np.array([1.5, 1.2, 0.9])
@@ -102,8 +104,10 @@ def test_relight_is_the_papers_equation_plus_bounce():
         basis = RL.relight_basis(**args, l=l, b=x["b"], model=model)
         P = RL.relight(basis, Pa, Pd)
         srf = x["surface"]
-        np.testing.assert_allclose(P[srf], want[srf], rtol=1e-12)
-        np.testing.assert_allclose(P[~srf], sky[~srf], rtol=1e-12)
+        # float32 bases: each non-negative term rounded by ≤ 2⁻²⁴ relative
+        np.testing.assert_allclose(P[srf], want[srf], rtol=2**-23, atol=0)
+        np.testing.assert_allclose(P[~srf], sky[~srf], rtol=2**-23, atol=0)
+        assert P.dtype == np.float64
         out = np.empty_like(P)
         assert RL.relight(basis, Pa, Pd, out=out) is out
 
@@ -204,7 +208,10 @@ def test_linear_basis_equals_regather_and_neighbourhood_update(tmp_path):
         Pa, Pd = rng.uniform(0.05, 0.5, 3), rng.uniform(0, 2, 3)
         fast = vol.update(Pa, Pd).copy()
         paper = vol.regather(Pa, Pd).copy()
-        np.testing.assert_allclose(fast, paper, rtol=1e-12, atol=1e-14 * np.abs(paper).max())
+        # the re-gather reads the float32 relit map (≤ 2⁻²³ relative a texel, all P ≥ 0): a
+        # coefficient Σ w·Y_lm·P is then off by ≤ 2⁻²³·max|Y_lm|/Y_00·L_00, max|Y_lm|/Y_00 ≤ 2.24
+        bound = 2**-23 * 2.24 * paper[:, :1, :] + 1e-12 * np.abs(paper)
+        assert np.all(np.abs(fast - paper) <= bound)
     # neighbourhood only: the probes a lookup near one point reads, and only those change
     pts = np.array([[-0.8, 0.3, -0.7], [-0.6, 0.5, -0.9]])
     near = V.probes_near(lay, pts)
@@ -222,7 +229,8 @@ def test_linear_basis_equals_regather_and_neighbourhood_update(tmp_path):
     np.testing.assert_allclose(vol.irradiance(pts, n), full.irradiance(pts, n), rtol=1e-12)
     vol.regather(Pa2 * 3, Pd2, probes=near)
     full.update(Pa2 * 3, Pd2)
-    np.testing.assert_allclose(vol.irradiance(pts, n), full.irradiance(pts, n), rtol=1e-12)
+    # E = Σ (≈ non-negative cosine-lobe weights)·P over a map rounded ≤ 2⁻²³ a texel (above)
+    np.testing.assert_allclose(vol.irradiance(pts, n), full.irradiance(pts, n), rtol=2**-22)
 
 
 @pytest.mark.mitsuba
