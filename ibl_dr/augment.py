@@ -55,7 +55,9 @@ class Augmenter:
     FrameEstimator`). ``ambient``: one of :data:`AMBIENTS`.
     ``M``: gather directions per probe; ``probe_spacing`` ``(3,)`` m or None for the scene's
     ``[probes]`` spacing (same region); ``env_scale``: relight and gather an env map
-    ``1/env_scale`` of the offline one (:meth:`ibl_dr.relight.EnvMaps.downsampled`).
+    ``1/env_scale`` of the offline one (:meth:`ibl_dr.relight.EnvMaps.downsampled`);
+    ``supersample``: samples per side of a camera pixel in the render (antialiased silhouettes
+    and shadow edges, :class:`ibl_dr.render.realtime.RealtimeRenderer`).
     :meth:`variant` makes an augmenter with other options that shares every part the change
     leaves alone (the accuracy–time study, :mod:`ibl_dr.study`)."""
 
@@ -77,6 +79,7 @@ class Augmenter:
         env_scale: int = 1,
         sun_threshold_deg: float = 0.5,
         smooth_threshold_deg: float = 2.0,
+        supersample: int = 1,
         _share: Augmenter | None = None,
     ):
         if ambient not in AMBIENTS:
@@ -87,7 +90,7 @@ class Augmenter:
             bounce_spp=int(bounce_spp), ambient=ambient, M=int(M),
             probe_spacing=None if probe_spacing is None else tuple(map(float, probe_spacing)),
             env_scale=int(env_scale), sun_threshold_deg=float(sun_threshold_deg),
-            smooth_threshold_deg=float(smooth_threshold_deg),
+            smooth_threshold_deg=float(smooth_threshold_deg), supersample=int(supersample),
         )  # fmt: skip
         self.model, self.bounce_spp, self.ambient = model, int(bounce_spp), ambient
         self._parts = {}
@@ -126,6 +129,7 @@ class Augmenter:
             sky_weight=self.estimator.maps.c_uniform,
             context=self._ctx,
             sky_occlusion=ao,
+            supersample=int(supersample),
         )
         self._bounce_shown = None
         self.planner = None
@@ -237,7 +241,7 @@ class Augmenter:
         estimate is kept in :attr:`Augmented.raw_estimate`."""
         from ibl_dr import volume as V
         from ibl_dr.frame_io import Frame
-        from ibl_dr.render.realtime import Lighting, composite
+        from ibl_dr.render.realtime import Lighting
 
         if not isinstance(frame, Frame):
             frame = Frame.from_array(frame)
@@ -297,7 +301,7 @@ class Augmenter:
         )
         t = time.perf_counter()
         res = self.renderer.render(lit)
-        hdr = composite(res.layer, frame.I)
+        hdr = res.composite(frame.I)
         ms["render"] = 1e3 * (time.perf_counter() - t)
         return Augmented(
             hdr=hdr,

@@ -250,8 +250,9 @@ def _cmd_render(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with Augmenter(
-        scene, offline, model=args.model, lookup=args.lookup, darkening=args.darkening
-    ) as aug:
+        scene, offline, model=args.model, lookup=args.lookup, darkening=args.darkening,
+        supersample=args.supersample,
+    ) as aug:  # fmt: skip
         a = aug.frame(frame, when)
     write_exr(out / "augmented.exr", a.hdr)
     write_png(out / "augmented.png", to_display(a.hdr, exposure=args.exposure))
@@ -265,6 +266,7 @@ def _cmd_render(args) -> int:
         "sun_visible": e.sun_visible,
         "lookup": args.lookup,
         "darkening": args.darkening,
+        "supersample": args.supersample,
         "casters": a.casters,
         "ms": a.ms,
         "render_ms": a.layer.ms,
@@ -498,6 +500,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True)
     sp.add_argument("--lookup", choices=("vertex", "pixel"), default="vertex")
     sp.add_argument("--darkening", choices=("normal", "paper"), default="normal")
+    sp.add_argument(
+        "--supersample",
+        type=int,
+        choices=(1, 2, 3, 4),
+        default=1,
+        help="samples per side of a pixel: antialiased edges (docs/RENDER.md)",
+    )
     sp.add_argument("--exposure", type=float, help="display exposure (default: auto, log-average)")
     sp.set_defaults(func=_cmd_render)
 

@@ -187,14 +187,13 @@ def _ablation(aug, a, B, R, ref8, exposure, regions) -> dict:
 
     from ibl_dr.display import to_display
     from ibl_dr.evaluate import delta_e2000
-    from ibl_dr.render.realtime import composite
 
     out = {}
     for eff in EFFECTS:
         imgs = {}
         for on in (True, False):
             lit = dataclasses.replace(a.lighting, **{eff: on})
-            imgs[on] = composite(aug.renderer.render(lit).layer, B.astype(np.float32))
+            imgs[on] = aug.renderer.render(lit).composite(B.astype(np.float32))
         differ = np.any(np.abs(imgs[True] - imgs[False]) > 1e-6 * (1 + np.abs(R)), axis=-1)
         where = regions["object"] | regions["shadow"] | (differ & ~regions["edges"])
         dE = {

@@ -1,5 +1,6 @@
 """Compiled inner loops (numba) of the per-frame stages: the consensus hypotheses and score and
-the IRLS refinement of :mod:`ibl_dr.estimate`, and the env-map relight of :mod:`ibl_dr.relight`.
+the IRLS refinement of :mod:`ibl_dr.estimate`, the env-map relight of :mod:`ibl_dr.relight` and the
+resolve of a supersampled render (:mod:`ibl_dr.render.realtime`).
 
 Each estimate kernel does what the numpy function it names in :mod:`ibl_dr.estimate` does —
 those stay as the readable reference, and ``tests/test_estimate.py`` checks the two agree — in
@@ -300,3 +301,47 @@ def footprint_mean(X, pixels, weights, groups, out):
         out[j, 0] = s0
         out[j, 1] = s1
         out[j, 2] = s2
+
+
+@njit(cache=True, error_model="numpy")
+def resolve(samples, s, P, K, layer):
+    """Average each camera pixel's ``s × s`` samples of a supersampled ``(s·H, s·W, 4)`` float32
+    render target (rgb, α): ``P = mean(rgb·α)``, ``K = mean(rgb·(1 − α))`` ``(H, W, 3)``, and
+    ``layer`` ``(H, W, 4)``: rgb ``P/A`` where ``A = mean(α) > ½``, else ``K/(1 − A)``; α ``A``
+    (:func:`ibl_dr.render.realtime._resolve`), in float64 sums. One pass over the samples:
+    numpy's strided means over the block axes took ~50× longer."""
+    h, w = layer.shape[0], layer.shape[1]
+    inv = 1.0 / (s * s)
+    for i in range(h):
+        for j in range(w):
+            p0 = p1 = p2 = k0 = k1 = k2 = a = 0.0
+            for di in range(s):
+                for dj in range(s):
+                    y, x = i * s + di, j * s + dj
+                    al = np.float64(samples[y, x, 3])
+                    r = np.float64(samples[y, x, 0])
+                    g = np.float64(samples[y, x, 1])
+                    b = np.float64(samples[y, x, 2])
+                    p0 += r * al
+                    p1 += g * al
+                    p2 += b * al
+                    k0 += r * (1.0 - al)
+                    k1 += g * (1.0 - al)
+                    k2 += b * (1.0 - al)
+                    a += al
+            P[i, j, 0] = p0 * inv
+            P[i, j, 1] = p1 * inv
+            P[i, j, 2] = p2 * inv
+            K[i, j, 0] = k0 * inv
+            K[i, j, 1] = k1 * inv
+            K[i, j, 2] = k2 * inv
+            a *= inv
+            layer[i, j, 3] = a
+            if a > 0.5:
+                layer[i, j, 0] = p0 * inv / a
+                layer[i, j, 1] = p1 * inv / a
+                layer[i, j, 2] = p2 * inv / a
+            else:
+                layer[i, j, 0] = k0 * inv / (1.0 - a)
+                layer[i, j, 1] = k1 * inv / (1.0 - a)
+                layer[i, j, 2] = k2 * inv / (1.0 - a)

@@ -150,12 +150,15 @@ def render(
     scene, *, sensor=0, spp: int | None = None, seed: int = 0, passes: int = 1
 ) -> np.ndarray:
     """``mi.render`` → ``(H, W, 3)`` float32 numpy, averaging ``passes`` independent passes of
-    ``spp`` samples (bounded memory for many samples)."""
+    ``spp`` samples (bounded memory for many samples). ``seed``: any non-negative integer;
+    each pass's Mitsuba seed is derived from it modulo 2³² (Mitsuba's seeds are 32-bit)."""
+    if seed < 0:
+        raise ValueError(f"render: seed must be ≥ 0, got {seed}")
     m = mi()
     dr = _dr()
     acc = None
     for k in range(passes):
-        img = m.render(scene, sensor=sensor, spp=spp or 0, seed=seed * 7919 + k)
+        img = m.render(scene, sensor=sensor, spp=spp or 0, seed=(seed * 7919 + k) % 2**32)
         a = np.array(img, dtype=np.float64)[..., :3]
         acc = a if acc is None else acc + a
     dr.sync_thread()

@@ -17,7 +17,9 @@ the offline env map's resolution):
 - the 2-term estimate (the paper's model, no sun bounce);
 - the paper's shadow darkening; no sky occlusion by the objects;
 - the env map at ½ and ¼ of its resolution;
-- the path tracer itself at 16, 64, 256 spp (one pass, another seed) — what a reference costs.
+- the render supersampled 2×2 and 3×3 (antialiased silhouettes and shadow edges);
+- the path tracer itself at 16, 64, 256 spp (one pass, another seed: 1000 + spp) — what a
+  reference costs.
 
 Time: the real-time pipeline's median wall time per frame (estimate + probes + render +
 composite; the per-sun maps are rebuilt when the sun moves and timed apart), after a warm-up;
@@ -83,13 +85,15 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
                {"occlusion": False}),
         Config("env-half", "env map at 1/2 resolution", "env", {"env_scale": 2}),
         Config("env-quarter", "env map at 1/4 resolution", "env", {"env_scale": 4}),
+        Config("ss2", "supersampled 2×2 (antialiased edges)", "antialiasing", {"supersample": 2}),
+        Config("ss3", "supersampled 3×3", "antialiasing", {"supersample": 3}),
         Config("pt16", "path traced, 16 spp", "reference", spp=16),
         Config("pt64", "path traced, 64 spp", "reference", spp=64),
         Config("pt256", "path traced, 256 spp", "reference", spp=256),
     ]  # fmt: skip
     if quick:
         keep = {"basic", "distant", "default", f"volume-{2 * h:g}m", "M128", "pixel", "2term",
-                "paper-darkening", "env-half", "pt16"}  # fmt: skip
+                "paper-darkening", "env-half", "ss2", "pt16"}  # fmt: skip
         full = [c for c in full if c.name in keep]
     return full
 
@@ -237,7 +241,7 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                 )  # fmt: skip
                 regions = _regions(ref, a0.layer, ref.R, B)
                 exposure = auto_exposure(ref.R)
-                for i, cfg in enumerate(cfgs):
+                for cfg in cfgs:
                     row = {"scene": scene.name, "frame": label, "config": cfg.name,
                            "label": cfg.label, "group": cfg.group}  # fmt: skip
                     if cfg.realtime:
@@ -258,7 +262,7 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                         t = time.perf_counter()
                         pair = DF.render_pair(
                             scene, state, ref.virtual, ref.shadow_on_real, spp=cfg.spp,
-                            max_passes=1, seed=101 + i,
+                            max_passes=1, seed=1000 + cfg.spp,  # not the list position
                         )  # fmt: skip
                         ms = 1e3 * (time.perf_counter() - t)
                         test = DF.composite(pair, B)

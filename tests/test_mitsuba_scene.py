@@ -113,3 +113,25 @@ def test_capture_sun_is_where_the_sun_model_puts_it(courtyard):
     sp = sun_position(courtyard.site, courtyard.capture.time)
     ang = np.degrees(np.arccos(np.clip(pixel_directions(H, W)[i, j] @ sp.direction, -1, 1)))
     assert ang < 180.0 / (H - 1)
+
+
+@pytest.mark.mitsuba
+def test_render_takes_any_non_negative_seed():
+    """Mitsuba's seeds are 32-bit: ``reference.render`` derives each pass's modulo 2³², so a
+    large seed (e.g. one composed by a caller) works and means what its residue means."""
+    from ibl_dr import reference as R
+
+    mi = R.mi()
+    scene = mi.load_dict(
+        {
+            "type": "scene",
+            "light": {"type": "constant", "radiance": {"type": "rgb", "value": 0.5}},
+            "integrator": {"type": "path"},
+            "sensor": R.equirect_sensor_dict([0.0, 0.0, 0.0], 4, 8),
+        }
+    )
+    big = R.render(scene, spp=1, seed=2**40 + 3)
+    assert big.shape == (4, 8, 3) and np.all(np.isfinite(big))
+    np.testing.assert_allclose(big, 0.5, rtol=1e-6)  # a constant sky: every sample is 0.5
+    with pytest.raises(ValueError, match="seed"):
+        R.render(scene, spp=1, seed=-1)

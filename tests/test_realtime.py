@@ -264,6 +264,62 @@ def test_composite_and_its_shape_check():
         composite(layer, bg[:1])
 
 
+def test_supersampled_resolve_composites_as_the_mean_of_its_samples():
+    """``P + K·B`` of the resolved pixels equals the mean of the samples' own composites over
+    the same background — also where an object edge and a shadow edge share a pixel."""
+    from ibl_dr.render.realtime import _resolve, composite
+
+    rng = np.random.default_rng(3)
+    s, h, w = 3, 5, 7
+    x = rng.uniform(0.1, 4.0, (s * h, s * w, 4)).astype(np.float32)
+    x[..., 3] = (rng.random((s * h, s * w)) < 0.4).astype(np.float32)  # coverage is 0 or 1
+    B = rng.uniform(0.0, 3.0, (h, w, 3)).astype(np.float32)
+    res = _resolve(x, s)
+    want = composite(x, np.repeat(np.repeat(B, s, 0), s, 1)).reshape(h, s, w, s, 3).mean((1, 3))
+    np.testing.assert_allclose(res.composite(B), want, rtol=1e-5)
+    A = x[..., 3].reshape(h, s, w, s).mean((1, 3))
+    np.testing.assert_allclose(res.layer[..., 3], A, rtol=1e-6)
+    np.testing.assert_array_equal(res.coverage, A > 0.5)
+    mixed = (A > 0) & (A < 1)
+    assert mixed.sum() > 10  # the case this format exists for
+    with pytest.raises(ValueError, match="background"):
+        res.composite(B[:1])
+
+
+@pytest.mark.gl
+@pytest.mark.mitsuba
+def test_supersampled_render_antialiases_the_edges_and_keeps_the_rest(setups):
+    """2×2 samples: coverage and shadow factors become fractional only on the silhouettes and
+    shadow edges of the 1-sample render; fully shadowed real pixels keep its darkening."""
+    from scipy import ndimage
+
+    from ibl_dr.render.mitsuba_check import iou
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    with RealtimeRenderer(scene, lay, sky_weight=c) as r1:
+        one = r1.render(lit)
+    with RealtimeRenderer(scene, lay, sky_weight=c, supersample=2) as r2:
+        two = r2.render(lit, keep_stencil=True)
+    assert two.layer.shape == one.layer.shape and two.stencil.shape == one.layer.shape[:2]
+    assert iou(two.coverage, one.coverage) >= 0.95
+    A, K = two.layer[..., 3], two.background_factor
+    shade1 = one.shadow_on_real()
+    edge = ndimage.binary_dilation(shade1, iterations=1) & ~ndimage.binary_erosion(shade1)
+    edge |= ndimage.binary_dilation(one.coverage, iterations=1) & ~ndimage.binary_erosion(
+        one.coverage
+    )
+    frac_A = (A > 0) & (A < 1)
+    frac_K = (A == 0) & np.any((K > 1e-6) & (K < 1 - 1e-6), axis=-1) & ~shade1
+    assert frac_A.sum() > 50 and np.mean(edge[frac_A]) > 0.95
+    # fractional shadow outside the 1-sample shadow: only beside it (or beside the object)
+    assert np.mean(edge[frac_K]) > 0.95
+    deep = ndimage.binary_erosion(shade1, iterations=2) & (A == 0)  # the shadow is thin here
+    assert deep.sum() > 30
+    np.testing.assert_allclose(K[deep], one.layer[..., :3][deep], rtol=1e-5)
+
+
 @pytest.mark.gl
 @pytest.mark.mitsuba
 def test_render_command_writes_the_augmented_frame(offline_quick_parking, tmp_path):
@@ -290,6 +346,18 @@ def test_render_command_writes_the_augmented_frame(offline_quick_parking, tmp_pa
     assert rep["sun_visible"] is False
     assert np.all(np.asarray(rep["Pa"]) > 0)  # (the estimate's accuracy: test_frame_estimate)
     assert any("suzanne: shadow map" in line for line in rep["casters"])
+    # supersampled: the same frame but on the object's silhouette (no sun: no shadow edges)
+    out2 = tmp_path / "out2"
+    argv = ["render", scene, str(frame), "--offline", str(off), "--out", str(out2)]
+    assert main([*argv, "--supersample", "2"]) == 0
+    hdr2 = read_exr(out2 / "augmented.exr")
+    assert json.loads((out2 / "render.json").read_text())["supersample"] == 2
+    from scipy import ndimage
+
+    changed = np.any(np.abs(hdr2 - hdr) > 1e-6 * np.abs(hdr), axis=-1)
+    touched = np.any(hdr != read_exr(frame), axis=-1)  # the object and its sky occlusion
+    assert 0 < changed.sum() < touched.sum()
+    assert not changed[~ndimage.binary_dilation(touched, iterations=2)].any()
     small = tmp_path / "small.exr"
     write_exr(small, np.ones((10, 12, 3), np.float32))
     code = main(["render", scene, str(small), "--offline", str(off), "--out", str(out)])

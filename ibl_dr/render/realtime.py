@@ -30,6 +30,15 @@ The colour target holds, per pixel, ``rgb`` = the object's radiance where ``α =
 darkening factor ``k`` (1 where none) where ``α = 0``; the composite over the background ``B``
 is then ``rgb · (α + (1 − α)·B)`` (:func:`composite`). Radiance in the unit of ``Pa``/``Pd``
 over sr (docs/CONVENTIONS.md).
+
+**Supersampling** (``supersample = s > 1``): the passes run at ``s×`` the camera's resolution
+(the per-pixel inputs — sky weight, occlusion, bounce — looked up at the camera pixel a sample
+falls in) and each camera pixel averages its ``s × s`` samples. The average of the composite is
+exact in a premultiplied form: with the samples' ``(rgb, α)``, ``P = mean(rgb·α)`` (the
+objects' radiance times their coverage) and ``K = mean(rgb·(1 − α))`` (the background's
+factor), the pixel is ``P + K·B`` (:meth:`RenderResult.composite`) — antialiased object
+silhouettes and shadow edges, which a per-pixel ``(rgb, α)`` cannot hold where an object edge
+and a shadow edge share a pixel. The sun's penumbra (0.53° wide) is not modelled.
 """
 
 from __future__ import annotations
@@ -49,6 +58,8 @@ from ibl_dr.render.shadow_volume import Caster, prepare_caster, shadow_volume
 log = logging.getLogger(__name__)
 
 LOOKUPS = ("vertex", "pixel")
+#: Samples per side of a camera pixel (:class:`RealtimeRenderer` ``supersample``).
+SUPERSAMPLES = (1, 2, 3, 4)
 DARKENING = ("normal", "paper")
 _REAL_FLAG = 0x80
 _VIRTUAL_BITS = 0x7F
@@ -305,11 +316,31 @@ class Lighting:
 class RenderResult:
     """One rendered frame: ``layer`` ``(H, W, 4)`` float32 (rgb: object radiance or darkening
     factor, α: coverage, see the module docstring), ``stencil`` ``(H, W)`` uint8 or None,
-    ``ms`` per pass (GPU work is timed at the read-back)."""
+    ``ms`` per pass (GPU work is timed at the read-back).
+
+    Supersampled (module docstring): ``premultiplied`` ``P`` and ``background_factor`` ``K``
+    ``(H, W, 3)`` float32 hold the frame exactly (:meth:`composite`); ``layer`` then carries
+    the mean coverage in α and, in rgb, ``P/α`` where α > ½ else ``K/(1 − α)`` (what
+    :attr:`coverage` and :attr:`darkening` read); ``stencil`` is each pixel's first sample's."""
 
     layer: np.ndarray
     stencil: np.ndarray | None
     ms: dict = field(default_factory=dict)
+    premultiplied: np.ndarray | None = None
+    background_factor: np.ndarray | None = None
+
+    def composite(self, background: np.ndarray) -> np.ndarray:
+        """The augmented frame ``(H, W, 3)`` float32 over ``background`` ``(H, W, 3)``."""
+        if self.premultiplied is None:
+            return composite(self.layer, background)
+        if background.shape != self.premultiplied.shape:
+            raise ValueError(
+                f"composite: background is {background.shape}, the render is "
+                f"{self.premultiplied.shape}"
+            )
+        out = np.multiply(self.background_factor, background, dtype=np.float32)
+        out += self.premultiplied
+        return out
 
     @property
     def coverage(self) -> np.ndarray:
@@ -330,6 +361,17 @@ class RenderResult:
         if self.stencil is None:
             raise ValueError("rendered without keep_stencil=True")
         return self.coverage & ((self.stencil & _REAL_FLAG) != 0)
+
+
+def _resolve(samples: np.ndarray, s: int) -> RenderResult:
+    """A supersampled ``(s·H, s·W, 4)`` target averaged to camera pixels (module docstring)."""
+    from ibl_dr.kernels import resolve
+
+    h, w = samples.shape[0] // s, samples.shape[1] // s
+    P, K = np.empty((h, w, 3), np.float32), np.empty((h, w, 3), np.float32)
+    layer = np.empty((h, w, 4), np.float32)
+    resolve(samples, s, P, K, layer)
+    return RenderResult(layer=layer, stencil=None, premultiplied=P, background_factor=K)
 
 
 def composite(layer: np.ndarray, background: np.ndarray) -> np.ndarray:
@@ -586,8 +628,15 @@ class RealtimeRenderer:
         near: float = 0.05,
         specular: tuple[float, float] | None = None,
         sky_occlusion: np.ndarray | None = None,
+        supersample: int = 1,
     ):
         from ibl_dr.scene import surface_mesh, virtual_mesh
+
+        if supersample not in SUPERSAMPLES:
+            raise ValueError(
+                f"RealtimeRenderer: supersample must be one of {SUPERSAMPLES}, got {supersample!r}"
+            )
+        self.ss = int(supersample)
 
         if lookup not in LOOKUPS:
             raise ValueError(f"RealtimeRenderer: lookup must be one of {LOOKUPS}, got {lookup!r}")
@@ -613,7 +662,7 @@ class RealtimeRenderer:
         self.clip_from_world = clip_from_camera(cam, near=near) @ np.linalg.inv(
             cam.world_from_camera
         )
-        self.fbo = G.FloatFramebuffer(self.width, self.height)
+        self.fbo = G.FloatFramebuffer(self.ss * self.width, self.ss * self.height)
         self.p_depth = G.ShaderProgram(_DEPTH_VS, _DEPTH_FS, name="depth")
         self.p_object = G.ShaderProgram(_OBJECT_VS, _OBJECT_FS, name="object")
         self.p_volume = G.ShaderProgram(_VOLUME_VS, _DEPTH_FS, name="shadow volume")
@@ -681,13 +730,17 @@ class RealtimeRenderer:
                 )
             ao = np.asarray(sky_occlusion, np.float32)
         ys, xs = np.nonzero(ao > 0)
-        # the occlusion passes touch only this window (GL rows bottom-up): x, y, w, h
+        # the occlusion passes touch only this window (GL rows bottom-up, framebuffer pixels):
+        # x, y, w, h
         self.ao_box = (
-            (
-                int(xs.min()),
-                self.height - 1 - int(ys.max()),
-                int(np.ptp(xs)) + 1,
-                int(np.ptp(ys)) + 1,
+            tuple(
+                self.ss * v
+                for v in (
+                    int(xs.min()),
+                    self.height - 1 - int(ys.max()),
+                    int(np.ptp(xs)) + 1,
+                    int(np.ptp(ys)) + 1,
+                )
             )
             if len(ys)
             else None
@@ -865,7 +918,14 @@ class RealtimeRenderer:
         layer = fbo.read_rgba()
         stencil = fbo.read_stencil() if keep_stencil else None
         ms["readback"] = 1e3 * (time.perf_counter() - t1)
-        return RenderResult(layer=layer, stencil=stencil, ms=ms)
+        if self.ss == 1:
+            return RenderResult(layer=layer, stencil=stencil, ms=ms)
+        t1 = time.perf_counter()
+        res = _resolve(layer, self.ss)
+        res.stencil = None if stencil is None else stencil[:: self.ss, :: self.ss].copy()
+        ms["resolve"] = 1e3 * (time.perf_counter() - t1)
+        res.ms = ms
+        return res
 
     def set_bounce(self, b: np.ndarray | None) -> None:
         """The camera-space sun-bounce basis ``b`` ``(H, W, 3)`` (irradiance per unit ``Pd``)
@@ -921,7 +981,7 @@ class RealtimeRenderer:
         GL.glActiveTexture(GL.GL_TEXTURE0)
         pdk.set_uniform("b_tex", 4)
         pdk.set_uniform("occlusion_on", 1 if self.occlusion else 0)
-        pdk.set_uniform("viewport", np.array([self.width, self.height], np.float64))
+        pdk.set_uniform("viewport", np.array([self.fbo.width, self.fbo.height], np.float64))
         self._bind_shadow_maps(pdk, 1)
         GL.glDepthFunc(GL.GL_LEQUAL)
         if not sun:  # the sky occlusion alone, every real pixel
