@@ -57,7 +57,9 @@ class Augmenter:
     ``[probes]`` spacing (same region); ``env_scale``: relight and gather an env map
     ``1/env_scale`` of the offline one (:meth:`ibl_dr.relight.EnvMaps.downsampled`);
     ``supersample``: samples per side of a camera pixel in the render (antialiased silhouettes
-    and shadow edges, :class:`ibl_dr.render.realtime.RealtimeRenderer`).
+    and shadow edges, :class:`ibl_dr.render.realtime.RealtimeRenderer`); ``self_occlusion``:
+    the objects' own occlusion of their ambient, per vertex with its multi-bounce fill
+    (:func:`ibl_dr.occlusion.object_self_visibility`; beyond the paper).
     :meth:`variant` makes an augmenter with other options that shares every part the change
     leaves alone (the accuracy–time study, :mod:`ibl_dr.study`)."""
 
@@ -80,6 +82,7 @@ class Augmenter:
         sun_threshold_deg: float = 0.5,
         smooth_threshold_deg: float = 2.0,
         supersample: int = 1,
+        self_occlusion: bool = False,
         _share: Augmenter | None = None,
     ):
         if ambient not in AMBIENTS:
@@ -91,6 +94,7 @@ class Augmenter:
             probe_spacing=None if probe_spacing is None else tuple(map(float, probe_spacing)),
             env_scale=int(env_scale), sun_threshold_deg=float(sun_threshold_deg),
             smooth_threshold_deg=float(smooth_threshold_deg), supersample=int(supersample),
+            self_occlusion=bool(self_occlusion),
         )  # fmt: skip
         self.model, self.bounce_spp, self.ambient = model, int(bounce_spp), ambient
         self._parts = {}
@@ -115,6 +119,7 @@ class Augmenter:
             self.distant = part("distant", ("env_scale", "M"), self._make_distant)
         self.gcam = part("gcam", (), self._make_gcam)
         ao = part("occlusion", ("occlusion",), self._make_occlusion)
+        vis = part("self_visibility", ("self_occlusion",), self._make_self_visibility)
         self._gfilter = part("gfilter", (), self._make_gfilter)
         self.bounce = part("bounce", ("model", "bounce_spp", S), self._make_bounce)
         self.volume = self._distant_volume = None
@@ -130,6 +135,7 @@ class Augmenter:
             context=self._ctx,
             sky_occlusion=ao,
             supersample=int(supersample),
+            self_visibility=vis,
         )
         self._bounce_shown = None
         self.planner = None
@@ -212,6 +218,16 @@ class Augmenter:
         from ibl_dr.occlusion import object_sky_occlusion
 
         return object_sky_occlusion(self.scene, camera_gbuffer=self.gcam)
+
+    def _make_self_visibility(self):
+        if not self.options["self_occlusion"]:
+            return None
+        from ibl_dr.occlusion import multi_bounce, object_self_visibility
+
+        V = object_self_visibility(self.scene)
+        return [
+            multi_bounce(v, o.albedo) for v, o in zip(V, self.scene.virtual_objects, strict=True)
+        ]
 
     def _make_gfilter(self):
         from ibl_dr.albedo import EdgeAwareFilter

@@ -52,3 +52,44 @@ def object_sky_occlusion(
     blocked = hits.valid & virtual[np.maximum(hits.shape_index, 0)]
     ao[near] = blocked.reshape(len(p), rays).mean(axis=1)
     return ao
+
+
+# --------------------------------------------------------------------------- the objects' own
+
+
+def object_self_visibility(scene, *, rays: int = 64, seed: int = 0) -> list[np.ndarray]:
+    """Per virtual object, ``V`` ``(n_vertices,)`` float32 in [0, 1]: the fraction of each
+    vertex's cosine-weighted hemisphere (about its normal) whose first hit is *not* a virtual
+    object — what the probes' ambient misses at a vertex, since the probes see the real scene
+    alone. Mitsuba rays against the real model and the objects together, as
+    :func:`object_sky_occlusion`. Depends on the objects' poses only."""
+    from ibl_dr import mitsuba_scene as MS
+    from ibl_dr.scene import virtual_mesh
+
+    if not scene.virtual_objects:
+        return []
+    full = MS.build(scene, include_virtual=True)
+    virtual = np.array([i.startswith(MS.VIRTUAL_PREFIX) for i in R.shape_ids(full)])
+    out = []
+    for k, obj in enumerate(scene.virtual_objects):
+        m = virtual_mesh(obj)
+        n = np.asarray(m.normals, np.float64)
+        n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+        ray, _ = R.cosine_rays(np.asarray(m.vertices, np.float64), n, rays, seed + k)
+        o, d = R.to_numpy(ray.o).astype(np.float64), R.to_numpy(ray.d).astype(np.float64)
+        hits = R.cast_rays(full, o, d)
+        blocked = hits.valid & virtual[np.maximum(hits.shape_index, 0)]
+        out.append((1.0 - blocked.reshape(len(n), rays).mean(axis=1)).astype(np.float32))
+    return out
+
+
+def multi_bounce(V: np.ndarray, albedo) -> np.ndarray:
+    """Visibility ``V`` ``(N,)`` → ``(N, 3)`` effective ambient factor with the light the
+    occluding surface itself reflects (albedo ``ρ`` RGB): the fit of J. Jimenez, X. Wu,
+    A. Pesce and A. Jarabo, "Practical real-time strategies for accurate indirect occlusion"
+    (SIGGRAPH course 2016), ``max(V, ((a·V + b)·V + c)·V)`` with ``a = 2.0404ρ − 0.3324``,
+    ``b = −4.7951ρ + 0.6417``, ``c = 2.7552ρ + 0.6903``; 1 at ``V = 1``, ≥ ``V``."""
+    V = np.asarray(V, np.float64)[:, None]
+    rho = np.asarray(albedo, np.float64).reshape(1, 3)
+    a, b, c = 2.0404 * rho - 0.3324, -4.7951 * rho + 0.6417, 2.7552 * rho + 0.6903
+    return np.clip(np.maximum(V, ((a * V + b) * V + c) * V), 0.0, 1.0)

@@ -18,6 +18,7 @@ the offline env map's resolution):
 - the paper's shadow darkening; no sky occlusion by the objects;
 - the env map at ½ and ¼ of its resolution;
 - the render supersampled 2×2 and 3×3 (antialiased silhouettes and shadow edges);
+- the objects' own occlusion of their ambient (per vertex, with its multi-bounce fill);
 - the path tracer itself at 16, 64, 256 spp (one pass, another seed: 1000 + spp) — what a
   reference costs.
 
@@ -87,6 +88,8 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
         Config("env-quarter", "env map at 1/4 resolution", "env", {"env_scale": 4}),
         Config("ss2", "supersampled 2×2 (antialiased edges)", "antialiasing", {"supersample": 2}),
         Config("ss3", "supersampled 3×3", "antialiasing", {"supersample": 3}),
+        Config("self-occlusion", "the objects' own occlusion of their ambient", "ambient",
+               {"self_occlusion": True}),
         Config("pt16", "path traced, 16 spp", "reference", spp=16),
         Config("pt64", "path traced, 64 spp", "reference", spp=64),
         Config("pt256", "path traced, 256 spp", "reference", spp=256),

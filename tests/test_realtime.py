@@ -468,3 +468,55 @@ def test_darkening_keeps_the_sun_bounce_a_blocked_sun_leaves(setups):
     np.testing.assert_allclose(kb.layer[..., :3][m], want, rtol=1e-5)
     with pytest.raises(ValueError, match="bounce"):
         RealtimeRenderer.set_bounce(r, np.zeros((2, 2, 3)))
+
+
+# --------------------------------------------------------------------------- self-occlusion
+
+
+def test_multi_bounce_fill_is_bounded_by_the_visibility_and_one():
+    from ibl_dr.occlusion import multi_bounce
+
+    V = np.linspace(0.0, 1.0, 101)
+    for rho in (0.0, 0.3, 0.6, 0.9):
+        f = multi_bounce(V, (rho, rho, rho))
+        assert f.shape == (101, 3) and np.all(f >= V[:, None] - 1e-12) and np.all(f <= 1)
+        assert np.all(np.diff(f[:, 0]) >= -1e-12)  # more visible: more light
+        np.testing.assert_allclose(f[[0, -1], 0], [0.0, 1.0], atol=1e-3)
+    dark, light = multi_bounce(V, (0.1,) * 3), multi_bounce(V, (0.8,) * 3)
+    assert np.all(light >= dark - 1e-12)  # a lighter occluder gives back more
+
+
+@pytest.mark.mitsuba
+def test_self_visibility_is_one_on_a_convex_object_and_below_it_in_creases(tmp_path):
+    import trimesh
+
+    from ibl_dr.occlusion import object_self_visibility
+    from ibl_dr.scene import load_scene
+
+    scene = load_scene(ROOT / "scenes" / "courtyard")
+    bunny = object_self_visibility(scene, rays=64)[0]
+    assert bunny.ndim == 1 and np.all((bunny >= 0) & (bunny <= 1)) and 0.8 < bunny.mean() < 1
+    assert np.mean(bunny < 0.7) > 0.01  # the creases (legs, ears) see themselves
+    ico = tmp_path / "ico.obj"
+    trimesh.creation.icosphere(subdivisions=2, radius=0.3).export(ico)
+    v = dataclasses.replace(scene.virtual_objects[0], mesh_file=ico)
+    sphere = object_self_visibility(dataclasses.replace(scene, virtual_objects=(v,)), rays=64)[0]
+    np.testing.assert_array_equal(sphere, 1.0)  # a convex object never sees itself
+
+
+@pytest.mark.gl
+def test_self_visibility_scales_the_ambient_per_vertex(setups):
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    lit = dataclasses.replace(_lighting(scene, CASES[0][1], coeffs), sun=False)
+    with RealtimeRenderer(scene, lay, sky_weight=c) as r:
+        full = r.render(lit)
+        half_vis = [np.full((len(m.vertices), 3), 0.5) for _, m in r.virtual]
+    with RealtimeRenderer(scene, lay, sky_weight=c, self_visibility=half_vis) as r:
+        half = r.render(lit)
+    cov = full.coverage & half.coverage
+    assert cov.sum() > 500
+    np.testing.assert_allclose(half.layer[..., :3][cov], 0.5 * full.layer[..., :3][cov], rtol=1e-5)
+    with pytest.raises(ValueError, match="self_visibility"):
+        RealtimeRenderer(scene, lay, self_visibility=[np.ones((3, 3))])

@@ -51,6 +51,7 @@ OSMESA_INSTALL_HINT = "install OSMesa, e.g. `apt-get install -y libosmesa6`"
 MIN_GL_VERSION = (3, 3)
 POSITION_LOCATION = 0
 NORMAL_LOCATION = 1
+EXTRA_LOCATION = 2
 
 _GL_IMPORT_ERROR: BaseException | None = None
 try:  # the platform (EGL) library is loaded here; a missing libEGL fails on this import
@@ -538,12 +539,14 @@ def _uniform_setter(gl_type: int):
 
 
 class MeshBuffers:
-    """A vertex array: float32 positions at location 0, float32 normals at location 1 (if
-    given) and uint32 triangle indices. Needs a current context.
+    """A vertex array: float32 positions at location 0, float32 normals at location 1 and a
+    float32 ``vec3`` attribute at location 2 (each if given) and uint32 triangle indices. Needs a
+    current context.
 
-    ``positions`` ``(V, 3)``, ``indices`` ``(F, 3)``, ``normals`` ``(V, 3)`` or None."""
+    ``positions`` ``(V, 3)``, ``indices`` ``(F, 3)``, ``normals`` ``(V, 3)`` or None, ``extra``
+    ``(V, 3)`` or None."""
 
-    def __init__(self, positions, indices, normals=None):
+    def __init__(self, positions, indices, normals=None, extra=None):
         if GL is None:
             raise BackendError(f"OpenGL is unavailable: {_GL_IMPORT_ERROR}; {EGL_INSTALL_HINT}")
         pos = np.ascontiguousarray(positions, dtype=np.float32)
@@ -559,11 +562,16 @@ class MeshBuffers:
             nrm = np.ascontiguousarray(normals, dtype=np.float32)
             if nrm.shape != pos.shape:
                 raise ValueError(f"MeshBuffers: normals {nrm.shape} ≠ positions {pos.shape}")
+        ext = None
+        if extra is not None:
+            ext = np.ascontiguousarray(extra, dtype=np.float32)
+            if ext.shape != pos.shape:
+                raise ValueError(f"MeshBuffers: extra {ext.shape} ≠ positions {pos.shape}")
         self.n_vertices, self.n_indices = len(pos), idx.size
         self.vao = int(GL.glGenVertexArrays(1))
         GL.glBindVertexArray(self.vao)
         self._buffers = []
-        for loc, data in ((POSITION_LOCATION, pos), (NORMAL_LOCATION, nrm)):
+        for loc, data in ((POSITION_LOCATION, pos), (NORMAL_LOCATION, nrm), (EXTRA_LOCATION, ext)):
             if data is None:
                 continue
             vbo = int(GL.glGenBuffers(1))
@@ -580,16 +588,18 @@ class MeshBuffers:
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
 
     @classmethod
-    def from_mesh(cls, mesh) -> MeshBuffers:
-        """From an :class:`ibl_dr.geometry.TriangleMesh`; a mesh without normals gets flat
-        (per-face) normals, its vertices unshared."""
+    def from_mesh(cls, mesh, extra=None) -> MeshBuffers:
+        """From an :class:`ibl_dr.geometry.TriangleMesh` (``extra`` ``(V, 3)`` per vertex, or
+        None); a mesh without normals gets flat (per-face) normals, its vertices unshared."""
         if mesh.normals is not None:
-            return cls(mesh.vertices, mesh.faces, mesh.normals)
-        v = np.asarray(mesh.vertices)[np.asarray(mesh.faces).reshape(-1)]
+            return cls(mesh.vertices, mesh.faces, mesh.normals, extra)
+        f = np.asarray(mesh.faces).reshape(-1)
+        v = np.asarray(mesh.vertices)[f]
         a, b, c = v[0::3], v[1::3], v[2::3]
         n = np.cross(b - a, c - a)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-        return cls(v, np.arange(len(v)).reshape(-1, 3), np.repeat(n, 3, axis=0))
+        ext = None if extra is None else np.asarray(extra)[f]
+        return cls(v, np.arange(len(v)).reshape(-1, 3), np.repeat(n, 3, axis=0), ext)
 
     def draw(self) -> None:
         """Draw the triangles with the current program."""

@@ -119,17 +119,20 @@ _OBJECT_VS = (
     """#version 330 core
 layout(location = 0) in vec3 position;
 layout(location = 1) in vec3 normal;
+layout(location = 2) in vec3 visibility;  // the object's own occlusion of its ambient (1: none)
 uniform mat4 clip_from_world;
 uniform int per_vertex;
 out vec3 v_pos;
 out vec3 v_nrm;
 out vec3 v_E;
+out vec3 v_vis;
 """
     + _PROBE_GLSL
     + """
 void main() {
     v_pos = position;
     v_nrm = normal;
+    v_vis = visibility;
     v_E = per_vertex == 1 ? probe_irradiance(position, normalize(normal)) : vec3(0.0);
     gl_Position = clip_from_world * vec4(position, 1.0);
 }
@@ -155,6 +158,7 @@ _OBJECT_FS = (
 in vec3 v_pos;
 in vec3 v_nrm;
 in vec3 v_E;
+in vec3 v_vis;
 uniform int per_vertex;
 uniform int pass_kind;        // 0: ambient, 1: sun
 uniform vec3 albedo;          // ρ
@@ -173,7 +177,7 @@ void main() {
     vec3 n = normalize(v_nrm);
     if (!gl_FrontFacing) n = -n;
     if (pass_kind == 0) {
-        vec3 E = per_vertex == 1 ? v_E : probe_irradiance(v_pos, n);
+        vec3 E = (per_vertex == 1 ? v_E : probe_irradiance(v_pos, n)) * v_vis;
         frag = vec4(albedo / 3.14159265358979 * E, 1.0);
     } else {
         float nl = max(dot(n, light_dir), 0.0);
@@ -609,7 +613,11 @@ class RealtimeRenderer:
     on every virtual object (``f = ρ/π + ks·(n + 8)/(8π)·(n·h)ⁿ``), None for diffuse only.
     ``sky_occlusion``: ``(H, W)`` the objects' sky occlusion of the real surfaces
     (:func:`ibl_dr.occlusion.object_sky_occlusion`; normal-aware darkening only), None for
-    the paper's sun shadows alone.
+    the paper's sun shadows alone. ``self_visibility``: per virtual object ``(n_vertices, 3)``
+    factors on its ambient — the objects' own occlusion of their ambient light, which the
+    probes (gathered against the real scene) do not see (:func:`ibl_dr.occlusion.
+    object_self_visibility`, :func:`~ibl_dr.occlusion.multi_bounce`); None: 1 (the paper).
+    ``supersample``: samples per side of a pixel (module docstring).
     ``darkening``: ``"normal"`` (needs ``sky_weight``, the camera G-buffer's ``c``
     ``(H, W, 3)``; without it ``c = 1``) or ``"paper"``. ``shadow_map_size``: texels per side of
     the fallback shadow maps. Needs an OpenGL context (:class:`~ibl_dr.render.gl.GLContext`;
@@ -629,6 +637,7 @@ class RealtimeRenderer:
         specular: tuple[float, float] | None = None,
         sky_occlusion: np.ndarray | None = None,
         supersample: int = 1,
+        self_visibility: list | None = None,
     ):
         from ibl_dr.scene import surface_mesh, virtual_mesh
 
@@ -637,6 +646,15 @@ class RealtimeRenderer:
                 f"RealtimeRenderer: supersample must be one of {SUPERSAMPLES}, got {supersample!r}"
             )
         self.ss = int(supersample)
+        if self_visibility is not None:
+            n_v = [len(virtual_mesh(v).vertices) for v in scene.virtual_objects]
+            if len(self_visibility) != len(n_v) or any(
+                np.shape(a) != (n, 3) for a, n in zip(self_visibility, n_v, strict=False)
+            ):
+                raise ValueError(
+                    "RealtimeRenderer: self_visibility must be one (n_vertices, 3) array per "
+                    f"virtual object ({n_v} vertices)"
+                )
 
         if lookup not in LOOKUPS:
             raise ValueError(f"RealtimeRenderer: lookup must be one of {LOOKUPS}, got {lookup!r}")
@@ -673,7 +691,12 @@ class RealtimeRenderer:
         self.real = [(s.name, surface_mesh(s)) for s in scene.surfaces]
         self.virtual = [(v, virtual_mesh(v)) for v in scene.virtual_objects]
         self.real_buf = [G.MeshBuffers.from_mesh(m) for _, m in self.real]
-        self.virtual_buf = [G.MeshBuffers.from_mesh(m) for _, m in self.virtual]
+        if self_visibility is None:
+            self_visibility = [np.ones((len(m.vertices), 3)) for _, m in self.virtual]
+        self.virtual_buf = [
+            G.MeshBuffers.from_mesh(m, vis)
+            for (_, m), vis in zip(self.virtual, self_visibility, strict=True)
+        ]
         self._check_region()
         # casters
         region_pts = np.array(
