@@ -58,8 +58,9 @@ class Augmenter:
     ``1/env_scale`` of the offline one (:meth:`ibl_dr.relight.EnvMaps.downsampled`);
     ``supersample``: samples per side of a camera pixel in the render (antialiased silhouettes
     and shadow edges, :class:`ibl_dr.render.realtime.RealtimeRenderer`); ``self_occlusion``:
-    the objects' own occlusion of their ambient, per vertex with its multi-bounce fill
-    (:func:`ibl_dr.occlusion.object_self_visibility`; beyond the paper).
+    the objects' own occlusion of their ambient, per vertex, with its multi-bounce fill and the
+    light of the objects' sunlit parts (:func:`ibl_dr.occlusion.object_self_occlusion`; beyond
+    the paper).
     :meth:`variant` makes an augmenter with other options that shares every part the change
     leaves alone (the accuracy–time study, :mod:`ibl_dr.study`)."""
 
@@ -135,7 +136,8 @@ class Augmenter:
             context=self._ctx,
             sky_occlusion=ao,
             supersample=int(supersample),
-            self_visibility=vis,
+            self_visibility=vis[0],
+            self_sun_fill=vis[1],
         )
         self._bounce_shown = None
         self.planner = None
@@ -221,13 +223,13 @@ class Augmenter:
 
     def _make_self_visibility(self):
         if not self.options["self_occlusion"]:
-            return None
-        from ibl_dr.occlusion import multi_bounce, object_self_visibility
+            return None, None
+        from ibl_dr.occlusion import multi_bounce, object_self_occlusion
 
-        V = object_self_visibility(self.scene)
-        return [
-            multi_bounce(v, o.albedo) for v, o in zip(V, self.scene.virtual_objects, strict=True)
-        ]
+        so = object_self_occlusion(self.scene)
+        objs = self.scene.virtual_objects
+        F = [multi_bounce(v, o.albedo) for v, o in zip(so.V, objs, strict=True)]
+        return F, so.sun_fill
 
     def _make_gfilter(self):
         from ibl_dr.albedo import EdgeAwareFilter

@@ -17,6 +17,8 @@ and the objects' poses only, so it is computed once per pose.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ibl_dr import reference as R
@@ -57,20 +59,59 @@ def object_sky_occlusion(
 # --------------------------------------------------------------------------- the objects' own
 
 
-def object_self_visibility(scene, *, rays: int = 64, seed: int = 0) -> list[np.ndarray]:
-    """Per virtual object, ``V`` ``(n_vertices,)`` float32 in [0, 1]: the fraction of each
-    vertex's cosine-weighted hemisphere (about its normal) whose first hit is *not* a virtual
-    object — what the probes' ambient misses at a vertex, since the probes see the real scene
-    alone. Mitsuba rays against the real model and the objects together, as
-    :func:`object_sky_occlusion`. Depends on the objects' poses only."""
+@dataclass
+class SelfOcclusion:
+    """The virtual objects' occlusion of their own ambient light, per object (module
+    docstring of :func:`object_self_occlusion`): ``V`` ``(n_vertices,)`` visibility; for each
+    cosine ray that hit a virtual object, ``hit_vertex`` (its vertex), ``hit_position`` and
+    ``hit_normal`` (unit, facing the ray's origin); ``rays`` per vertex; ``mscene`` the Mitsuba
+    scene (model and objects) the rays were cast in."""
+
+    V: list
+    hit_vertex: list
+    hit_position: list
+    hit_normal: list
+    rays: int
+    mscene: object
+
+    def sun_fill(self, l) -> list[np.ndarray]:
+        """Per object ``G`` ``(n_vertices,)``: ``(1/M)·Σ max(n_hit·l, 0)·s_hit`` over the rays
+        that hit an object, ``s_hit`` the sun's visibility at the hit (a shadow ray against the
+        model and the objects). The sunlit part of an occluder sends ``ρ·Pd·G`` of irradiance
+        to the vertex (cosine-weighted estimate of ``∫ L cos``, ``L = ρ/π·Pd·n·l·s``)."""
+        l = np.asarray(l, np.float64) / np.linalg.norm(l)
+        out = []
+        for V, iv, p, n in zip(
+            self.V, self.hit_vertex, self.hit_position, self.hit_normal, strict=True
+        ):
+            g = np.zeros(len(V))
+            c = n @ l if len(iv) else np.zeros(0)
+            lit = c > 0
+            if lit.any():
+                o = p[lit] + 1e-4 * n[lit]
+                s = ~R.cast_rays(self.mscene, o, np.broadcast_to(l, o.shape)).valid
+                np.add.at(g, iv[lit], c[lit] * s)
+            out.append((g / self.rays).astype(np.float32))
+        return out
+
+
+def object_self_occlusion(scene, *, rays: int = 64, seed: int = 0) -> SelfOcclusion:
+    """The objects' occlusion of their own ambient: per vertex, the fraction ``V`` of the
+    cosine-weighted hemisphere (about its normal) whose first hit is *not* a virtual object —
+    what the probes' ambient misses at a vertex, since the probes see the real scene alone —
+    and the rays that did hit one (for :meth:`SelfOcclusion.sun_fill`). Mitsuba rays against
+    the real model and the objects together, as :func:`object_sky_occlusion`. Depends on the
+    objects' poses only."""
     from ibl_dr import mitsuba_scene as MS
     from ibl_dr.scene import virtual_mesh
 
-    if not scene.virtual_objects:
-        return []
-    full = MS.build(scene, include_virtual=True)
-    virtual = np.array([i.startswith(MS.VIRTUAL_PREFIX) for i in R.shape_ids(full)])
-    out = []
+    full = MS.build(scene, include_virtual=True) if scene.virtual_objects else None
+    virtual = (
+        np.array([i.startswith(MS.VIRTUAL_PREFIX) for i in R.shape_ids(full)])
+        if full is not None
+        else np.zeros(0, bool)
+    )
+    Vs, iv, ps, ns = [], [], [], []
     for k, obj in enumerate(scene.virtual_objects):
         m = virtual_mesh(obj)
         n = np.asarray(m.normals, np.float64)
@@ -79,8 +120,17 @@ def object_self_visibility(scene, *, rays: int = 64, seed: int = 0) -> list[np.n
         o, d = R.to_numpy(ray.o).astype(np.float64), R.to_numpy(ray.d).astype(np.float64)
         hits = R.cast_rays(full, o, d)
         blocked = hits.valid & virtual[np.maximum(hits.shape_index, 0)]
-        out.append((1.0 - blocked.reshape(len(n), rays).mean(axis=1)).astype(np.float32))
-    return out
+        Vs.append((1.0 - blocked.reshape(len(n), rays).mean(axis=1)).astype(np.float32))
+        iv.append(np.flatnonzero(blocked) // rays)
+        ps.append(hits.position[blocked])
+        ns.append(hits.normal[blocked])
+    return SelfOcclusion(Vs, iv, ps, ns, rays, full)
+
+
+def object_self_visibility(scene, *, rays: int = 64, seed: int = 0) -> list[np.ndarray]:
+    """Per virtual object, ``V`` ``(n_vertices,)`` float32 in [0, 1]
+    (:func:`object_self_occlusion`)."""
+    return object_self_occlusion(scene, rays=rays, seed=seed).V
 
 
 def multi_bounce(V: np.ndarray, albedo) -> np.ndarray:

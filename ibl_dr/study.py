@@ -18,7 +18,9 @@ the offline env map's resolution):
 - the paper's shadow darkening; no sky occlusion by the objects;
 - the env map at ½ and ¼ of its resolution;
 - the render supersampled 2×2 and 3×3 (antialiased silhouettes and shadow edges);
-- the objects' own occlusion of their ambient (per vertex, with its multi-bounce fill);
+- the objects' own occlusion of their ambient (per vertex, with its multi-bounce fill and the
+  light of their sunlit parts);
+- one combination, the two that gain most: supersampled 2×2 with the self-occlusion;
 - the path tracer itself at 16, 64, 256 spp (one pass, another seed: 1000 + spp) — what a
   reference costs.
 
@@ -33,6 +35,7 @@ ms) and ``study.json`` into the output folder. References are kept in ``.cache/r
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,8 +91,10 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
         Config("env-quarter", "env map at 1/4 resolution", "env", {"env_scale": 4}),
         Config("ss2", "supersampled 2×2 (antialiased edges)", "antialiasing", {"supersample": 2}),
         Config("ss3", "supersampled 3×3", "antialiasing", {"supersample": 3}),
-        Config("self-occlusion", "the objects' own occlusion of their ambient", "ambient",
-               {"self_occlusion": True}),
+        Config("self-occlusion", "the objects' own occlusion and light (self-occlusion)",
+               "ambient", {"self_occlusion": True}),
+        Config("ss2+self-occlusion", "supersampled 2×2 + self-occlusion", "combined",
+               {"supersample": 2, "self_occlusion": True}),
         Config("pt16", "path traced, 16 spp", "reference", spp=16),
         Config("pt64", "path traced, 64 spp", "reference", spp=64),
         Config("pt256", "path traced, 256 spp", "reference", spp=256),
@@ -102,6 +107,12 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
 
 
 # --------------------------------------------------------------------------- reference
+
+
+def _dr_sync() -> None:
+    import drjit as dr
+
+    dr.sync_thread()
 
 
 @dataclass
@@ -262,6 +273,10 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                             np.abs(a.result.estimate.Pa / truth["Pa"] - 1).max()
                         )
                     else:
+                        # not billed to the path tracer: the variants' pending Dr.Jit work and
+                        # garbage (their ray casts, freed arrays)
+                        _dr_sync()
+                        gc.collect()
                         t = time.perf_counter()
                         pair = DF.render_pair(
                             scene, state, ref.virtual, ref.shadow_on_real, spp=cfg.spp,

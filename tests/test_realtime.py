@@ -504,6 +504,48 @@ def test_self_visibility_is_one_on_a_convex_object_and_below_it_in_creases(tmp_p
     np.testing.assert_array_equal(sphere, 1.0)  # a convex object never sees itself
 
 
+@pytest.mark.mitsuba
+def test_sun_fill_is_bounded_by_the_occluded_fraction(tmp_path):
+    """``G = (1/M)·Σ max(n·l, 0)·s`` over the rays that hit the object: 0 where none does,
+    ≤ 1 − V everywhere, > 0 somewhere under a high sun, 0 for a sun from below."""
+    from ibl_dr.occlusion import object_self_occlusion
+    from ibl_dr.scene import load_scene
+    from ibl_dr.sun import direction_from_angles
+
+    scene = load_scene(ROOT / "scenes" / "courtyard")
+    so = object_self_occlusion(scene, rays=32)
+    (V,) = so.V
+    (G,) = so.sun_fill(direction_from_angles(50.0, 200.0))
+    assert G.shape == V.shape and np.all(G >= 0) and np.all(G <= 1 - V + 1e-6)
+    assert np.all(G[V == 1] == 0) and np.mean(G > 0.01) > 0.01
+    (G_below,) = so.sun_fill(np.array([0.0, -1.0, 0.0]))
+    assert np.all(G_below <= 1 - V + 1e-6)
+
+
+@pytest.mark.gl
+def test_sun_fill_adds_rho_squared_pd_g_over_pi_in_sun_only(setups):
+    """A constant ``G`` adds ``ρ/π·ρ·Pd·G`` to every object pixel with the sun out, shadowed or
+    not (the light of the object's own sunlit parts), and nothing with the sun hidden."""
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    g = 0.1
+    with RealtimeRenderer(scene, lay, sky_weight=c) as r:
+        base, base_off = r.render(lit), r.render(dataclasses.replace(lit, sun=False))
+        fill = lambda l: [np.full(len(m.vertices), g) for _, m in r.virtual]  # noqa: E731
+    with RealtimeRenderer(scene, lay, sky_weight=c, self_sun_fill=fill) as r:
+        filled, filled_off = r.render(lit), r.render(dataclasses.replace(lit, sun=False))
+    cov = base.coverage & filled.coverage
+    rho = np.asarray(scene.virtual_objects[0].albedo)
+    want = rho / np.pi * rho * lit.Pd * g
+    np.testing.assert_allclose(
+        (filled.layer - base.layer)[..., :3][cov], np.broadcast_to(want, (cov.sum(), 3)),
+        rtol=1e-4, atol=1e-6,
+    )  # fmt: skip
+    np.testing.assert_array_equal(filled_off.layer, base_off.layer)
+
+
 @pytest.mark.gl
 def test_self_visibility_scales_the_ambient_per_vertex(setups):
     from ibl_dr.render.realtime import RealtimeRenderer

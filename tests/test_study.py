@@ -91,7 +91,9 @@ def test_configurations_vary_one_option_each():
     known = set(Augmenter.__init__.__code__.co_varnames)
     for c in full:
         assert c.realtime == (c.spp is None)
-        assert len(c.options) <= 1 and set(c.options) <= known
+        assert set(c.options) <= known
+        # one change from the default, except in the "combined" group (named by its parts)
+        assert len(c.options) <= 1 or (c.group == "combined" and "+" in c.name)
 
 
 @pytest.mark.mitsuba

@@ -540,11 +540,11 @@ def _uniform_setter(gl_type: int):
 
 class MeshBuffers:
     """A vertex array: float32 positions at location 0, float32 normals at location 1 and a
-    float32 ``vec3`` attribute at location 2 (each if given) and uint32 triangle indices. Needs a
-    current context.
+    float32 attribute of ``k`` ≤ 4 components at location 2 (each if given) and uint32 triangle
+    indices. Needs a current context.
 
     ``positions`` ``(V, 3)``, ``indices`` ``(F, 3)``, ``normals`` ``(V, 3)`` or None, ``extra``
-    ``(V, 3)`` or None."""
+    ``(V, k)`` or None (:meth:`update_extra` replaces it)."""
 
     def __init__(self, positions, indices, normals=None, extra=None):
         if GL is None:
@@ -565,8 +565,10 @@ class MeshBuffers:
         ext = None
         if extra is not None:
             ext = np.ascontiguousarray(extra, dtype=np.float32)
-            if ext.shape != pos.shape:
-                raise ValueError(f"MeshBuffers: extra {ext.shape} ≠ positions {pos.shape}")
+            if ext.ndim != 2 or len(ext) != len(pos) or not 1 <= ext.shape[1] <= 4:
+                raise ValueError(f"MeshBuffers: extra must be ({len(pos)}, 1–4), got {ext.shape}")
+        self._extra_vbo, self._extra_shape = None, None if ext is None else ext.shape
+        self._extra_index = None  # vertex order of the extra data (from_mesh may unshare)
         self.n_vertices, self.n_indices = len(pos), idx.size
         self.vao = int(GL.glGenVertexArrays(1))
         GL.glBindVertexArray(self.vao)
@@ -579,7 +581,10 @@ class MeshBuffers:
             GL.glBindBuffer(GL.GL_ARRAY_BUFFER, vbo)
             GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_STATIC_DRAW)
             GL.glEnableVertexAttribArray(loc)
-            GL.glVertexAttribPointer(loc, 3, GL.GL_FLOAT, GL.GL_FALSE, 0, ctypes.c_void_p(0))
+            k = data.shape[1]
+            GL.glVertexAttribPointer(loc, k, GL.GL_FLOAT, GL.GL_FALSE, 0, ctypes.c_void_p(0))
+            if loc == EXTRA_LOCATION:
+                self._extra_vbo = vbo
         ebo = int(GL.glGenBuffers(1))
         self._buffers.append(ebo)
         GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, ebo)
@@ -599,7 +604,24 @@ class MeshBuffers:
         n = np.cross(b - a, c - a)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
         ext = None if extra is None else np.asarray(extra)[f]
-        return cls(v, np.arange(len(v)).reshape(-1, 3), np.repeat(n, 3, axis=0), ext)
+        out = cls(v, np.arange(len(v)).reshape(-1, 3), np.repeat(n, 3, axis=0), ext)
+        out._extra_index = f
+        return out
+
+    def update_extra(self, extra) -> None:
+        """Replace the location-2 attribute with ``extra`` (the mesh's ``(V, k)``, same shape as
+        given at construction)."""
+        a = np.asarray(extra, dtype=np.float32)
+        if self._extra_index is not None:
+            a = a[self._extra_index]
+        a = np.ascontiguousarray(a)
+        if self._extra_vbo is None or a.shape != self._extra_shape:
+            raise ValueError(
+                f"MeshBuffers.update_extra: expected {self._extra_shape}, got {a.shape}"
+            )
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self._extra_vbo)
+        GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, a.nbytes, a)
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
 
     def draw(self) -> None:
         """Draw the triangles with the current program."""

@@ -119,20 +119,22 @@ _OBJECT_VS = (
     """#version 330 core
 layout(location = 0) in vec3 position;
 layout(location = 1) in vec3 normal;
-layout(location = 2) in vec3 visibility;  // the object's own occlusion of its ambient (1: none)
+layout(location = 2) in vec4 visibility;  // rgb: own occlusion of the ambient (1: none); a: G
 uniform mat4 clip_from_world;
 uniform int per_vertex;
 out vec3 v_pos;
 out vec3 v_nrm;
 out vec3 v_E;
 out vec3 v_vis;
+out float v_fill;
 """
     + _PROBE_GLSL
     + """
 void main() {
     v_pos = position;
     v_nrm = normal;
-    v_vis = visibility;
+    v_vis = visibility.rgb;
+    v_fill = visibility.a;
     v_E = per_vertex == 1 ? probe_irradiance(position, normalize(normal)) : vec3(0.0);
     gl_Position = clip_from_world * vec4(position, 1.0);
 }
@@ -159,6 +161,8 @@ in vec3 v_pos;
 in vec3 v_nrm;
 in vec3 v_E;
 in vec3 v_vis;
+in float v_fill;
+uniform int sun_fill_on;      // the sunlit occluders' light on the ambient pass
 uniform int per_vertex;
 uniform int pass_kind;        // 0: ambient, 1: sun
 uniform vec3 albedo;          // ρ
@@ -178,6 +182,7 @@ void main() {
     if (!gl_FrontFacing) n = -n;
     if (pass_kind == 0) {
         vec3 E = (per_vertex == 1 ? v_E : probe_irradiance(v_pos, n)) * v_vis;
+        if (sun_fill_on == 1) E += albedo * Pd * v_fill;
         frag = vec4(albedo / 3.14159265358979 * E, 1.0);
     } else {
         float nl = max(dot(n, light_dir), 0.0);
@@ -617,6 +622,9 @@ class RealtimeRenderer:
     factors on its ambient — the objects' own occlusion of their ambient light, which the
     probes (gathered against the real scene) do not see (:func:`ibl_dr.occlusion.
     object_self_visibility`, :func:`~ibl_dr.occlusion.multi_bounce`); None: 1 (the paper).
+    ``self_sun_fill``: ``l ↦`` per object ``G`` ``(n_vertices,)``, the light of the objects'
+    sunlit parts on each vertex, ``ρ·Pd·G`` added to the ambient
+    (:meth:`ibl_dr.occlusion.SelfOcclusion.sun_fill`; called when the sun moves), or None.
     ``supersample``: samples per side of a pixel (module docstring).
     ``darkening``: ``"normal"`` (needs ``sky_weight``, the camera G-buffer's ``c``
     ``(H, W, 3)``; without it ``c = 1``) or ``"paper"``. ``shadow_map_size``: texels per side of
@@ -638,6 +646,7 @@ class RealtimeRenderer:
         sky_occlusion: np.ndarray | None = None,
         supersample: int = 1,
         self_visibility: list | None = None,
+        self_sun_fill=None,
     ):
         from ibl_dr.scene import surface_mesh, virtual_mesh
 
@@ -693,9 +702,11 @@ class RealtimeRenderer:
         self.real_buf = [G.MeshBuffers.from_mesh(m) for _, m in self.real]
         if self_visibility is None:
             self_visibility = [np.ones((len(m.vertices), 3)) for _, m in self.virtual]
+        self._vis = [np.asarray(v, np.float32) for v in self_visibility]
+        self.self_sun_fill = self_sun_fill
         self.virtual_buf = [
-            G.MeshBuffers.from_mesh(m, vis)
-            for (_, m), vis in zip(self.virtual, self_visibility, strict=True)
+            G.MeshBuffers.from_mesh(m, np.concatenate([vis, np.zeros((len(vis), 1))], axis=1))
+            for (_, m), vis in zip(self.virtual, self._vis, strict=True)
         ]
         self._check_region()
         # casters
@@ -795,7 +806,11 @@ class RealtimeRenderer:
                 )  # fmt: skip
 
     def _sun_moved(self, l: np.ndarray) -> None:
-        """Rebuild the shadow volumes and shadow maps for a new sun direction."""
+        """Rebuild the shadow volumes and shadow maps (and the self-occlusion's sun fill) for a
+        new sun direction."""
+        if self.self_sun_fill is not None:
+            for buf, vis, g in zip(self.virtual_buf, self._vis, self.self_sun_fill(l), strict=True):
+                buf.update_extra(np.concatenate([vis, np.asarray(g).reshape(-1, 1)], axis=1))
         for kind in ("real", "virtual"):
             parts = [shadow_volume(c, l) for c in self.casters[kind]]
             parts = [p for p in parts if len(p)]
@@ -892,6 +907,7 @@ class RealtimeRenderer:
         po.set_uniform("Pd", Pd)
         po.set_uniform("light_dir", l)
         po.set_uniform("pass_kind", 0)
+        po.set_uniform("sun_fill_on", 1 if sun and self.self_sun_fill is not None else 0)
         for (v, _), b in zip(self.virtual, self.virtual_buf, strict=True):
             po.set_uniform("albedo", np.asarray(v.albedo, np.float64))
             b.draw()
