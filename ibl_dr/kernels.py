@@ -266,7 +266,7 @@ def relight(a, d, PA, PD, out):
 
     The inner loop runs over one tile with a runtime trip count, so LLVM vectorises it (4 lanes)
     instead of unrolling it into scalar code; the per-texel loop over ``(N, 6)`` it replaces was
-    store-bound at one scalar store a cycle (2.0–2.8× a copy at 512×256 against 1.0–1.4×
+    store-bound at one scalar store a cycle (2.0–2.8× a copy at 512×256 against 1.3–1.7×
     for this one, ``docs/PERFRAME.md``)."""
     n = out.shape[0]
     T = PA.shape[0]
