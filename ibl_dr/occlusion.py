@@ -30,7 +30,6 @@ def object_sky_occlusion(
     """``ao`` ``(H, W)`` float32 in [0, 1] for the scene camera (0 on the objects, on sky and
     farther than ``radius`` × the objects' bounding-box diagonal from their centre);
     ``camera_gbuffer``: the real scene's camera G-buffer when the caller has it."""
-    from ibl_dr import mitsuba_scene as MS
     from ibl_dr import offline as O
     from ibl_dr.scene import virtual_mesh
 
@@ -46,14 +45,28 @@ def object_sky_occlusion(
     if not near.any():
         return ao
     p, n = g.position[near].astype(np.float64), g.normal[near].astype(np.float64)
+    full, virtual = _model_and_objects(scene)
+    _, blocked = _cosine_hits_on_objects(full, virtual, p, n, rays, seed)
+    ao[near] = blocked.reshape(len(p), rays).mean(axis=1)
+    return ao
+
+
+def _model_and_objects(scene):
+    """The Mitsuba scene of the real model and the virtual objects, and which of its shapes
+    are objects ``(n_shapes,)`` bool."""
+    from ibl_dr import mitsuba_scene as MS
+
     full = MS.build(scene, include_virtual=True)
-    virtual = np.array([i.startswith(MS.VIRTUAL_PREFIX) for i in R.shape_ids(full)])
+    return full, np.array([i.startswith(MS.VIRTUAL_PREFIX) for i in R.shape_ids(full)])
+
+
+def _cosine_hits_on_objects(full, virtual, p, n, rays: int, seed: int):
+    """``rays`` cosine rays about each unit normal ``n`` from ``p`` ``(N, 3)``: their hits and
+    ``(N·rays,)`` whether the first hit is a virtual object."""
     ray, _ = R.cosine_rays(p, n, rays, seed)
     o, d = R.to_numpy(ray.o).astype(np.float64), R.to_numpy(ray.d).astype(np.float64)
     hits = R.cast_rays(full, o, d)
-    blocked = hits.valid & virtual[np.maximum(hits.shape_index, 0)]
-    ao[near] = blocked.reshape(len(p), rays).mean(axis=1)
-    return ao
+    return hits, hits.valid & virtual[np.maximum(hits.shape_index, 0)]
 
 
 # --------------------------------------------------------------------------- the objects' own
@@ -102,24 +115,16 @@ def object_self_occlusion(scene, *, rays: int = 64, seed: int = 0) -> SelfOcclus
     and the rays that did hit one (for :meth:`SelfOcclusion.sun_fill`). Mitsuba rays against
     the real model and the objects together, as :func:`object_sky_occlusion`. Depends on the
     objects' poses only."""
-    from ibl_dr import mitsuba_scene as MS
     from ibl_dr.scene import virtual_mesh
 
-    full = MS.build(scene, include_virtual=True) if scene.virtual_objects else None
-    virtual = (
-        np.array([i.startswith(MS.VIRTUAL_PREFIX) for i in R.shape_ids(full)])
-        if full is not None
-        else np.zeros(0, bool)
-    )
+    full, virtual = _model_and_objects(scene) if scene.virtual_objects else (None, None)
     Vs, iv, ps, ns = [], [], [], []
     for k, obj in enumerate(scene.virtual_objects):
         m = virtual_mesh(obj)
         n = np.asarray(m.normals, np.float64)
         n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-        ray, _ = R.cosine_rays(np.asarray(m.vertices, np.float64), n, rays, seed + k)
-        o, d = R.to_numpy(ray.o).astype(np.float64), R.to_numpy(ray.d).astype(np.float64)
-        hits = R.cast_rays(full, o, d)
-        blocked = hits.valid & virtual[np.maximum(hits.shape_index, 0)]
+        p = np.asarray(m.vertices, np.float64)
+        hits, blocked = _cosine_hits_on_objects(full, virtual, p, n, rays, seed + k)
         Vs.append((1.0 - blocked.reshape(len(n), rays).mean(axis=1)).astype(np.float32))
         iv.append(np.flatnonzero(blocked) // rays)
         ps.append(hits.position[blocked])

@@ -84,13 +84,6 @@ def envmap_gbuffer(
     return _gbuffer(mscene, scene, o, d, (height, width))
 
 
-def inside_fraction(mscene, origin, directions: np.ndarray) -> float:
-    """Fraction of rays from ``origin`` whose first hit is the back of a surface (its outward
-    normal facing along the ray): ≈ 1 inside a closed, outward-oriented surface."""
-    o = np.broadcast_to(np.asarray(origin, dtype=np.float64), directions.shape)
-    return float(R.cast_rays(mscene, o, directions).back.mean())
-
-
 def check_outside_model(mscene, point, what: str, *, height: int = 64, width: int = 128) -> None:
     """Raise ``ValueError`` naming ``what`` when ``point`` (m) lies inside the model: more than
     half of the rays of a ``(height, width)`` sphere of directions from it hit a surface from

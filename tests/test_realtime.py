@@ -481,7 +481,8 @@ def test_multi_bounce_fill_is_bounded_by_the_visibility_and_one():
         f = multi_bounce(V, (rho, rho, rho))
         assert f.shape == (101, 3) and np.all(f >= V[:, None] - 1e-12) and np.all(f <= 1)
         assert np.all(np.diff(f[:, 0]) >= -1e-12)  # more visible: more light
-        np.testing.assert_allclose(f[[0, -1], 0], [0.0, 1.0], atol=1e-3)
+        # the published fit's a + b + c = 0.9996 + 0.0005·ρ: 1 to within 4e−4 at V = 1
+        np.testing.assert_allclose(f[[0, -1], 0], [0.0, 1.0], atol=5e-4)
     dark, light = multi_bounce(V, (0.1,) * 3), multi_bounce(V, (0.8,) * 3)
     assert np.all(light >= dark - 1e-12)  # a lighter occluder gives back more
 
@@ -544,6 +545,27 @@ def test_sun_fill_adds_rho_squared_pd_g_over_pi_in_sun_only(setups):
         rtol=1e-4, atol=1e-6,
     )  # fmt: skip
     np.testing.assert_array_equal(filled_off.layer, base_off.layer)
+
+
+@pytest.mark.gl
+def test_sun_fill_is_recomputed_only_past_its_threshold(setups):
+    """The fill is smooth in ``l``: a sun 0.1° away reuses it, one 1° away recomputes it."""
+    from ibl_dr.render.realtime import FILL_THRESHOLD_DEG, RealtimeRenderer
+    from ibl_dr.sun import direction_from_angles
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    calls = []
+
+    def fill(l):
+        calls.append(l)
+        return [np.zeros(len(m.vertices)) for _, m in r.virtual]
+
+    assert 0.1 < FILL_THRESHOLD_DEG < 1.0
+    with RealtimeRenderer(scene, lay, sky_weight=c, self_sun_fill=fill) as r:
+        for el in (40.0, 40.1, 41.0):
+            l = direction_from_angles(el, 200.0)
+            r.render(dataclasses.replace(_lighting(scene, CASES[0][1], coeffs), l=l))
+    assert len(calls) == 2 and calls[1] @ direction_from_angles(41.0, 200.0) > 1 - 1e-12
 
 
 @pytest.mark.gl

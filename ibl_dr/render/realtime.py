@@ -58,6 +58,9 @@ from ibl_dr.render.shadow_volume import Caster, prepare_caster, shadow_volume
 log = logging.getLogger(__name__)
 
 LOOKUPS = ("vertex", "pixel")
+#: How far (degrees) the sun moves before the self-occlusion's sun fill is recomputed: it is
+#: smooth in ``l`` (an average over the occluders' normals), unlike the shadow volumes.
+FILL_THRESHOLD_DEG = 0.5
 #: Samples per side of a camera pixel (:class:`RealtimeRenderer` ``supersample``).
 SUPERSAMPLES = (1, 2, 3, 4)
 DARKENING = ("normal", "paper")
@@ -624,7 +627,8 @@ class RealtimeRenderer:
     object_self_visibility`, :func:`~ibl_dr.occlusion.multi_bounce`); None: 1 (the paper).
     ``self_sun_fill``: ``l ↦`` per object ``G`` ``(n_vertices,)``, the light of the objects'
     sunlit parts on each vertex, ``ρ·Pd·G`` added to the ambient
-    (:meth:`ibl_dr.occlusion.SelfOcclusion.sun_fill`; called when the sun moves), or None.
+    (:meth:`ibl_dr.occlusion.SelfOcclusion.sun_fill`; called when the sun has moved more than
+    :data:`FILL_THRESHOLD_DEG`), or None.
     ``supersample``: samples per side of a pixel (module docstring).
     ``darkening``: ``"normal"`` (needs ``sky_weight``, the camera G-buffer's ``c``
     ``(H, W, 3)``; without it ``c = 1``) or ``"paper"``. ``shadow_map_size``: texels per side of
@@ -655,16 +659,6 @@ class RealtimeRenderer:
                 f"RealtimeRenderer: supersample must be one of {SUPERSAMPLES}, got {supersample!r}"
             )
         self.ss = int(supersample)
-        if self_visibility is not None:
-            n_v = [len(virtual_mesh(v).vertices) for v in scene.virtual_objects]
-            if len(self_visibility) != len(n_v) or any(
-                np.shape(a) != (n, 3) for a, n in zip(self_visibility, n_v, strict=False)
-            ):
-                raise ValueError(
-                    "RealtimeRenderer: self_visibility must be one (n_vertices, 3) array per "
-                    f"virtual object ({n_v} vertices)"
-                )
-
         if lookup not in LOOKUPS:
             raise ValueError(f"RealtimeRenderer: lookup must be one of {LOOKUPS}, got {lookup!r}")
         if darkening not in DARKENING:
@@ -682,6 +676,19 @@ class RealtimeRenderer:
         self.width, self.height = scene.camera.resolution
         if self.width < 1 or self.height < 1:
             raise ValueError(f"RealtimeRenderer: camera resolution {scene.camera.resolution}")
+        # real surfaces (phantom), virtual objects: checked before any GL object is made
+        self.real = [(s.name, surface_mesh(s)) for s in scene.surfaces]
+        self.virtual = [(v, virtual_mesh(v)) for v in scene.virtual_objects]
+        n_v = [len(m.vertices) for _, m in self.virtual]
+        if self_visibility is None:
+            self_visibility = [np.ones((n, 3)) for n in n_v]
+        if len(self_visibility) != len(n_v) or any(
+            np.shape(a) != (n, 3) for a, n in zip(self_visibility, n_v, strict=False)
+        ):
+            raise ValueError(
+                "RealtimeRenderer: self_visibility must be one (n_vertices, 3) array per "
+                f"virtual object ({n_v} vertices)"
+            )
         self._own_ctx = context is None
         self.ctx = context or G.GLContext()
         self.ctx.make_current()
@@ -696,14 +703,10 @@ class RealtimeRenderer:
         self.p_quad = G.ShaderProgram(_QUAD_VS, _DEPTH_FS, name="stencil quad")
         self.p_darken = G.ShaderProgram(_DARKEN_VS, _DARKEN_FS, name="darkening")
         self.quad_vao = int(G.GL.glGenVertexArrays(1))
-        # real surfaces (phantom), virtual objects
-        self.real = [(s.name, surface_mesh(s)) for s in scene.surfaces]
-        self.virtual = [(v, virtual_mesh(v)) for v in scene.virtual_objects]
         self.real_buf = [G.MeshBuffers.from_mesh(m) for _, m in self.real]
-        if self_visibility is None:
-            self_visibility = [np.ones((len(m.vertices), 3)) for _, m in self.virtual]
         self._vis = [np.asarray(v, np.float32) for v in self_visibility]
         self.self_sun_fill = self_sun_fill
+        self._fill_l = None
         self.virtual_buf = [
             G.MeshBuffers.from_mesh(m, np.concatenate([vis, np.zeros((len(vis), 1))], axis=1))
             for (_, m), vis in zip(self.virtual, self._vis, strict=True)
@@ -808,9 +811,13 @@ class RealtimeRenderer:
     def _sun_moved(self, l: np.ndarray) -> None:
         """Rebuild the shadow volumes and shadow maps (and the self-occlusion's sun fill) for a
         new sun direction."""
-        if self.self_sun_fill is not None:
+        moved = self._fill_l is None or float(l @ self._fill_l) < np.cos(
+            np.radians(FILL_THRESHOLD_DEG)
+        )
+        if self.self_sun_fill is not None and moved:  # smooth in l: shadow rays per 0.5°
             for buf, vis, g in zip(self.virtual_buf, self._vis, self.self_sun_fill(l), strict=True):
                 buf.update_extra(np.concatenate([vis, np.asarray(g).reshape(-1, 1)], axis=1))
+            self._fill_l = l.copy()
         for kind in ("real", "virtual"):
             parts = [shadow_volume(c, l) for c in self.casters[kind]]
             parts = [p for p in parts if len(p)]
