@@ -400,9 +400,7 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
 def _smooth_misses(aug) -> int:
     """How often the smooth per-sun terms were traced so far (estimator, relighter, camera
     bounce)."""
-    return (
-        aug.estimator.smooth_cache.misses + aug.relighter.smooth_cache.misses + (aug.bounce.misses)
-    )
+    return aug.estimator.smooth_cache.misses + aug.relighter.smooth_cache.misses + aug.bounce.misses
 
 
 def _clear_outputs(out: Path) -> None:
