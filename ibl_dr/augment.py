@@ -60,7 +60,8 @@ class Augmenter:
     and shadow edges, :class:`ibl_dr.render.realtime.RealtimeRenderer`); ``self_occlusion``:
     the objects' own occlusion of their ambient, per vertex, with its multi-bounce fill and the
     light of the objects' sunlit parts (:func:`ibl_dr.occlusion.object_self_occlusion`; beyond
-    the paper).
+    the paper; on by default: ~1 s of ray casting once, ~0.1 s per 0.5° of sun motion, nothing
+    per frame).
     :meth:`variant` makes an augmenter with other options that shares every part the change
     leaves alone (the accuracy–time study, :mod:`ibl_dr.study`)."""
 
@@ -83,7 +84,7 @@ class Augmenter:
         sun_threshold_deg: float = 0.5,
         smooth_threshold_deg: float = 2.0,
         supersample: int = 1,
-        self_occlusion: bool = False,
+        self_occlusion: bool = True,
         _share: Augmenter | None = None,
     ):
         if ambient not in AMBIENTS:

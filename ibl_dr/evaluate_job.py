@@ -4,7 +4,8 @@ For each lighting state of a scene (several sun positions and a cloud over the s
 capture's sky): the camera frame path-traced by Mitsuba ``sunsky`` without the virtual objects,
 1 % sensor noise (:func:`ibl_dr.frames.cached_frame`); the augmented frame of
 :class:`ibl_dr.augment.Augmenter` (estimate → relight basis → probes → render → composite); the
-reference by differential rendering (:mod:`ibl_dr.differential`); and their differences:
+reference by differential rendering (:mod:`ibl_dr.differential`, its ratio form :data:`FORM`; the
+additive form's figures beside it); and their differences:
 
 - ΔE2000 of the display images (one exposure, the reference's), mean and 95th percentile, and
   the relative luminance error and RMSE, per region — ``object`` (virtual-object pixels off its
@@ -45,6 +46,31 @@ STATES = {
     ],
 }
 FRAME_SPP = 128
+#: The reference's form for the metrics (:func:`ibl_dr.differential.composite`): the ratio form
+#: scales the frame's noise with the shading as the compositor does; the additive one (Debevec
+#: 1998) is reported beside it (``additive_reference``).
+FORM = "ratio"
+
+
+def _region_mean(x: np.ndarray, m: np.ndarray) -> float | None:
+    return float(x[m].mean()) if m.any() else None
+
+
+def reference_noise(pair, B, regions, exposure) -> dict:
+    """``{"object", "shadow"}``: the reference's own noise floor, the mean ΔE2000 between the
+    composites of its two independent halves (even and odd passes) over each region, / √2 (the
+    ΔE of one half against the truth, for noise small against the signal); None where the
+    region is empty or the pair has fewer than two passes."""
+    from ibl_dr import differential as DF
+    from ibl_dr.display import to_display
+    from ibl_dr.evaluate import delta_e2000
+
+    if pair.halves is None:
+        return {"object": None, "shadow": None}
+    h0, h1 = (to_display(DF.composite(pair.half(j), B, form=FORM), exposure=exposure)
+              for j in (0, 1))  # fmt: skip
+    dh = delta_e2000(h0, h1) / np.sqrt(2)
+    return {name: _region_mean(dh, regions[name]) for name in ("object", "shadow")}
 
 
 def _regions(ref_layer, res, R, B):
@@ -96,7 +122,7 @@ def reference_task(state, *, scene_path: str, quick: bool, spp=None, passes=None
     layer = reference_layer(scene, None, lit)  # the masks; the references are path-traced
     pair = DF.render_pair(
         scene, state, layer.virtual, layer.shadow_on_real,
-        spp=spp or (128 if quick else 256), max_passes=passes or (2 if quick else 8), seed=3,
+        spp=spp or (128 if quick else 512), max_passes=passes or (2 if quick else 8), seed=3,
     )  # fmt: skip
     return layer, pair
 
@@ -121,20 +147,16 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
     if reference is None:
         reference = reference_task(state, scene_path=str(scene.file), quick=quick)
     ref_layer, pair = reference
-    R = DF.composite(pair, B)
+    R = DF.composite(pair, B, form=FORM)
     k = auto_exposure(R)
     test8, ref8 = to_display(a.hdr, exposure=k), to_display(R, exposure=k)
     dE = delta_e2000(test8, ref8)
     regions = _regions(ref_layer, a.layer, R, B)
     metrics = {name: region_metrics(a.hdr, R, dE, m) for name, m in regions.items()}
-    floor = None  # the reference's own noise: ΔE between its two independent halves, / √2
-    if pair.halves is not None and regions["object"].any():
-        sl = pair.box.slices()
-        h0, h1 = (np.array(R) for _ in range(2))
-        h0[sl] = np.where(pair.mask[sl][..., None], pair.halves[0], h0[sl])
-        h1[sl] = np.where(pair.mask[sl][..., None], pair.halves[1], h1[sl])
-        dh = delta_e2000(to_display(h0, exposure=k), to_display(h1, exposure=k))
-        floor = float(dh[regions["object"]].mean() / np.sqrt(2))
+    R_add = DF.composite(pair, B, form="additive")
+    dE_add = delta_e2000(test8, to_display(R_add, exposure=k))
+    additive = {name: _region_mean(dE_add, regions[name]) for name in ("object", "shadow")}
+    floor = reference_noise(pair, B, regions, k)
     ablation = _ablation(aug, a, B, R, ref8, k, regions)
     p, n = _vertex_sample(scene, 64 if quick else 256)
     E_true, _ = secondary_irradiance_truth(scene, state, p, n, spp=512 if quick else 4096)
@@ -166,7 +188,9 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
         ),
         "probe_vertices": int(lit_pts.sum()),
         "reference_spp": pair.spp,
-        "reference_noise_delta_e2000_object": floor,
+        "additive_reference": additive,
+        "reference_noise_delta_e2000_object": floor["object"],
+        "reference_noise_delta_e2000_shadow": floor["shadow"],
         "reference_rel_se": pair.rel_se,
         "plan": None if a.plan is None else a.plan.to_json(),
         "ablation": ablation,
@@ -291,8 +315,17 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
         "shadow_delta_e2000_mean": _mean(entries, ("regions", "shadow", "delta_e2000_mean")),
         "edges_delta_e2000_mean": _mean(entries, ("regions", "edges", "delta_e2000_mean")),
         "rest_delta_e2000_mean": _mean(entries, ("regions", "rest", "delta_e2000_mean")),
+        "object_delta_e2000_mean_additive_reference": _mean(
+            entries, ("additive_reference", "object")
+        ),
+        "shadow_delta_e2000_mean_additive_reference": _mean(
+            entries, ("additive_reference", "shadow")
+        ),
         "reference_noise_delta_e2000_object": _mean(
             entries, ("reference_noise_delta_e2000_object",)
+        ),
+        "reference_noise_delta_e2000_shadow": _mean(
+            entries, ("reference_noise_delta_e2000_shadow",)
         ),
         "Pa_rel_error": _mean(entries, ("Pa_rel_error",)),
         "Pd_rel_error": _mean(entries, ("Pd_rel_error",)),

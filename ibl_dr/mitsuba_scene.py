@@ -139,8 +139,10 @@ def sunsky_dict(
     }
 
 
-def perspective_sensor_dict(camera: Camera, *, spp: int = 64) -> dict:
-    """Mitsuba ``perspective`` sensor for a :class:`Camera` (vertical FOV, principal point)."""
+def perspective_sensor_dict(camera: Camera, *, spp: int = 64, sampler: str = "independent") -> dict:
+    """Mitsuba ``perspective`` sensor for a :class:`Camera` (vertical FOV, principal point);
+    ``sampler`` a Mitsuba sampler plugin (e.g. ``multijitter``: stratified, for square sample
+    counts)."""
     mi = R.mi()
     w, h = camera.resolution
     to_world = np.asarray(camera.world_from_camera) @ MITSUBA_FROM_GL_CAMERA
@@ -163,7 +165,7 @@ def perspective_sensor_dict(camera: Camera, *, spp: int = 64) -> dict:
             "rfilter": {"type": "box"},
             "pixel_format": "rgb",
         },
-        "sampler": {"type": "independent", "sample_count": int(spp)},
+        "sampler": {"type": sampler, "sample_count": int(spp)},
     }
 
 

@@ -206,9 +206,9 @@ def write_report(out: Path, *, replay_dir: Path, summary: dict, timings: dict, m
         "<img src='lighting.png' alt='Pa and Pd over time'>",
         "<img src='errors.png' alt='Pa and Pd errors over time'>",
         "<h2>Augmented frames against path-traced references</h2>",
-        "<p>Reference: differential rendering (Debevec 1998) in Mitsuba under the frame's true "
-        "lighting, composited over the same camera frame; ΔE2000 of the display images "
-        "(heat map 0–5).</p>",
+        "<p>Reference: differential rendering (Debevec 1998, ratio form) in Mitsuba under the "
+        "frame's true lighting, composited over the same camera frame; ΔE2000 of the display "
+        "images (heat map 0–5).</p>",
     ]
     ev = summary.get("evaluation", [])
     if ev:

@@ -18,11 +18,10 @@ the offline env map's resolution):
 - the paper's shadow darkening; no sky occlusion by the objects;
 - the env map at ½ and ¼ of its resolution;
 - the render supersampled 2×2 and 3×3 (antialiased silhouettes and shadow edges);
-- the objects' own occlusion of their ambient (per vertex, with its multi-bounce fill and the
-  light of their sunlit parts);
-- one combination, the two that gain most: supersampled 2×2 with the self-occlusion;
-- the path tracer itself at 16, 64, 256 spp (one pass, another seed: 1000 + spp) — what a
-  reference costs.
+- without the objects' own occlusion of their ambient (per vertex, with its multi-bounce fill
+  and the light of their sunlit parts; on by default);
+- the path tracer itself at 32, 128, 512 spp, half sun, half sky (one pass, another seed:
+  1000 + spp) — what a reference costs.
 
 Time: the real-time pipeline's median wall time per frame (estimate + probes + render +
 composite; the per-sun maps are rebuilt when the sun moves and timed apart), after a warm-up;
@@ -72,10 +71,13 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
 
     full = [
         Config("basic", "Phong + constant ambient (paper's basic)", "ambient",
-               {"ambient": "constant"}),
+               {"ambient": "constant", "self_occlusion": False}),
         Config("distant", "distant IBL (one probe at the capture point)", "ambient",
                {"ambient": "distant"}),
-        Config("default", f"volume, spacing {h:g} m, M 512, per vertex (default)", "default"),
+        Config("default", f"volume, spacing {h:g} m, M 512, per vertex, self-occlusion "
+               "(default)", "default"),
+        Config("no-self-occlusion", "without the objects' own occlusion and light (the paper's)",
+               "ambient", {"self_occlusion": False}),
         spacing(0.5),
         spacing(2.0),
         spacing(4.0),
@@ -91,17 +93,14 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
         Config("env-quarter", "env map at 1/4 resolution", "env", {"env_scale": 4}),
         Config("ss2", "supersampled 2×2 (antialiased edges)", "antialiasing", {"supersample": 2}),
         Config("ss3", "supersampled 3×3", "antialiasing", {"supersample": 3}),
-        Config("self-occlusion", "the objects' own occlusion and light (self-occlusion)",
-               "ambient", {"self_occlusion": True}),
-        Config("ss2+self-occlusion", "supersampled 2×2 + self-occlusion", "combined",
-               {"supersample": 2, "self_occlusion": True}),
-        Config("pt16", "path traced, 16 spp", "reference", spp=16),
-        Config("pt64", "path traced, 64 spp", "reference", spp=64),
-        Config("pt256", "path traced, 256 spp", "reference", spp=256),
+        Config("pt32", "path traced, 32 spp (16 sun + 16 sky)", "reference", spp=32),
+        Config("pt128", "path traced, 128 spp (64 + 64)", "reference", spp=128),
+        Config("pt512", "path traced, 512 spp (256 + 256)", "reference", spp=512),
     ]  # fmt: skip
     if quick:
-        keep = {"basic", "distant", "default", f"volume-{2 * h:g}m", "M128", "pixel", "2term",
-                "paper-darkening", "env-half", "ss2", "pt16"}  # fmt: skip
+        keep = {"basic", "distant", "default", "no-self-occlusion", f"volume-{2 * h:g}m",
+                "M128", "pixel", "2term", "paper-darkening", "env-half", "ss2",
+                "pt32"}  # fmt: skip
         full = [c for c in full if c.name in keep]
     return full
 
@@ -117,11 +116,16 @@ def _dr_sync() -> None:
 
 @dataclass
 class Reference:
-    """The converged reference composite ``R`` ``(H, W, 3)`` of a frame, with the masks the
+    """The converged reference composite ``R`` ``(H, W, 3)`` of a frame (the ratio form,
+    :data:`ibl_dr.evaluate_job.FORM`) and ``R_additive`` (Debevec's form), with the masks the
     regions need (:class:`~ibl_dr.render.mitsuba_check.ReferenceLayer` fields ``virtual``,
-    ``shadow_on_real``, ``labels``), its ``spp`` and relative standard error ``rel_se``."""
+    ``shadow_on_real``, ``labels``), its ``spp``, relative standard error ``rel_se``, and the
+    two halves' composites ``R_half`` ``(2, H, W, 3)`` (its noise floor,
+    :func:`ibl_dr.evaluate_job.reference_noise`; ``(0, H, W, 3)`` for a one-pass reference)."""
 
     R: np.ndarray
+    R_additive: np.ndarray
+    R_half: np.ndarray
     virtual: np.ndarray
     shadow_on_real: np.ndarray
     labels: np.ndarray
@@ -138,29 +142,34 @@ def cached_reference(scene, state, B, *, spp, max_passes, cache) -> Reference:
     import io
 
     from ibl_dr import differential as DF
-    from ibl_dr.evaluate_job import reference_task
+    from ibl_dr.evaluate_job import FORM, reference_task
     from ibl_dr.io import write_bytes_atomic
     from ibl_dr.offline_job import cache_key
 
     # the scene's files (objects included) and the package version, the state, the sampling
-    key = repr((cache_key(scene, "full"), tuple(round(float(x), 9) for x in state.l),
-                state.turbidity, state.sun_scale, state.sky_scale, state.ground_albedo, spp,
-                max_passes, scene.camera.resolution))  # fmt: skip
+    # REFERENCE_METHOD: how the pair is rendered and composited (a change re-renders)
+    key = repr((REFERENCE_METHOD, cache_key(scene, "full"),
+                tuple(round(float(x), 9) for x in state.l), state.turbidity, state.sun_scale,
+                state.sky_scale, state.ground_albedo, spp, max_passes,
+                scene.camera.resolution))  # fmt: skip
     h = hashlib.sha1(key.encode())
     h.update(np.ascontiguousarray(B, dtype=np.float32).tobytes())
     f = Path(cache) / f"{scene.name}_{h.hexdigest()[:12]}.npz"
     if f.is_file():
         with np.load(f) as z:
-            return Reference(
-                z["R"], z["virtual"], z["shadow_on_real"], z["labels"], int(z["spp"]),
-                float(z["rel_se"]),
-            )  # fmt: skip
+            return Reference(**{k: z[k] for k in z.files if k not in ("spp", "rel_se")},
+                             spp=int(z["spp"]), rel_se=float(z["rel_se"]))  # fmt: skip
     layer, pair = reference_task(
         state, scene_path=str(scene.file), quick=False, spp=spp, passes=max_passes
     )
+    half = np.stack(
+        [DF.composite(pair.half(j), B, form=FORM) for j in (0, 1)]
+        if pair.halves is not None
+        else np.zeros((0, *B.shape))
+    ).astype(np.float32)
     ref = Reference(
-        DF.composite(pair, B), layer.virtual, layer.shadow_on_real, layer.labels, pair.spp,
-        pair.rel_se,
+        DF.composite(pair, B, form=FORM), DF.composite(pair, B, form="additive"), half,
+        layer.virtual, layer.shadow_on_real, layer.labels, pair.spp, pair.rel_se,
     )  # fmt: skip
     buf = io.BytesIO()
     np.savez_compressed(buf, **{k: np.asarray(v) for k, v in vars(ref).items()})
@@ -169,20 +178,44 @@ def cached_reference(scene, state, B, *, spp, max_passes, cache) -> Reference:
     return ref
 
 
+#: How the cached references are made: part of their cache key.
+REFERENCE_METHOD = "sun and sky apart, multijitter; ratio and additive forms"
+
+
 # --------------------------------------------------------------------------- the study
 
 
 def _errors(test, ref: Reference, regions, exposure) -> dict:
+    """ΔE2000 and relative RMSE per region against the reference, and ΔE2000 against its
+    additive form (``*_additive``)."""
     from ibl_dr.display import to_display
     from ibl_dr.evaluate import delta_e2000, region_metrics
 
-    dE = delta_e2000(to_display(test, exposure=exposure), to_display(ref.R, exposure=exposure))
+    test8 = to_display(test, exposure=exposure)
+    dE = delta_e2000(test8, to_display(ref.R, exposure=exposure))
+    dE_add = delta_e2000(test8, to_display(ref.R_additive, exposure=exposure))
     out = {}
     for name in ("object", "shadow"):
         m = region_metrics(test, ref.R, dE, regions[name])
         out[f"{name}_delta_e2000"] = m["delta_e2000_mean"]
         out[f"{name}_rmse_rel"] = m["rmse_rel"]
+        out[f"{name}_delta_e2000_additive"] = region_metrics(
+            test, ref.R_additive, dE_add, regions[name]
+        )["delta_e2000_mean"]
     return out
+
+
+def _noise_floor(ref: Reference, regions, exposure) -> dict:
+    """The reference's noise floor per region (:func:`ibl_dr.evaluate_job.reference_noise`)."""
+    from ibl_dr.display import to_display
+    from ibl_dr.evaluate import delta_e2000
+
+    if len(ref.R_half) < 2:  # a one-pass reference: no two halves
+        return {"reference_noise_object": None, "reference_noise_shadow": None}
+    h0, h1 = (to_display(h, exposure=exposure) for h in ref.R_half)
+    dh = delta_e2000(h0, h1) / np.sqrt(2)
+    return {f"reference_noise_{n}": float(dh[regions[n]].mean()) if regions[n].any() else None
+            for n in ("object", "shadow")}  # fmt: skip
 
 
 def _time_round_robin(rows, variants, B, when, reps: int) -> None:
@@ -250,11 +283,12 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                 a0 = base.frame(B, when)
                 truth = true_lighting(state)
                 ref = cached_reference(
-                    scene, state, B, spp=128 if quick else 256, max_passes=2 if quick else 8,
+                    scene, state, B, spp=128 if quick else 512, max_passes=2 if quick else 8,
                     cache=root / "references",
                 )  # fmt: skip
                 regions = _regions(ref, a0.layer, ref.R, B)
                 exposure = auto_exposure(ref.R)
+                floor = _noise_floor(ref, regions, exposure)
                 for cfg in cfgs:
                     row = {"scene": scene.name, "frame": label, "config": cfg.name,
                            "label": cfg.label, "group": cfg.group}  # fmt: skip
@@ -286,6 +320,7 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                         test = DF.composite(pair, B)
                         row["Pa_rel_error"] = None
                     row.update(_errors(test, ref, regions, exposure))
+                    row.update(floor)
                     row["ms"] = ms
                     row["reference_spp"] = ref.spp
                     rows.append(row)
@@ -319,7 +354,11 @@ def summarise(rows: list[dict]) -> list[dict]:
 
         e = {"config": n, "label": rs[0]["label"], "group": rs[0]["group"],
              "frames": len(rs), "object_delta_e2000": mean("object_delta_e2000"),
-             "shadow_delta_e2000": mean("shadow_delta_e2000"), "ms": mean("ms")}  # fmt: skip
+             "shadow_delta_e2000": mean("shadow_delta_e2000"), "ms": mean("ms"),
+             "object_delta_e2000_additive": mean("object_delta_e2000_additive"),
+             "shadow_delta_e2000_additive": mean("shadow_delta_e2000_additive"),
+             "reference_noise_object": mean("reference_noise_object"),
+             "reference_noise_shadow": mean("reference_noise_shadow")}  # fmt: skip
         parts = [x for x in (e["object_delta_e2000"], e["shadow_delta_e2000"]) if x is not None]
         e["delta_e2000"] = float(np.mean(parts)) if parts else None
         e["scenes"] = {}
@@ -362,13 +401,18 @@ def _fmt(x, f="{:.2f}"):
 
 def markdown(summary: list[dict], meta: dict) -> str:
     """The study's Markdown: the table per configuration and the steps along the front."""
+    floor = {k: summary[0].get(f"reference_noise_{k}") if summary else None
+             for k in ("object", "shadow")}  # fmt: skip
     lines = [
         "# Accuracy–time study",
         "",
         f"Command: `{meta['command']}` ({meta['seconds'] / 60:.1f} min). Machine: "
         f"{meta['machine']}. Scenes: {', '.join(meta['scenes'])}; frames: "
         f"{meta['frames']} (the states of `ibl-dr evaluate`); references: differential "
-        f"rendering to ≤ 1 % relative standard error or {meta['reference_max_spp']} spp.",
+        f"rendering (ratio form, sun and sky rendered apart) to ≤ 0.5 % relative standard error "
+        f"or {meta['reference_max_spp']} spp; their own noise floor (ΔE2000 of one half of "
+        f"the samples against the other, / √2): object {_fmt(floor['object'])}, shadow "
+        f"{_fmt(floor['shadow'])}.",
         "",
         "Error: mean ΔE2000 of the display images against the reference, over the virtual "
         "object's pixels and over its shadow on the real scene (off the silhouettes); "
@@ -408,6 +452,13 @@ def markdown(summary: list[dict], meta: dict) -> str:
                 f"{_fmt(v.get('object_delta_e2000'))} / {_fmt(v.get('shadow_delta_e2000'))}"
             )
         lines.append(f"| {e['label']} | " + " | ".join(cells) + " |")
+    lines += ["", "## Against the additive form of the reference (Debevec 1998)", "",
+              "The same renders against `B + L_obj − L_noobj`, which keeps the frame's own "
+              "noise whole under the objects' shadows (`ibl_dr/differential.py`).", "",
+              "| configuration | object ΔE | shadow ΔE |", "|---|---:|---:|"]  # fmt: skip
+    for e in summary:
+        lines.append(f"| {e['label']} | {_fmt(e.get('object_delta_e2000_additive'))} | "
+                     f"{_fmt(e.get('shadow_delta_e2000_additive'))} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -462,9 +513,10 @@ def write_csv(path, rows: list[dict]) -> None:
     from ibl_dr.io import write_text_atomic
 
     cols = ["scene", "frame", "config", "group", "label", "object_delta_e2000",
-            "shadow_delta_e2000", "object_rmse_rel", "shadow_rmse_rel", "Pa_rel_error", "ms",
-            "ms_p25", "ms_p75",
-            "reference_spp"]  # fmt: skip
+            "shadow_delta_e2000", "object_rmse_rel", "shadow_rmse_rel",
+            "object_delta_e2000_additive", "shadow_delta_e2000_additive", "Pa_rel_error", "ms",
+            "ms_p25", "ms_p75", "reference_spp", "reference_noise_object",
+            "reference_noise_shadow"]  # fmt: skip
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()

@@ -65,6 +65,91 @@ def test_differential_composite_is_the_background_where_the_object_has_no_influe
     assert darker > 0.9
 
 
+def _pair(L_obj, L_noobj, mask):
+    from ibl_dr import differential as DF
+
+    h, w = mask.shape
+    return DF.ReferencePair(L_obj, L_noobj, DF.Box(0, 0, w, h), mask, ~mask, 1, 0.0)
+
+
+def test_ratio_and_additive_forms_agree_without_noise_and_differ_in_the_frames_noise():
+    """On real pixels the two forms give ``L_obj`` for a noise-free frame ``B = L_noobj``; a
+    frame with relative noise ``n`` gives ``L_obj·(1 + n)`` in the ratio form (the noise
+    scaled with the shading, as the compositor scales it) and ``L_obj + n·L_noobj`` in the
+    additive form (the noise whole under the shadow)."""
+    from ibl_dr import differential as DF
+
+    rng = np.random.default_rng(1)
+    mask = np.zeros((6, 7), bool)
+    mask[1:3, 2:4] = True
+    L0 = rng.uniform(0.2, 1.0, (6, 7, 3))
+    L1 = L0 * rng.uniform(0.05, 1.2, (6, 7, 3))  # a shadow here, light reflected there
+    pair = _pair(L1, L0, mask)
+    for form in DF.FORMS:
+        R = DF.composite(pair, L0, form=form)
+        np.testing.assert_allclose(R, L1, rtol=1e-12)
+    n = rng.normal(0, 0.05, (6, 7, 3))
+    B = L0 * (1 + n)
+    real = ~mask
+    np.testing.assert_allclose(DF.composite(pair, B)[real], (L1 * (1 + n))[real], rtol=1e-12)
+    np.testing.assert_allclose(
+        DF.composite(pair, B, form="additive")[real], (L1 + n * L0)[real], rtol=1e-12
+    )
+    np.testing.assert_array_equal(DF.composite(pair, B)[mask], L1[mask])
+    # no light without the objects in a channel: nothing to scale, the additive form there
+    L0z = L0.copy()
+    L0z[0, 0, 1] = 0.0
+    R = DF.composite(_pair(L1, L0z, mask), B)
+    assert R[0, 0, 1] == B[0, 0, 1] + L1[0, 0, 1]
+    with pytest.raises(ValueError, match="form"):
+        DF.composite(pair, B, form="multiplicative")
+
+
+def test_lights_share_the_samples_in_powers_of_four():
+    from ibl_dr import differential as DF
+    from ibl_dr.frames import SkyState
+
+    l = (0.3, 0.8, 0.52)
+    two = DF._lights(SkyState(l), 512)
+    assert [n for _, n in two] == [256, 256]
+    assert two[0][0]["sky_scale"] == 0 and two[1][0]["sun_scale"] == 0
+    assert [n for _, n in DF._lights(SkyState(l), 100)] == [16, 16]  # 50 → 16
+    sky = DF._lights(SkyState(l, sun_scale=0.0), 512)  # overcast: the sky alone
+    assert [n for _, n in sky] == [256] and sky[0][0]["sun_scale"] == 0
+    with pytest.raises(ValueError, match="neither sun nor sky"):
+        DF._lights(SkyState(l, sun_scale=0.0, sky_scale=0.0), 512)
+
+
+@pytest.mark.mitsuba
+def test_sun_and_sky_rendered_apart_sum_to_the_sunsky_render():
+    """The light is linear in the emitter: the sun alone plus the sky alone (the references'
+    sampler) equals Mitsuba's ``sunsky`` with both and independent samples, to the noise of the
+    frame's mean (4σ from the per-pixel spread)."""
+    from ibl_dr import differential as DF
+    from ibl_dr import mitsuba_scene as MS
+    from ibl_dr import reference as R
+    from ibl_dr.frames import SkyState
+    from ibl_dr.scene import load_scene
+    from ibl_dr.sun import sun_position
+
+    scene = _small(load_scene(ROOT / "scenes" / "courtyard"))
+    state = SkyState.of_scene(scene, sun_position(scene.site, "2026-06-21T10:00:00").direction)
+    mask = np.zeros((120, 160), bool)
+    mask[60:80, 70:90] = True  # any pixels: only the box matters here
+    pair = DF.render_pair(scene, state, mask, mask, spp=128, max_passes=1, margin=100)
+    assert pair.box == DF.Box(0, 0, 160, 120) and pair.spp == 128  # 64 sun + 64 sky
+    sensor = MS.perspective_sensor_dict(scene.camera, spp=64)  # independent samples
+    both = MS.build(scene, emitter=state.emitter(), sensors={"camera": sensor},
+                    integrator={"type": "path", "max_depth": 8})  # fmt: skip
+    imgs = np.stack([R.render(both, spp=64, seed=100 + k) for k in range(8)]).mean(-1)
+    Y = imgs.mean(0)
+    se = np.sqrt(imgs.var(0, ddof=1).mean() / 8 / Y.size)  # of the mean over the frame
+    split = pair.L_noobj.mean(-1)
+    # the split's own noise is below the independent render's at equal spp (docstring of
+    # ibl_dr.differential.SAMPLER): σ of the difference ≤ √2·se
+    assert abs(split.mean() - Y.mean()) < 4 * np.sqrt(2) * se
+
+
 def test_delta_e2000_and_region_metrics():
     from ibl_dr.evaluate import delta_e2000, region_metrics
 
@@ -103,6 +188,9 @@ def test_evaluate_quick_runs_end_to_end(offline_quick_parking, tmp_path):
         "Pd_rel_error",
         "probe_irradiance_rel_error",
         "realtime_ms_per_frame",
+        "reference_noise_delta_e2000_object",
+        "reference_noise_delta_e2000_shadow",
+        "shadow_delta_e2000_mean_additive_reference",
     ):
         assert s[key] is not None and np.isfinite(s[key]), key
     assert len(rep["frames"]) == 2
@@ -125,7 +213,7 @@ def test_references_on_a_dask_cluster_equal_a_serial_run():
     scene = load_scene(ROOT / "scenes" / "parking")
     l = sun_position(scene.site, "2026-10-15T13:00:00").direction
     states = [SkyState.of_scene(scene, l), SkyState.of_scene(scene, l, sun_scale=0.2)]
-    kw = dict(scene_path=str(scene.root), quick=True, spp=4, passes=2)
+    kw = dict(scene_path=str(scene.root), quick=True, spp=8, passes=2)
     serial = run_tasks(reference_task, states, progress=False, **kw)
     dask = run_tasks(reference_task, states, workers=2, progress=False, **kw)
     for (la, pa), (lb, pb) in zip(serial, dask, strict=True):
@@ -134,4 +222,5 @@ def test_references_on_a_dask_cluster_equal_a_serial_run():
         np.testing.assert_array_equal(pa.L_obj, pb.L_obj)
         np.testing.assert_array_equal(pa.L_noobj, pb.L_noobj)
         np.testing.assert_array_equal(pa.halves[1], pb.halves[1])
-        assert pa.spp == pb.spp == 8 and pa.box == pb.box
+        # 8 spp a pass: 4 of the sun and 4 of the sky (cloud: both lights too), 2 passes
+        assert pa.spp == pb.spp == 16 and pa.box == pb.box

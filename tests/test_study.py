@@ -92,8 +92,13 @@ def test_configurations_vary_one_option_each():
     for c in full:
         assert c.realtime == (c.spp is None)
         assert set(c.options) <= known
-        # one change from the default, except in the "combined" group (named by its parts)
-        assert len(c.options) <= 1 or (c.group == "combined" and "+" in c.name)
+        # one change from the default, except the paper's basic rendering, which also turns
+        # off the default's self-occlusion (beyond the paper)
+        if c.name == "basic":
+            assert c.options == {"ambient": "constant", "self_occlusion": False}
+        else:
+            assert len(c.options) <= 1, c.name
+    assert {"default", "no-self-occlusion", "ss2", "pt512"} <= {c.name for c in full}
 
 
 @pytest.mark.mitsuba
