@@ -185,7 +185,8 @@ def _lights(state, spp: int) -> list[tuple[dict, int]]:
              if (state.sun_scale if sun else state.sky_scale) > 0]  # fmt: skip
     if not parts:
         raise ValueError("render_pair: the state has neither sun nor sky (both scales 0)")
-    n = 4 ** int(np.log(max(spp // len(parts), 1)) / np.log(4) + 1e-9)
+    share = max(spp // len(parts), 1)
+    n = 1 << (2 * ((share.bit_length() - 1) // 2))  # the largest power of 4 ≤ share
     return [(state.emitter(sun=sun, sky=sky), n) for sun, sky in parts]
 
 

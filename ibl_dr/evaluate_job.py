@@ -56,19 +56,27 @@ def _region_mean(x: np.ndarray, m: np.ndarray) -> float | None:
     return float(x[m].mean()) if m.any() else None
 
 
-def reference_noise(pair, B, regions, exposure) -> dict:
-    """``{"object", "shadow"}``: the reference's own noise floor, the mean ΔE2000 between the
-    composites of its two independent halves (even and odd passes) over each region, / √2 (the
-    ΔE of one half against the truth, for noise small against the signal); None where the
-    region is empty or the pair has fewer than two passes."""
+def half_composites(pair, B) -> np.ndarray | None:
+    """``(2, H, W, 3)``: the reference composites (:data:`FORM`) of the pair's two independent
+    halves, its even and odd passes; None for a one-pass pair."""
     from ibl_dr import differential as DF
+
+    if pair.halves is None:
+        return None
+    return np.stack([DF.composite(pair.half(j), B, form=FORM) for j in (0, 1)])
+
+
+def reference_noise(halves, regions, exposure) -> dict:
+    """``{"object", "shadow"}``: the reference's own noise floor, the mean ΔE2000 between the
+    composites of its two halves (:func:`half_composites`) over each region, / √2 (the ΔE of
+    one half against the truth, for noise small against the signal); None where the region is
+    empty or there are no halves."""
     from ibl_dr.display import to_display
     from ibl_dr.evaluate import delta_e2000
 
-    if pair.halves is None:
+    if halves is None or len(halves) < 2:
         return {"object": None, "shadow": None}
-    h0, h1 = (to_display(DF.composite(pair.half(j), B, form=FORM), exposure=exposure)
-              for j in (0, 1))  # fmt: skip
+    h0, h1 = (to_display(h, exposure=exposure) for h in halves[:2])
     dh = delta_e2000(h0, h1) / np.sqrt(2)
     return {name: _region_mean(dh, regions[name]) for name in ("object", "shadow")}
 
@@ -156,7 +164,7 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
     R_add = DF.composite(pair, B, form="additive")
     dE_add = delta_e2000(test8, to_display(R_add, exposure=k))
     additive = {name: _region_mean(dE_add, regions[name]) for name in ("object", "shadow")}
-    floor = reference_noise(pair, B, regions, k)
+    floor = reference_noise(half_composites(pair, B), regions, k)
     ablation = _ablation(aug, a, B, R, ref8, k, regions)
     p, n = _vertex_sample(scene, 64 if quick else 256)
     E_true, _ = secondary_irradiance_truth(scene, state, p, n, spp=512 if quick else 4096)

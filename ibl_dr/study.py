@@ -142,7 +142,7 @@ def cached_reference(scene, state, B, *, spp, max_passes, cache) -> Reference:
     import io
 
     from ibl_dr import differential as DF
-    from ibl_dr.evaluate_job import FORM, reference_task
+    from ibl_dr.evaluate_job import FORM, half_composites, reference_task
     from ibl_dr.io import write_bytes_atomic
     from ibl_dr.offline_job import cache_key
 
@@ -162,11 +162,8 @@ def cached_reference(scene, state, B, *, spp, max_passes, cache) -> Reference:
     layer, pair = reference_task(
         state, scene_path=str(scene.file), quick=False, spp=spp, passes=max_passes
     )
-    half = np.stack(
-        [DF.composite(pair.half(j), B, form=FORM) for j in (0, 1)]
-        if pair.halves is not None
-        else np.zeros((0, *B.shape))
-    ).astype(np.float32)
+    half = half_composites(pair, B)
+    half = np.zeros((0, *B.shape), np.float32) if half is None else half.astype(np.float32)
     ref = Reference(
         DF.composite(pair, B, form=FORM), DF.composite(pair, B, form="additive"), half,
         layer.virtual, layer.shadow_on_real, layer.labels, pair.spp, pair.rel_se,
@@ -190,6 +187,7 @@ def _errors(test, ref: Reference, regions, exposure) -> dict:
     additive form (``*_additive``)."""
     from ibl_dr.display import to_display
     from ibl_dr.evaluate import delta_e2000, region_metrics
+    from ibl_dr.evaluate_job import _region_mean
 
     test8 = to_display(test, exposure=exposure)
     dE = delta_e2000(test8, to_display(ref.R, exposure=exposure))
@@ -199,23 +197,8 @@ def _errors(test, ref: Reference, regions, exposure) -> dict:
         m = region_metrics(test, ref.R, dE, regions[name])
         out[f"{name}_delta_e2000"] = m["delta_e2000_mean"]
         out[f"{name}_rmse_rel"] = m["rmse_rel"]
-        out[f"{name}_delta_e2000_additive"] = region_metrics(
-            test, ref.R_additive, dE_add, regions[name]
-        )["delta_e2000_mean"]
+        out[f"{name}_delta_e2000_additive"] = _region_mean(dE_add, regions[name])
     return out
-
-
-def _noise_floor(ref: Reference, regions, exposure) -> dict:
-    """The reference's noise floor per region (:func:`ibl_dr.evaluate_job.reference_noise`)."""
-    from ibl_dr.display import to_display
-    from ibl_dr.evaluate import delta_e2000
-
-    if len(ref.R_half) < 2:  # a one-pass reference: no two halves
-        return {"reference_noise_object": None, "reference_noise_shadow": None}
-    h0, h1 = (to_display(h, exposure=exposure) for h in ref.R_half)
-    dh = delta_e2000(h0, h1) / np.sqrt(2)
-    return {f"reference_noise_{n}": float(dh[regions[n]].mean()) if regions[n].any() else None
-            for n in ("object", "shadow")}  # fmt: skip
 
 
 def _time_round_robin(rows, variants, B, when, reps: int) -> None:
@@ -255,7 +238,7 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
     from ibl_dr import differential as DF
     from ibl_dr.augment import Augmenter
     from ibl_dr.display import auto_exposure
-    from ibl_dr.evaluate_job import FRAME_SPP, STATES, _regions
+    from ibl_dr.evaluate_job import FRAME_SPP, STATES, _regions, reference_noise
     from ibl_dr.frames import SkyState, cached_frame, true_lighting
     from ibl_dr.sun import sun_position
 
@@ -288,7 +271,8 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                 )  # fmt: skip
                 regions = _regions(ref, a0.layer, ref.R, B)
                 exposure = auto_exposure(ref.R)
-                floor = _noise_floor(ref, regions, exposure)
+                noise = reference_noise(ref.R_half, regions, exposure)
+                floor = {f"reference_noise_{k}": v for k, v in noise.items()}
                 for cfg in cfgs:
                     row = {"scene": scene.name, "frame": label, "config": cfg.name,
                            "label": cfg.label, "group": cfg.group}  # fmt: skip
