@@ -36,6 +36,10 @@ class Augmented:
     raw_estimate: object = None
 
 
+#: How the real surfaces near the objects lose (and get back) ambient light
+#: (:class:`Augmenter`'s ``occlusion``).
+OCCLUSIONS = ("radiance", "uniform", None)
+
 #: How the renderer gets the ambient (secondary) light of the virtual objects: the irradiance
 #: volume (the paper's), one probe at the capture point for every point (distant IBL), or the
 #: constant sky irradiance ``Pa`` for every point and normal (the basic Phong + ambient).
@@ -46,8 +50,12 @@ class Augmenter:
     """Holds the per-scene state (estimator, relighter, probe layout, effect planner, the
     objects' sky occlusion, renderer) of ``scene`` with the offline maps in ``offline_dir``;
     :meth:`frame` augments one frame. ``plan``: decide the effects per frame
-    (:mod:`ibl_dr.planner`); ``occlusion``: darken the real scene where the objects hide the
-    sky (:mod:`ibl_dr.occlusion`; beyond the paper).
+    (:mod:`ibl_dr.planner`); ``occlusion``: the light the objects take from the real surfaces
+    around them and give back (:mod:`ibl_dr.occlusion`; beyond the paper) — ``"radiance"``
+    (True, the default: the hidden radiance less the objects' own, per frame,
+    :class:`~ibl_dr.occlusion.LightExchange`), ``"uniform"`` (the hidden share of the
+    hemisphere, :func:`~ibl_dr.occlusion.object_sky_occlusion`) or None (False: the paper's
+    sun shadows alone).
 
     ``sun_threshold_deg``: how far the sun moves before the per-sun maps (estimate basis,
     relight basis, planner tests) are rebuilt; ``smooth_threshold_deg``: how far before their
@@ -61,7 +69,8 @@ class Augmenter:
     the objects' own occlusion of their ambient, per vertex, with its multi-bounce fill and the
     light of the objects' sunlit parts (:func:`ibl_dr.occlusion.object_self_occlusion`; beyond
     the paper; on by default: ~1 s of ray casting once, ~0.1 s per 0.5° of sun motion, nothing
-    per frame).
+    per frame); ``sun_samples``: directions over the sun's disc for the objects' shadows on
+    the real scene (penumbrae; :class:`~ibl_dr.render.realtime.RealtimeRenderer`).
     :meth:`variant` makes an augmenter with other options that shares every part the change
     leaves alone (the accuracy–time study, :mod:`ibl_dr.study`)."""
 
@@ -75,7 +84,7 @@ class Augmenter:
         darkening: str = "normal",
         context=None,
         plan: bool = True,
-        occlusion: bool = True,
+        occlusion: str | bool | None = "radiance",
         bounce_spp: int = 32,
         ambient: str = "volume",
         M: int = 512,
@@ -85,8 +94,14 @@ class Augmenter:
         smooth_threshold_deg: float = 2.0,
         supersample: int = 1,
         self_occlusion: bool = True,
+        sun_samples: int = 1,
         _share: Augmenter | None = None,
     ):
+        occlusion = {True: "radiance", False: None}.get(occlusion, occlusion)
+        if occlusion not in OCCLUSIONS:
+            raise ValueError(
+                f"Augmenter: occlusion must be one of {OCCLUSIONS} (or a bool), got {occlusion!r}"
+            )
         if ambient not in AMBIENTS:
             raise ValueError(f"Augmenter: ambient must be one of {AMBIENTS}, got {ambient!r}")
         self.scene, self.offline_dir = scene, Path(offline_dir)
@@ -96,7 +111,7 @@ class Augmenter:
             probe_spacing=None if probe_spacing is None else tuple(map(float, probe_spacing)),
             env_scale=int(env_scale), sun_threshold_deg=float(sun_threshold_deg),
             smooth_threshold_deg=float(smooth_threshold_deg), supersample=int(supersample),
-            self_occlusion=bool(self_occlusion),
+            self_occlusion=bool(self_occlusion), sun_samples=int(sun_samples),
         )  # fmt: skip
         self.model, self.bounce_spp, self.ambient = model, int(bounce_spp), ambient
         self._parts = {}
@@ -120,8 +135,11 @@ class Augmenter:
         if ambient == "distant":
             self.distant = part("distant", ("env_scale", "M"), self._make_distant)
         self.gcam = part("gcam", (), self._make_gcam)
-        ao = part("occlusion", ("occlusion",), self._make_occlusion)
+        occ = part("occlusion", ("occlusion", "env_scale"), self._make_occlusion)
+        self.exchange = occ if occlusion == "radiance" else None
         vis = part("self_visibility", ("self_occlusion",), self._make_self_visibility)
+        self._self_F, self._self_so = vis[0], vis[2]
+        self._ground = None
         self._gfilter = part("gfilter", (), self._make_gfilter)
         self.bounce = part("bounce", ("model", "bounce_spp", S), self._make_bounce)
         self.volume = self._distant_volume = None
@@ -135,12 +153,14 @@ class Augmenter:
             darkening=darkening,
             sky_weight=self.estimator.maps.c_uniform,
             context=self._ctx,
-            sky_occlusion=ao,
+            sky_occlusion=occ.ao if self.exchange is not None else occ,
             supersample=int(supersample),
             self_visibility=vis[0],
             self_sun_fill=vis[1],
+            sun_samples=int(sun_samples),
         )
         self._bounce_shown = None
+        self._exchange_vertices = None
         self.planner = None
         if plan:
             self.planner = part(
@@ -216,21 +236,27 @@ class Augmenter:
         return O.camera_gbuffer(self.scene, mscene=self.relighter.mscene)
 
     def _make_occlusion(self):
-        if not self.options["occlusion"]:
-            return None
-        from ibl_dr.occlusion import object_sky_occlusion
+        from ibl_dr import occlusion as OC
 
-        return object_sky_occlusion(self.scene, camera_gbuffer=self.gcam)
+        how = self.options["occlusion"]
+        if how == "uniform":
+            return OC.object_sky_occlusion(self.scene, camera_gbuffer=self.gcam)
+        if how == "radiance":
+            return OC.object_light_exchange(
+                self.scene, self.layout, self.maps.surface_id, self.relighter.far,
+                self.relighter.mscene, camera_gbuffer=self.gcam,
+            )  # fmt: skip
+        return None
 
     def _make_self_visibility(self):
         if not self.options["self_occlusion"]:
-            return None, None
+            return None, None, None
         from ibl_dr.occlusion import multi_bounce, object_self_occlusion
 
-        so = object_self_occlusion(self.scene)
+        so = object_self_occlusion(self.scene, surface_albedo=self.maps.surface_albedo)
         objs = self.scene.virtual_objects
         F = [multi_bounce(v, o.albedo) for v, o in zip(so.V, objs, strict=True)]
-        return F, so.sun_fill
+        return F, so.sun_fill, so
 
     def _make_gfilter(self):
         from ibl_dr.albedo import EdgeAwareFilter
@@ -318,6 +344,19 @@ class Augmenter:
             real_shadows=True if plan is None else plan.real_shadows,
             virtual_shadows=True if plan is None else plan.virtual_shadows,
         )
+        if self.exchange is not None:
+            t = time.perf_counter()
+            Pd = np.asarray(e.Pd, np.float64) if lit.sun else np.zeros(3)
+            if self._ground is None and self._self_so is not None:
+                self._ground = self.exchange.ground_link(self._self_so)
+            a = self.exchange.occlusion(
+                e.Pa, Pd, basis, self.layout, self._objects_ambient(coeffs, Pd, l),
+                [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
+            )  # fmt: skip
+            self.renderer.set_sky_occlusion(a, self.exchange.pixels)
+            if self._ground is not None:
+                self.renderer.set_ambient_offset(self.exchange.ambient_offset(self._ground))
+            ms["occlusion"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
         res = self.renderer.render(lit)
         hdr = res.composite(frame.I)
@@ -332,6 +371,39 @@ class Augmenter:
             lighting=lit,
             raw_estimate=raw,
         )
+
+    def _objects_ambient(self, coeffs, Pd, l) -> list[np.ndarray]:
+        """Per object, the ambient irradiance ``(n_used, 3)`` at the vertices the light exchange
+        reads (:class:`ibl_dr.occlusion.LightExchange`), as the object pass shades it: the
+        probes' SH at the vertex and its normal, times the object's own occlusion factor, plus
+        ``Pd`` times its sun fill (:meth:`ibl_dr.render.realtime.RealtimeRenderer.sun_fill`;
+        none for ``Pd = 0``)."""
+        from ibl_dr import volume as V
+        from ibl_dr.envmap import sh9_irradiance
+
+        if self._exchange_vertices is None:
+            from ibl_dr.scene import virtual_mesh
+
+            F = self._self_F
+            self._exchange_vertices = []
+            for k, (obj, u) in enumerate(
+                zip(self.scene.virtual_objects, self.exchange.used, strict=True)
+            ):
+                m = virtual_mesh(obj)
+                n = np.asarray(m.normals, np.float64)[u]
+                n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+                f = np.ones((len(u), 3)) if F is None else np.asarray(F[k], np.float64)[u]
+                w = V.trilinear_weights(self.layout, np.asarray(m.vertices, np.float64)[u])
+                self._exchange_vertices.append((w[0], w[1], n, f))
+        on = np.any(Pd > 0) and self.renderer.self_sun_fill is not None
+        fills = self.renderer.sun_fill(l) if on else [None] * len(self.exchange.used)
+        out = []
+        for (flat, w, n, f), u, fill in zip(
+            self._exchange_vertices, self.exchange.used, fills, strict=True
+        ):
+            E = sh9_irradiance(np.einsum("nj,njkc->nkc", w, coeffs[flat]), n) * f
+            out.append(E if fill is None else E + Pd * fill[u])
+        return out
 
     def _ambient(self, Pa, Pd, probes) -> np.ndarray:
         """The probe coefficients ``(P, 9, 3)`` the renderer gets for the frame's ``Pa``,

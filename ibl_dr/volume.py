@@ -121,6 +121,36 @@ class ProbeLayout:
         return vp, cKDTree(self.positions[vp])
 
 
+def surface_remap(scene: Scene, mscene) -> np.ndarray:
+    """``(n_shapes + 1,)``: the scene surface index of each Mitsuba shape of the real-scene
+    model ``mscene`` (in ``RayHits.shape_index`` order), then −1 (what the sky's −1 reads)."""
+    names = [s.name for s in scene.surfaces]
+    return np.array([names.index(i) for i in R.shape_ids(mscene)] + [-1])
+
+
+def source_index(scene: Scene, hits, d: np.ndarray, surface_id: np.ndarray, far, remap):
+    """Index ``(N,)`` into the source vector (:func:`source_vector`) of what each ray ``d``
+    ``(N, 3)`` sees, from its first hits ``hits`` against the real-scene model: the sky texel
+    of its direction where it escaped; the texel through which the capture point sees the hit,
+    where that texel shows the hit's own surface (not sky past a grazing edge, not a neighbour
+    across a silhouette); otherwise (hidden) the hit surface's mean. ``surface_id`` ``(H, W)``
+    and ``far`` ``(H, W)`` as in :func:`probe_layout`; ``remap``: :func:`surface_remap`."""
+    from ibl_dr.offline import texel_of_points
+
+    H, W = surface_id.shape
+    n_tex = H * W
+    rr, cc = pixel_from_direction(d, H, W)
+    sky_idx = (
+        n_tex
+        + np.clip(np.round(rr), 0, H - 1).astype(int) * W
+        + np.mod(np.round(cc), W).astype(int)
+    )
+    tex = texel_of_points(scene, np.where(hits.valid[:, None], hits.position, 0.0), far)
+    srf = np.where(hits.valid, remap[hits.shape_index], -1)
+    seen = (tex >= 0) & (surface_id.ravel()[np.maximum(tex, 0)] == srf)
+    return np.where(~hits.valid, sky_idx, np.where(seen, tex, 2 * n_tex + srf))
+
+
 def probe_layout(
     scene: Scene,
     surface_id: np.ndarray,
@@ -140,16 +170,14 @@ def probe_layout(
     (:func:`ibl_dr.offline.footprint_distance_range`), deciding whether the capture point sees a
     hit point. A probe is inside geometry when more than ``inside_threshold`` of its rays hit
     the back of a surface."""
-    from ibl_dr.offline import real_scene, texel_of_points
+    from ibl_dr.offline import real_scene
 
     region = region or scene.probes
     mscene = mscene or real_scene(scene)
-    H, W = surface_id.shape
     pos, shape = grid_points(region)
     dirs = fibonacci_directions(M)
-    P, n_tex = len(pos), H * W
-    names = [s.name for s in scene.surfaces]
-    remap = np.array([names.index(i) for i in R.shape_ids(mscene)] + [-1])
+    P = len(pos)
+    remap = surface_remap(scene, mscene)
     index = np.empty((P, M), dtype=np.int64)
     sid_flat = surface_id.ravel()
     back = np.zeros(P)
@@ -159,19 +187,7 @@ def probe_layout(
         o = np.repeat(pos[a:b], M, axis=0)
         d = np.tile(dirs, (b - a, 1))
         hits = R.cast_rays(mscene, o, d)
-        rr, cc = pixel_from_direction(d, H, W)
-        sky_idx = (
-            n_tex
-            + np.clip(np.round(rr), 0, H - 1).astype(int) * W
-            + np.mod(np.round(cc), W).astype(int)
-        )
-        tex = texel_of_points(scene, np.where(hits.valid[:, None], hits.position, 0.0), far)
-        srf = np.where(hits.valid, remap[hits.shape_index], -1)
-        # the texel must show the hit's own surface (not sky past a grazing edge, not a
-        # neighbour across a silhouette); otherwise the hit counts as hidden
-        seen = (tex >= 0) & (sid_flat[np.maximum(tex, 0)] == srf)
-        idx = np.where(~hits.valid, sky_idx, np.where(seen, tex, 2 * n_tex + srf))
-        index[a:b] = idx.reshape(b - a, M)
+        index[a:b] = source_index(scene, hits, d, surface_id, far, remap).reshape(b - a, M)
         back[a:b] = hits.back.reshape(b - a, M).mean(axis=1)
     valid = back <= inside_threshold
     surface_texels = tuple(np.flatnonzero(sid_flat == k) for k in range(len(scene.surfaces)))
@@ -188,7 +204,7 @@ def probe_layout(
         directions=dirs,
         Yw=Yw,
         index=index,
-        env_shape=(H, W),
+        env_shape=surface_id.shape,
         surface_texels=surface_texels,
     )
 

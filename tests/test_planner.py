@@ -103,4 +103,4 @@ def test_overcast_frame_gives_a_plan_without_the_sun(offline_quick_parking):
     assert not a.plan.sun and not a.lighting.sun
     # no sun shadow: the real scene is darkened only by the objects' sky occlusion, 1 − ao
     real = ~a.layer.coverage
-    np.testing.assert_allclose(a.layer.darkening[..., 0][real], (1 - ao)[real], atol=1e-6)
+    np.testing.assert_allclose(a.layer.darkening[real], (1 - ao)[real], atol=1e-6)

@@ -506,45 +506,62 @@ def test_self_visibility_is_one_on_a_convex_object_and_below_it_in_creases(tmp_p
 
 
 @pytest.mark.mitsuba
-def test_sun_fill_is_bounded_by_the_occluded_fraction(tmp_path):
-    """``G = (1/M)·Σ max(n·l, 0)·s`` over the rays that hit the object: 0 where none does,
-    ≤ 1 − V everywhere, > 0 somewhere under a high sun, 0 for a sun from below."""
+def test_sun_fill_is_bounded_by_the_occluded_fraction_and_the_ground_term_only_removes(tmp_path):
+    """The fill's light of the objects' sunlit parts, ``1/M·Σ ρ_h·max(n·l, 0)·s`` (the real
+    surfaces black): 0 where no ray hits the object, ≤ ``ρ·(1 − V)``, > 0 somewhere under a high
+    sun. With the real albedos the ground the object shades comes off: never more fill, less
+    somewhere (the ground under the statue, sunlit without it)."""
     from ibl_dr.occlusion import object_self_occlusion
     from ibl_dr.scene import load_scene
     from ibl_dr.sun import direction_from_angles
 
     scene = load_scene(ROOT / "scenes" / "courtyard")
-    so = object_self_occlusion(scene, rays=32)
-    (V,) = so.V
-    (G,) = so.sun_fill(direction_from_angles(50.0, 200.0))
-    assert G.shape == V.shape and np.all(G >= 0) and np.all(G <= 1 - V + 1e-6)
-    assert np.all(G[V == 1] == 0) and np.mean(G > 0.01) > 0.01
-    (G_below,) = so.sun_fill(np.array([0.0, -1.0, 0.0]))
-    assert np.all(G_below <= 1 - V + 1e-6)
+    black = {s.name: (0.0, 0.0, 0.0) for s in scene.surfaces}
+    grey = {s.name: (0.5, 0.5, 0.5) for s in scene.surfaces}
+    so0 = object_self_occlusion(scene, rays=32, surface_albedo=black)
+    so = object_self_occlusion(scene, rays=32, surface_albedo=grey)
+    (V,) = so0.V
+    rho = np.asarray(scene.virtual_objects[0].albedo)
+    l = direction_from_angles(50.0, 200.0)
+    (G,) = so0.sun_fill(l)
+    assert G.shape == (len(V), 3) and np.all(G >= 0)
+    assert np.all(G <= rho * (1 - V[:, None]) + 1e-6)
+    assert np.all(G[V == 1] == 0) and np.mean(G[:, 0] > 0.01) > 0.01
+    (G_ground,) = so.sun_fill(l)
+    assert np.all(G_ground <= G + 1e-7) and np.mean(G_ground[:, 0] < G[:, 0] - 1e-3) > 0.01
+    (G_below,) = so0.sun_fill(np.array([0.0, -1.0, 0.0]))
+    assert np.all(G_below <= rho * (1 - V[:, None]) + 1e-6)
 
 
 @pytest.mark.gl
-def test_sun_fill_adds_rho_squared_pd_g_over_pi_in_sun_only(setups):
-    """A constant ``G`` adds ``ρ/π·ρ·Pd·G`` to every object pixel with the sun out, shadowed or
-    not (the light of the object's own sunlit parts), and nothing with the sun hidden."""
+def test_sun_fill_adds_rho_pd_fill_over_pi_in_sun_only(setups):
+    """A constant fill ``f`` adds ``ρ/π·Pd·f`` to every object pixel with the sun out, shadowed
+    or not (the sun's light by way of nearby surfaces), and nothing with the sun hidden; an
+    ambient offset ``ΔE`` adds ``ρ/π·ΔE`` either way."""
     from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
-    g = 0.1
+    f, dE = np.array([0.1, 0.05, 0.02]), np.array([0.2, 0.1, 0.3])
     with RealtimeRenderer(scene, lay, sky_weight=c) as r:
         base, base_off = r.render(lit), r.render(dataclasses.replace(lit, sun=False))
-        fill = lambda l: [np.full(len(m.vertices), g) for _, m in r.virtual]  # noqa: E731
+        fill = lambda l: [np.tile(f, (len(m.vertices), 1)) for _, m in r.virtual]  # noqa: E731
     with RealtimeRenderer(scene, lay, sky_weight=c, self_sun_fill=fill) as r:
         filled, filled_off = r.render(lit), r.render(dataclasses.replace(lit, sun=False))
+        r.set_ambient_offset([np.tile(dE, (len(m.vertices), 1)) for _, m in r.virtual])
+        offset_off = r.render(dataclasses.replace(lit, sun=False))
     cov = base.coverage & filled.coverage
     rho = np.asarray(scene.virtual_objects[0].albedo)
-    want = rho / np.pi * rho * lit.Pd * g
+    want = rho / np.pi * lit.Pd * f
     np.testing.assert_allclose(
         (filled.layer - base.layer)[..., :3][cov], np.broadcast_to(want, (cov.sum(), 3)),
         rtol=1e-4, atol=1e-6,
     )  # fmt: skip
     np.testing.assert_array_equal(filled_off.layer, base_off.layer)
+    np.testing.assert_allclose(
+        (offset_off.layer - base_off.layer)[..., :3][cov],
+        np.broadcast_to(rho / np.pi * dE, (cov.sum(), 3)), rtol=1e-4, atol=1e-6,
+    )  # fmt: skip
 
 
 @pytest.mark.gl
@@ -558,7 +575,7 @@ def test_sun_fill_is_recomputed_only_past_its_threshold(setups):
 
     def fill(l):
         calls.append(l)
-        return [np.zeros(len(m.vertices)) for _, m in r.virtual]
+        return [np.zeros((len(m.vertices), 3)) for _, m in r.virtual]
 
     assert 0.1 < FILL_THRESHOLD_DEG < 1.0
     with RealtimeRenderer(scene, lay, sky_weight=c, self_sun_fill=fill) as r:
@@ -584,3 +601,32 @@ def test_self_visibility_scales_the_ambient_per_vertex(setups):
     np.testing.assert_allclose(half.layer[..., :3][cov], 0.5 * full.layer[..., :3][cov], rtol=1e-5)
     with pytest.raises(ValueError, match="self_visibility"):
         RealtimeRenderer(scene, lay, self_visibility=[np.ones((3, 3))])
+
+
+@pytest.mark.gl
+def test_soft_shadows_keep_the_umbra_and_grade_the_edges(setups):
+    """Sun samples over the disc: the darkening inside the umbra (2 px from any edge) is the
+    hard shadow's to float rounding; at the edges some pixels take values between the hard
+    shadow's two; one sample is the hard shadow exactly."""
+    from scipy.ndimage import binary_erosion
+
+    from ibl_dr.render.realtime import RealtimeRenderer
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    with RealtimeRenderer(scene, lay, sky_weight=c) as r:
+        hard = r.render(lit)
+    with RealtimeRenderer(scene, lay, sky_weight=c, sun_samples=1) as r:
+        one = r.render(lit)
+    with RealtimeRenderer(scene, lay, sky_weight=c, sun_samples=16) as r:
+        soft = r.render(lit)
+    np.testing.assert_array_equal(one.layer, hard.layer)
+    kh, ks = hard.darkening[..., 0], soft.darkening[..., 0]
+    shade = (kh < 1) & ~hard.coverage
+    umbra = binary_erosion(shade, iterations=2)
+    assert umbra.sum() > 30, umbra.sum()
+    np.testing.assert_allclose(ks[umbra], kh[umbra], atol=2e-6)
+    inside = kh[umbra].mean()
+    between = ~hard.coverage & ~soft.coverage & (ks > inside + 0.02) & (ks < 1 - 0.02) & ~shade
+    between |= shade & (ks > kh + 0.02)
+    assert between.sum() > 10

@@ -134,7 +134,10 @@ def test_missing_libegl_gives_a_clear_error():
     assert r.returncode != 0
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("ibl_dr.backend.BackendError"), r.stderr
-    assert "Unable to load EGL library" in last and "libegl1 libegl-mesa0" in last, last
+    # PyOpenGL's own wording changes between releases (3.1: "Unable to load EGL library",
+    # 4.0: "found no EGL library"); ours names the platform, the cause and the fix
+    assert "via egl" in last and "EGL library" in last, last
+    assert "libegl1 libegl-mesa0" in last, last
 
 
 @pytest.mark.gl

@@ -540,8 +540,9 @@ def _uniform_setter(gl_type: int):
 
 class MeshBuffers:
     """A vertex array: float32 positions at location 0, float32 normals at location 1 and a
-    float32 attribute of ``k`` ≤ 4 components at location 2 (each if given) and uint32 triangle
-    indices. Needs a current context.
+    float32 attribute of ``k`` ≤ 12 components at location 2 (its components 4–7 and 8–11,
+    where there are, at locations 3 and 4; each if given) and uint32 triangle indices. Needs a
+    current context.
 
     ``positions`` ``(V, 3)``, ``indices`` ``(F, 3)``, ``normals`` ``(V, 3)`` or None, ``extra``
     ``(V, k)`` or None (:meth:`update_extra` replaces it)."""
@@ -565,8 +566,8 @@ class MeshBuffers:
         ext = None
         if extra is not None:
             ext = np.ascontiguousarray(extra, dtype=np.float32)
-            if ext.ndim != 2 or len(ext) != len(pos) or not 1 <= ext.shape[1] <= 4:
-                raise ValueError(f"MeshBuffers: extra must be ({len(pos)}, 1–4), got {ext.shape}")
+            if ext.ndim != 2 or len(ext) != len(pos) or not 1 <= ext.shape[1] <= 12:
+                raise ValueError(f"MeshBuffers: extra must be ({len(pos)}, 1–12), got {ext.shape}")
         self._extra_vbo, self._extra_shape = None, None if ext is None else ext.shape
         self._extra_index = None  # vertex order of the extra data (from_mesh may unshare)
         self.n_vertices, self.n_indices = len(pos), idx.size
@@ -580,9 +581,14 @@ class MeshBuffers:
             self._buffers.append(vbo)
             GL.glBindBuffer(GL.GL_ARRAY_BUFFER, vbo)
             GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_STATIC_DRAW)
-            GL.glEnableVertexAttribArray(loc)
             k = data.shape[1]
-            GL.glVertexAttribPointer(loc, k, GL.GL_FLOAT, GL.GL_FALSE, 0, ctypes.c_void_p(0))
+            stride = 4 * k
+            for at, first in ((loc + j, 4 * j) for j in range((k + 3) // 4)):
+                GL.glEnableVertexAttribArray(at)
+                n = min(k - first, 4)
+                GL.glVertexAttribPointer(
+                    at, n, GL.GL_FLOAT, GL.GL_FALSE, stride, ctypes.c_void_p(4 * first)
+                )
             if loc == EXTRA_LOCATION:
                 self._extra_vbo = vbo
         ebo = int(GL.glGenBuffers(1))

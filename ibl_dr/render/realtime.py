@@ -61,6 +61,10 @@ LOOKUPS = ("vertex", "pixel")
 #: How far (degrees) the sun moves before the self-occlusion's sun fill is recomputed: it is
 #: smooth in ``l`` (an average over the occluders' normals), unlike the shadow volumes.
 FILL_THRESHOLD_DEG = 0.5
+#: Angular radius of the sun's disc (degrees): half the 0.5358° apparent diameter of Mitsuba's
+#: ``sun`` / ``sunsky`` emitters (the references' sun). :class:`RealtimeRenderer`'s
+#: ``sun_samples`` spread the virtual objects' shadow over it.
+SUN_RADIUS_DEG = 0.5358 / 2
 #: Samples per side of a camera pixel (:class:`RealtimeRenderer` ``supersample``).
 SUPERSAMPLES = (1, 2, 3, 4)
 DARKENING = ("normal", "paper")
@@ -122,14 +126,17 @@ _OBJECT_VS = (
     """#version 330 core
 layout(location = 0) in vec3 position;
 layout(location = 1) in vec3 normal;
-layout(location = 2) in vec4 visibility;  // rgb: own occlusion of the ambient (1: none); a: G
+layout(location = 2) in vec4 visibility;  // rgb: own occlusion of the ambient (1: none)
+layout(location = 3) in vec4 fill;        // rgb: the sun's light via nearby surfaces, per Pd
+layout(location = 4) in vec4 offset;      // rgb: irradiance added to the ambient (frame's)
 uniform mat4 clip_from_world;
 uniform int per_vertex;
 out vec3 v_pos;
 out vec3 v_nrm;
 out vec3 v_E;
 out vec3 v_vis;
-out float v_fill;
+out vec3 v_fill;
+out vec3 v_offset;
 """
     + _PROBE_GLSL
     + """
@@ -137,7 +144,8 @@ void main() {
     v_pos = position;
     v_nrm = normal;
     v_vis = visibility.rgb;
-    v_fill = visibility.a;
+    v_fill = fill.rgb;
+    v_offset = offset.rgb;
     v_E = per_vertex == 1 ? probe_irradiance(position, normalize(normal)) : vec3(0.0);
     gl_Position = clip_from_world * vec4(position, 1.0);
 }
@@ -164,8 +172,9 @@ in vec3 v_pos;
 in vec3 v_nrm;
 in vec3 v_E;
 in vec3 v_vis;
-in float v_fill;
-uniform int sun_fill_on;      // the sunlit occluders' light on the ambient pass
+in vec3 v_fill;
+in vec3 v_offset;
+uniform int sun_fill_on;      // the sun's light via nearby surfaces on the ambient pass
 uniform int per_vertex;
 uniform int pass_kind;        // 0: ambient, 1: sun
 uniform vec3 albedo;          // ρ
@@ -185,7 +194,8 @@ void main() {
     if (!gl_FrontFacing) n = -n;
     if (pass_kind == 0) {
         vec3 E = (per_vertex == 1 ? v_E : probe_irradiance(v_pos, n)) * v_vis;
-        if (sun_fill_on == 1) E += albedo * Pd * v_fill;
+        if (sun_fill_on == 1) E += Pd * v_fill;
+        E += v_offset;
         frag = vec4(albedo / 3.14159265358979 * E, 1.0);
     } else {
         float nl = max(dot(n, light_dir), 0.0);
@@ -225,7 +235,9 @@ uniform int mode;               // 0: normal-aware, 1: paper
 uniform int use_shadow_map;     // 1: darken only where the virtual shadow map says shadowed
 uniform int state;              // 0: in the objects' sun shadow; 1: sunlit; 2: no sun
 uniform int occlusion_on;       // 1: remove the objects' sky occlusion from the ambient
-uniform sampler2D ao_tex;       // the objects' sky occlusion ao (R), row 0 at the bottom
+uniform float weight;           // > 0: accumulate weight·(k − 1) onto 1 (one of the sun
+                                //   samples); 0: write k
+uniform sampler2D ao_tex;       // the objects' occlusion a (RGB), row 0 at the bottom
 uniform sampler2D b_tex;        // camera-space sun-bounce basis b (RGB) of the current sun
 uniform vec3 Pa;
 uniform vec3 Pd;
@@ -242,13 +254,13 @@ void main() {
     if (!gl_FrontFacing) n = -n;
     float nl = dot(n, light_dir);
     vec2 uv = gl_FragCoord.xy / viewport;
-    float ao = occlusion_on == 1 ? texture(ao_tex, uv).r : 0.0;
+    vec3 ao = occlusion_on == 1 ? texture(ao_tex, uv).rgb : vec3(0.0);
     vec3 q = v_world + sm_normal_offset * n;
     int st = state;
     if (st != 2 && nl <= 0.0) st = 2;  // facing away from the sun: ambient light only
     if (st == 0 && use_shadow_map == 1 && (sm_lit(0, q) > 0.5 || sm_lit(1, q) < 0.5)) discard;
     if (st == 1 && use_shadow_map == 1 && sm_lit(0, q) < 0.5 && sm_lit(1, q) > 0.5) discard;
-    if (st != 0 && ao <= 0.0) discard;  // nothing to change
+    if (st != 0 && all(equal(ao, vec3(0.0)))) discard;  // nothing to change
     vec3 k;
     if (mode == 1) {
         k = Pa / max(Pa + Pd, vec3(1e-30));
@@ -266,7 +278,7 @@ void main() {
         else
             k = vec3(1.0 - ao);
     }
-    frag = vec4(k, 0.0);
+    frag = vec4(weight > 0.0 ? weight * (k - 1.0) : k, 0.0);
 }
 """
 )
@@ -291,6 +303,20 @@ def clip_from_camera(camera, *, near: float = 0.05) -> np.ndarray:
     P[2, 3] = (eps - 2) * near
     P[3, 2] = -1.0
     return P
+
+
+def sun_disc_directions(l: np.ndarray, n: int, radius_deg: float = SUN_RADIUS_DEG) -> np.ndarray:
+    """``n`` unit directions ``(n, 3)`` spread evenly over the sun's disc of angular radius
+    ``radius_deg`` about ``l`` (a Vogel spiral: equal areas, the ``i``-th at radius
+    ``r·√((i + ½)/n)``, golden-angle steps); ``l`` itself for ``n = 1``."""
+    B = light_basis(l)
+    if n == 1:
+        return B[2:3].copy()
+    i = np.arange(n) + 0.5
+    t = np.tan(np.radians(radius_deg)) * np.sqrt(i / n)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    d = B[2] + t[:, None] * (np.cos(phi)[:, None] * B[0] + np.sin(phi)[:, None] * B[1])
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
 def light_basis(l: np.ndarray) -> np.ndarray:
@@ -619,17 +645,25 @@ class RealtimeRenderer:
     :meth:`render` receives. ``lookup``: ``"vertex"`` (the paper) or ``"pixel"``.
     ``specular``: ``(ks, shininess)`` of an optional normalised Blinn-Phong lobe for the sun
     on every virtual object (``f = ρ/π + ks·(n + 8)/(8π)·(n·h)ⁿ``), None for diffuse only.
-    ``sky_occlusion``: ``(H, W)`` the objects' sky occlusion of the real surfaces
-    (:func:`ibl_dr.occlusion.object_sky_occlusion`; normal-aware darkening only), None for
-    the paper's sun shadows alone. ``self_visibility``: per virtual object ``(n_vertices, 3)``
-    factors on its ambient — the objects' own occlusion of their ambient light, which the
-    probes (gathered against the real scene) do not see (:func:`ibl_dr.occlusion.
-    object_self_visibility`, :func:`~ibl_dr.occlusion.multi_bounce`); None: 1 (the paper).
-    ``self_sun_fill``: ``l ↦`` per object ``G`` ``(n_vertices,)``, the light of the objects'
-    sunlit parts on each vertex, ``ρ·Pd·G`` added to the ambient
+    ``sky_occlusion``: ``(H, W)`` or ``(H, W, 3)`` the share ``a`` of the ambient the objects
+    take from the real surfaces, ``E_amb → (1 − a)·E_amb`` (:func:`ibl_dr.occlusion.
+    object_sky_occlusion`, or :class:`~ibl_dr.occlusion.LightExchange` updated per frame by
+    :meth:`set_sky_occlusion`; normal-aware darkening only; its nonzero pixels are the window
+    the occlusion passes draw in), None for the paper's sun shadows alone.
+    ``self_visibility``: per virtual object ``(n_vertices, 3)`` factors on its ambient — the
+    objects' own occlusion of their ambient light, which the probes (gathered against the real
+    scene) do not see (:func:`ibl_dr.occlusion.object_self_visibility`,
+    :func:`~ibl_dr.occlusion.multi_bounce`); None: 1 (the paper).
+    ``self_sun_fill``: ``l ↦`` per object ``(n_vertices, 3)``, the irradiance per unit ``Pd``
+    the sun brings each vertex by way of nearby surfaces and the probes miss, ``Pd·fill``
+    added to the ambient (the objects' own sunlit parts, less the real surfaces the objects
+    shade)
     (:meth:`ibl_dr.occlusion.SelfOcclusion.sun_fill`; called when the sun has moved more than
     :data:`FILL_THRESHOLD_DEG`), or None.
-    ``supersample``: samples per side of a pixel (module docstring).
+    ``supersample``: samples per side of a pixel (module docstring). ``sun_samples``: sun
+    directions spread over the sun's disc (:data:`SUN_RADIUS_DEG`) for the virtual objects'
+    shadows on the real scene, each with its own shadow volumes, the darkening averaged over
+    them (penumbrae; 1: the hard shadow of the sun's centre, the paper's).
     ``darkening``: ``"normal"`` (needs ``sky_weight``, the camera G-buffer's ``c``
     ``(H, W, 3)``; without it ``c = 1``) or ``"paper"``. ``shadow_map_size``: texels per side of
     the fallback shadow maps. Needs an OpenGL context (:class:`~ibl_dr.render.gl.GLContext`;
@@ -651,8 +685,13 @@ class RealtimeRenderer:
         supersample: int = 1,
         self_visibility: list | None = None,
         self_sun_fill=None,
+        sun_samples: int = 1,
     ):
         from ibl_dr.scene import surface_mesh, virtual_mesh
+
+        if int(sun_samples) < 1:
+            raise ValueError(f"RealtimeRenderer: sun_samples must be ≥ 1, got {sun_samples!r}")
+        self.sun_samples = int(sun_samples)
 
         if supersample not in SUPERSAMPLES:
             raise ValueError(
@@ -707,9 +746,11 @@ class RealtimeRenderer:
         self._vis = [np.asarray(v, np.float32) for v in self_visibility]
         self.self_sun_fill = self_sun_fill
         self._fill_l = None
+        self.fill = [np.zeros((len(v), 3), np.float32) for v in self._vis]
+        self.ambient_offset = [np.zeros((len(v), 3), np.float32) for v in self._vis]
         self.virtual_buf = [
-            G.MeshBuffers.from_mesh(m, np.concatenate([vis, np.zeros((len(vis), 1))], axis=1))
-            for (_, m), vis in zip(self.virtual, self._vis, strict=True)
+            G.MeshBuffers.from_mesh(m, self._vertex_extra(k))
+            for k, (_, m) in enumerate(self.virtual)
         ]
         self._check_region()
         # casters
@@ -744,6 +785,9 @@ class RealtimeRenderer:
         for line in self.caster_log:
             log.info("caster %s", line)
         self.volumes = {"real": _VolumeBuffer(), "virtual": _VolumeBuffer()}
+        self.soft_volumes = [
+            _VolumeBuffer() for _ in range(self.sun_samples if self.sun_samples > 1 else 0)
+        ]
         self.shadow_maps = {
             k: _ShadowMap(v, shadow_map_size) if v else None for k, v in sm_sets.items()
         }
@@ -758,15 +802,16 @@ class RealtimeRenderer:
             c = np.asarray(sky_weight, np.float32)
         # the objects' sky occlusion (ibl_dr.occlusion), normal-aware darkening only
         self.occlusion = sky_occlusion is not None and darkening == "normal"
-        ao = np.zeros((self.height, self.width), np.float32)
+        ao = np.zeros((self.height, self.width, 3), np.float32)
         if sky_occlusion is not None:
-            if sky_occlusion.shape != (self.height, self.width):
+            a = np.asarray(sky_occlusion, np.float32)
+            if a.shape not in ((self.height, self.width), (self.height, self.width, 3)):
                 raise ValueError(
-                    f"sky_occlusion must be ({self.height}, {self.width}), "
-                    f"got {sky_occlusion.shape}"
+                    f"sky_occlusion must be ({self.height}, {self.width}) or "
+                    f"({self.height}, {self.width}, 3), got {a.shape}"
                 )
-            ao = np.asarray(sky_occlusion, np.float32)
-        ys, xs = np.nonzero(ao > 0)
+            ao[:] = a[..., None] if a.ndim == 2 else a
+        ys, xs = np.nonzero(np.any(ao != 0, axis=-1))
         # the occlusion passes touch only this window (GL rows bottom-up, framebuffer pixels):
         # x, y, w, h
         self.ao_box = (
@@ -784,7 +829,7 @@ class RealtimeRenderer:
         )
         self.occlusion = self.occlusion and self.ao_box is not None
         self.sky_occlusion = ao
-        self.ao_tex = _image_texture(ao[..., None])
+        self.ao_tex = _image_texture(ao)
         self.c_tex = _image_texture(c)
         self.b_tex = _image_texture(np.zeros((self.height, self.width, 3), np.float32))
         self._l = None
@@ -792,6 +837,44 @@ class RealtimeRenderer:
         self._dummy_sm = _image_texture(np.ones((1, 1, 1), np.float32))
 
     # -- setup helpers
+    def _vertex_extra(self, k: int) -> np.ndarray:
+        """Object ``k``'s vertex attributes at locations 2–4: ``[F, 0, fill, 0, offset, 0]``
+        ``(V, 12)``."""
+        vis = self._vis[k]
+        z = np.zeros((len(vis), 1), np.float32)
+        parts = (vis, self.fill[k], self.ambient_offset[k])
+        return np.concatenate([x for p in parts for x in (np.asarray(p, np.float32), z)], axis=1)
+
+    def set_ambient_offset(self, offsets: list[np.ndarray]) -> None:
+        """Per object ``(n_vertices, 3)`` irradiance added to its ambient (the frame's: e.g. the
+        light the real surfaces around it lose to the objects, :class:`ibl_dr.occlusion.
+        LightExchange`); uploaded now."""
+        self.ctx.make_current()
+        for k, (o, (_, m)) in enumerate(zip(offsets, self.virtual, strict=True)):
+            o = np.asarray(o, np.float32)
+            if o.shape != (len(m.vertices), 3):
+                raise ValueError(
+                    f"ambient offset of object {k}: expected {(len(m.vertices), 3)}, got {o.shape}"
+                )
+            self.ambient_offset[k] = o
+            self.virtual_buf[k].update_extra(self._vertex_extra(k))
+
+    def sun_fill(self, l: np.ndarray) -> list[np.ndarray]:
+        """Per object the sun fill ``(n_vertices, 3)`` for sun ``l`` (``self_sun_fill``),
+        recomputed and uploaded only when the sun has moved more than
+        :data:`FILL_THRESHOLD_DEG` since it last was (it is smooth in ``l``; shadow rays)."""
+        l = np.asarray(l, np.float64) / np.linalg.norm(l)
+        moved = self._fill_l is None or float(l @ self._fill_l) < np.cos(
+            np.radians(FILL_THRESHOLD_DEG)
+        )
+        if self.self_sun_fill is not None and moved:
+            self.fill = [np.asarray(f, np.float32).reshape(-1, 3) for f in self.self_sun_fill(l)]
+            self.ctx.make_current()
+            for k, buf in enumerate(self.virtual_buf):
+                buf.update_extra(self._vertex_extra(k))
+            self._fill_l = l.copy()
+        return self.fill
+
     def _check_region(self) -> None:
         lo = self.layout.origin
         hi = lo + (np.asarray(self.layout.shape) - 1) * self.layout.spacing
@@ -811,13 +894,7 @@ class RealtimeRenderer:
     def _sun_moved(self, l: np.ndarray) -> None:
         """Rebuild the shadow volumes and shadow maps (and the self-occlusion's sun fill) for a
         new sun direction."""
-        moved = self._fill_l is None or float(l @ self._fill_l) < np.cos(
-            np.radians(FILL_THRESHOLD_DEG)
-        )
-        if self.self_sun_fill is not None and moved:  # smooth in l: shadow rays per 0.5°
-            for buf, vis, g in zip(self.virtual_buf, self._vis, self.self_sun_fill(l), strict=True):
-                buf.update_extra(np.concatenate([vis, np.asarray(g).reshape(-1, 1)], axis=1))
-            self._fill_l = l.copy()
+        self.sun_fill(l)
         for kind in ("real", "virtual"):
             parts = [shadow_volume(c, l) for c in self.casters[kind]]
             parts = [p for p in parts if len(p)]
@@ -828,6 +905,11 @@ class RealtimeRenderer:
             if sm is not None:
                 self.p_depth.use()
                 sm.render(self.p_depth, l)
+        dirs = sun_disc_directions(l, self.sun_samples)
+        for buf, d in zip(self.soft_volumes, dirs, strict=False):
+            parts = [shadow_volume(c, d) for c in self.casters["virtual"]]
+            parts = [p for p in parts if len(p)]
+            buf.upload(np.concatenate(parts) if parts else np.zeros((0, 4), np.float32))
         self._l = l.copy()
 
     # -- passes
@@ -952,8 +1034,11 @@ class RealtimeRenderer:
                 b.draw()
             GL.glDisable(GL.GL_BLEND)
             # 6. darkening of real surfaces: in a virtual volume and not real-shadowed; the
-            # objects' sky occlusion everywhere
-            self._darken(Pa, Pd, l, sun=True)
+            # objects' sky occlusion everywhere; with sun samples, averaged over their volumes
+            if not self.soft_volumes or not self._sets_on["virtual"]:
+                self._darken(Pa, Pd, l, sun=True)
+            else:
+                self._darken_soft(Pa, Pd, l)
             GL.glDisable(GL.GL_STENCIL_TEST)
         elif self.occlusion:
             self._darken(Pa, Pd, l, sun=False)
@@ -989,6 +1074,29 @@ class RealtimeRenderer:
         )  # fmt: skip
         G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, 0)
 
+    def set_sky_occlusion(self, a: np.ndarray, pixels: np.ndarray) -> None:
+        """New occlusion factors ``a`` ``(N, 3)`` at the flat camera pixels ``pixels`` ``(N,)``
+        (``row·W + col``), inside the window the renderer was made with (the others keep
+        theirs); uploads the window alone."""
+        if self.ao_box is None:
+            raise ValueError("set_sky_occlusion: the renderer was made without sky_occlusion")
+        a = np.asarray(a, np.float32)
+        if a.shape != (len(pixels), 3):
+            raise ValueError(f"sky occlusion must be ({len(pixels)}, 3), got {a.shape}")
+        flat = self.sky_occlusion.reshape(-1, 3)
+        flat[pixels] = a
+        x, y, w, h = (v // self.ss for v in self.ao_box)  # camera pixels, GL rows bottom-up
+        top = self.height - y - h
+        win = self.sky_occlusion[top : top + h, x : x + w][::-1]
+        self.ctx.make_current()
+        G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, self.ao_tex)
+        G.GL.glPixelStorei(G.GL.GL_UNPACK_ALIGNMENT, 1)
+        G.GL.glTexSubImage2D(
+            G.GL.GL_TEXTURE_2D, 0, x, y, w, h, G.GL.GL_RGB, G.GL.GL_FLOAT,
+            np.ascontiguousarray(win),
+        )  # fmt: skip
+        G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, 0)
+
     def _stencil_quad(self, func, ref: int, mask: int, write: int) -> None:
         """A full-screen pass on the stencil alone: where ``(ref & mask) func (stencil & mask)``
         the stencil bits in ``write`` become those of ``ref``."""
@@ -1002,7 +1110,7 @@ class RealtimeRenderer:
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
 
-    def _darken(self, Pa, Pd, l, *, sun: bool) -> None:
+    def _darken(self, Pa, Pd, l, *, sun: bool, weight: float = 0.0) -> None:
         """The background factors ``k`` on the real surfaces (module docstring, step 6): in the
         objects' sun shadow (stencil count ≠ 0 and not flagged; or stencil 0 and in a
         shadow-map caster's shadow) and, with the sky occlusion on, everywhere else near the
@@ -1027,6 +1135,7 @@ class RealtimeRenderer:
         GL.glActiveTexture(GL.GL_TEXTURE0)
         pdk.set_uniform("b_tex", 4)
         pdk.set_uniform("occlusion_on", 1 if self.occlusion else 0)
+        pdk.set_uniform("weight", float(weight))
         pdk.set_uniform("viewport", np.array([self.fbo.width, self.fbo.height], np.float64))
         self._bind_shadow_maps(pdk, 1)
         GL.glDepthFunc(GL.GL_LEQUAL)
@@ -1059,8 +1168,32 @@ class RealtimeRenderer:
             self._occlusion_window(False)
         GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
 
+    def _darken_soft(self, Pa, Pd, l) -> None:
+        """Step 6 once per sun sample: its virtual volumes counted afresh (the real flag kept),
+        then the darkening passes adding ``(k − 1)/n`` onto the cleared 1."""
+        GL = G.GL
+        n = len(self.soft_volumes)
+        for vol in self.soft_volumes:
+            GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
+            GL.glStencilMask(_VIRTUAL_BITS)
+            GL.glClearStencil(0)
+            GL.glClear(GL.GL_STENCIL_BUFFER_BIT)
+            GL.glDepthFunc(GL.GL_LESS)
+            GL.glEnable(GL.GL_DEPTH_CLAMP)
+            self.p_volume.use()
+            self.p_volume.set_uniform("clip_from_world", self.clip_from_world)
+            GL.glStencilFunc(GL.GL_ALWAYS, 0, 0xFF)
+            GL.glStencilOpSeparate(GL.GL_BACK, GL.GL_KEEP, GL.GL_INCR_WRAP, GL.GL_KEEP)
+            GL.glStencilOpSeparate(GL.GL_FRONT, GL.GL_KEEP, GL.GL_DECR_WRAP, GL.GL_KEEP)
+            vol.draw()
+            GL.glDisable(GL.GL_DEPTH_CLAMP)
+            GL.glEnable(GL.GL_BLEND)
+            GL.glBlendFuncSeparate(GL.GL_ONE, GL.GL_ONE, GL.GL_ZERO, GL.GL_ONE)
+            self._darken(Pa, Pd, l, sun=True, weight=1.0 / n)
+            GL.glDisable(GL.GL_BLEND)
+
     def _occlusion_window(self, on: bool) -> None:
-        """Scissor the occlusion passes to the pixels where ``ao > 0``."""
+        """Scissor the occlusion passes to the window of the occlusion's nonzero pixels."""
         if on:
             G.GL.glEnable(G.GL.GL_SCISSOR_TEST)
             G.GL.glScissor(*self.ao_box)
@@ -1082,7 +1215,7 @@ class RealtimeRenderer:
         self.ctx.make_current()
         for b in self.real_buf + self.virtual_buf:
             b.delete()
-        for v in self.volumes.values():
+        for v in [*self.volumes.values(), *self.soft_volumes]:
             v.delete()
         for sm in self.shadow_maps.values():
             if sm is not None:

@@ -1,0 +1,86 @@
+"""The light the virtual objects exchange with the real surfaces around them
+(:mod:`ibl_dr.occlusion`): the stratified hemisphere rays, the radiance-weighted occlusion ``a``
+against the cases it must reduce to, and the sun's disc for soft shadows."""
+
+from __future__ import annotations
+
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_stratified_cosine_rays_are_cosine_distributed_about_each_normal():
+    """Unit directions in each normal's hemisphere with the cosine density's moments:
+    ``E[n·d] = 2/3`` and ``E[d] = 2/3·n`` (to the lattice's error, ≪ 1/√M)."""
+    from ibl_dr.occlusion import stratified_cosine_rays
+
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(40, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n[0] = (0.0, 0.0, -1.0)  # the frame's branch point
+    p = rng.normal(size=(40, 3))
+    o, d = stratified_cosine_rays(p, n, 1024, seed=5)
+    d = d.reshape(40, 1024, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=2), 1.0, atol=1e-12)
+    cos = np.einsum("pkc,pc->pk", d, n)
+    assert cos.min() > 0
+    np.testing.assert_allclose(cos.mean(axis=1), 2 / 3, atol=2e-3)
+    np.testing.assert_allclose(d.mean(axis=1), 2 / 3 * n, atol=3e-3)
+    np.testing.assert_allclose(o.reshape(40, 1024, 3)[:, 0], p + 1e-4 * n, atol=1e-12)
+
+
+def test_sun_disc_directions_cover_the_disc_about_l():
+    from ibl_dr.render.realtime import SUN_RADIUS_DEG, sun_disc_directions
+
+    l = np.array([0.3, 0.8, -0.2])
+    l /= np.linalg.norm(l)
+    np.testing.assert_allclose(sun_disc_directions(l, 1), l[None], atol=1e-15)
+    d = sun_disc_directions(l, 64)
+    ang = np.degrees(np.arccos(np.clip(d @ l, -1, 1)))
+    assert ang.max() <= SUN_RADIUS_DEG + 1e-9 and ang.max() > 0.9 * SUN_RADIUS_DEG
+    m = d.mean(axis=0)
+    assert np.degrees(np.arccos(m @ l / np.linalg.norm(m))) < 0.02 * SUN_RADIUS_DEG
+    # equal areas: the fraction within half the radius is a quarter
+    assert abs(np.mean(ang < SUN_RADIUS_DEG / 2) - 0.25) <= 1 / 64
+
+
+def _uniform_basis(layout, L: float, l):
+    """A relight basis of a uniform environment of radiance ``L`` per unit ``Pa``."""
+    H, W = layout.env_shape
+    const = np.full((H, W, 3), L)
+    return types.SimpleNamespace(a=const, d=np.zeros((H, W, 3)), sky=const, l=np.asarray(l))
+
+
+@pytest.mark.gl
+@pytest.mark.mitsuba
+def test_light_exchange_reduces_to_the_uniform_occlusion_and_to_nothing(offline_quick_parking):
+    """In a uniform environment the hidden radiance is the hidden share of the hemisphere, so
+    a black object gives ``a = ao`` (the uniform model's occlusion, same rays); an object that
+    sends back ``ρ·E_o/π`` = the radiance it hides gives ``a = 0`` (the ground sees no
+    change), half of it ``a = ao/2``."""
+    from ibl_dr.augment import Augmenter
+    from ibl_dr.occlusion import object_sky_occlusion
+    from ibl_dr.scene import load_scene
+
+    scene = load_scene(ROOT / "scenes" / "parking")
+    with Augmenter(scene, offline_quick_parking, plan=False) as aug:
+        ex, lay = aug.exchange, aug.layout
+        gcam = aug.gcam
+    assert ex is not None
+    ao = ex.ao.ravel()[ex.pixels].astype(np.float64)
+    assert ao.max() > 0.3 and ao.min() == 0
+    np.testing.assert_array_equal(ex.ao, object_sky_occlusion(scene, camera_gbuffer=gcam))
+    L, Pa, zero = 0.7, np.array([1.0, 2.0, 0.5]), np.zeros(3)
+    basis = _uniform_basis(lay, L, [0.0, 1.0, 0.0])
+    E0 = [np.zeros((len(u), 3)) for u in ex.used]
+    a = ex.occlusion(Pa, zero, basis, lay, E0, [(0.0, 0.0, 0.0)])
+    np.testing.assert_allclose(a, np.repeat(ao[:, None], 3, axis=1), atol=1e-9)
+    rho = np.array([0.5, 0.25, 0.8])
+    same = [np.broadcast_to(np.pi * L * Pa / rho, (len(u), 3)) for u in ex.used]
+    np.testing.assert_allclose(ex.occlusion(Pa, zero, basis, lay, same, [rho]), 0.0, atol=1e-9)
+    half = [0.5 * e for e in same]
+    np.testing.assert_allclose(ex.occlusion(Pa, zero, basis, lay, half, [rho]), 0.5 * a, atol=1e-9)
