@@ -40,6 +40,10 @@ class Augmented:
 #: (:class:`Augmenter`'s ``occlusion``).
 OCCLUSIONS = ("radiance", "uniform", None)
 
+#: How the virtual objects lose (and get back) their own ambient light
+#: (:class:`Augmenter`'s ``self_occlusion``).
+SELF_OCCLUSIONS = ("radiance", "fit", None)
+
 #: How the renderer gets the ambient (secondary) light of the virtual objects: the irradiance
 #: volume (the paper's), one probe at the capture point for every point (distant IBL), or the
 #: constant sky irradiance ``Pa`` for every point and normal (the basic Phong + ambient).
@@ -93,7 +97,7 @@ class Augmenter:
         sun_threshold_deg: float = 0.5,
         smooth_threshold_deg: float = 2.0,
         supersample: int = 1,
-        self_occlusion: bool = True,
+        self_occlusion: str | bool | None = "radiance",
         sun_samples: int = 1,
         _share: Augmenter | None = None,
     ):
@@ -101,6 +105,12 @@ class Augmenter:
         if occlusion not in OCCLUSIONS:
             raise ValueError(
                 f"Augmenter: occlusion must be one of {OCCLUSIONS} (or a bool), got {occlusion!r}"
+            )
+        self_occlusion = {True: "radiance", False: None}.get(self_occlusion, self_occlusion)
+        if self_occlusion not in SELF_OCCLUSIONS:
+            raise ValueError(
+                f"Augmenter: self_occlusion must be one of {SELF_OCCLUSIONS} (or a bool), "
+                f"got {self_occlusion!r}"
             )
         if ambient not in AMBIENTS:
             raise ValueError(f"Augmenter: ambient must be one of {AMBIENTS}, got {ambient!r}")
@@ -111,7 +121,7 @@ class Augmenter:
             probe_spacing=None if probe_spacing is None else tuple(map(float, probe_spacing)),
             env_scale=int(env_scale), sun_threshold_deg=float(sun_threshold_deg),
             smooth_threshold_deg=float(smooth_threshold_deg), supersample=int(supersample),
-            self_occlusion=bool(self_occlusion), sun_samples=int(sun_samples),
+            self_occlusion=self_occlusion, sun_samples=int(sun_samples),
         )  # fmt: skip
         self.model, self.bounce_spp, self.ambient = model, int(bounce_spp), ambient
         self._parts = {}
@@ -139,6 +149,7 @@ class Augmenter:
         self.exchange = occ if occlusion == "radiance" else None
         vis = part("self_visibility", ("self_occlusion",), self._make_self_visibility)
         self._self_F, self._self_so = vis[0], vis[2]
+        self._self_radiance = self_occlusion == "radiance"
         self._ground = None
         self._gfilter = part("gfilter", (), self._make_gfilter)
         self.bounce = part("bounce", ("model", "bounce_spp", S), self._make_bounce)
@@ -249,13 +260,19 @@ class Augmenter:
         return None
 
     def _make_self_visibility(self):
-        if not self.options["self_occlusion"]:
+        """(the renderer's ``self_visibility``, its ``self_sun_fill``, the
+        :class:`~ibl_dr.occlusion.SelfOcclusion`); the radiance exchange gives the renderer no
+        factor (it comes per frame as an offset, :meth:`_objects_ambient`)."""
+        how = self.options["self_occlusion"]
+        if how is None:
             return None, None, None
         from ibl_dr.occlusion import multi_bounce, object_self_occlusion
 
         so = object_self_occlusion(self.scene, surface_albedo=self.maps.surface_albedo)
         objs = self.scene.virtual_objects
-        F = [multi_bounce(v, o.albedo) for v, o in zip(so.V, objs, strict=True)]
+        F = None
+        if how == "fit":
+            F = [multi_bounce(v, o.albedo) for v, o in zip(so.V, objs, strict=True)]
         return F, so.sun_fill, so
 
     def _make_gfilter(self):
@@ -344,18 +361,23 @@ class Augmenter:
             real_shadows=True if plan is None else plan.real_shadows,
             virtual_shadows=True if plan is None else plan.virtual_shadows,
         )
-        if self.exchange is not None:
+        if self.exchange is not None or self._self_radiance:
             t = time.perf_counter()
             Pd = np.asarray(e.Pd, np.float64) if lit.sun else np.zeros(3)
-            if self._ground is None and self._self_so is not None:
-                self._ground = self.exchange.ground_link(self._self_so)
-            a = self.exchange.occlusion(
-                e.Pa, Pd, basis, self.layout, self._objects_ambient(coeffs, Pd, l),
-                [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
-            )  # fmt: skip
-            self.renderer.set_sky_occlusion(a, self.exchange.pixels)
-            if self._ground is not None:
-                self.renderer.set_ambient_offset(self.exchange.ambient_offset(self._ground))
+            E_objects, offset = self._objects_ambient(coeffs, Pd, l)
+            if self.exchange is not None:
+                if self._ground is None and self._self_so is not None:
+                    self._ground = self.exchange.ground_link(self._self_so)
+                a = self.exchange.occlusion(
+                    e.Pa, Pd, basis, self.layout,
+                    [E[u] for E, u in zip(E_objects, self.exchange.used, strict=True)],
+                    [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
+                )  # fmt: skip
+                self.renderer.set_sky_occlusion(a, self.exchange.pixels)
+                if self._ground is not None:
+                    ground = self.exchange.ambient_offset(self._ground)
+                    offset = [o + g for o, g in zip(offset, ground, strict=True)]
+            self.renderer.set_ambient_offset(offset)
             ms["occlusion"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
         res = self.renderer.render(lit)
@@ -372,38 +394,43 @@ class Augmenter:
             raw_estimate=raw,
         )
 
-    def _objects_ambient(self, coeffs, Pd, l) -> list[np.ndarray]:
-        """Per object, the ambient irradiance ``(n_used, 3)`` at the vertices the light exchange
-        reads (:class:`ibl_dr.occlusion.LightExchange`), as the object pass shades it: the
-        probes' SH at the vertex and its normal, times the object's own occlusion factor, plus
-        ``Pd`` times its sun fill (:meth:`ibl_dr.render.realtime.RealtimeRenderer.sun_fill`;
-        none for ``Pd = 0``)."""
+    def _objects_ambient(self, coeffs, Pd, l) -> tuple[list, list]:
+        """Per object, the ambient irradiance ``(n_vertices, 3)`` of its vertices as the object
+        pass shades them (read by the light exchange, :class:`ibl_dr.occlusion.LightExchange`),
+        and the offset the renderer adds to its probe irradiance for it. The probes' SH at the
+        vertex and its normal, ``E0``; with ``self_occlusion``: ``"fit"``: ``E0·F`` (its
+        own occlusion factor), ``"radiance"``: the objects' radiance exchange
+        (:meth:`ibl_dr.occlusion.SelfOcclusion.ambient_exchange`, then offset ``A − E0``);
+        plus ``Pd`` times the sun fill (:meth:`ibl_dr.render.realtime.RealtimeRenderer.
+        sun_fill`; none for ``Pd = 0``)."""
         from ibl_dr import volume as V
         from ibl_dr.envmap import sh9_irradiance
 
         if self._exchange_vertices is None:
             from ibl_dr.scene import virtual_mesh
 
-            F = self._self_F
             self._exchange_vertices = []
-            for k, (obj, u) in enumerate(
-                zip(self.scene.virtual_objects, self.exchange.used, strict=True)
-            ):
+            for obj in self.scene.virtual_objects:
                 m = virtual_mesh(obj)
-                n = np.asarray(m.normals, np.float64)[u]
+                n = np.asarray(m.normals, np.float64)
                 n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-                f = np.ones((len(u), 3)) if F is None else np.asarray(F[k], np.float64)[u]
-                w = V.trilinear_weights(self.layout, np.asarray(m.vertices, np.float64)[u])
-                self._exchange_vertices.append((w[0], w[1], n, f))
+                w = V.trilinear_weights(self.layout, np.asarray(m.vertices, np.float64))
+                self._exchange_vertices.append((w[0], w[1], n))
         on = np.any(Pd > 0) and self.renderer.self_sun_fill is not None
-        fills = self.renderer.sun_fill(l) if on else [None] * len(self.exchange.used)
-        out = []
-        for (flat, w, n, f), u, fill in zip(
-            self._exchange_vertices, self.exchange.used, fills, strict=True
-        ):
-            E = sh9_irradiance(np.einsum("nj,njkc->nkc", w, coeffs[flat]), n) * f
-            out.append(E if fill is None else E + Pd * fill[u])
-        return out
+        k = len(self._exchange_vertices)
+        fills = self.renderer.sun_fill(l) if on else [None] * k
+        sun = [np.zeros((len(n), 3)) if f is None else Pd * f for (_, _, n), f in
+               zip(self._exchange_vertices, fills, strict=True)]  # fmt: skip
+        L = [np.einsum("nj,njkc->nkc", w, coeffs[flat]) for flat, w, _ in self._exchange_vertices]
+        E0 = [sh9_irradiance(c, n) for c, (_, _, n) in zip(L, self._exchange_vertices, strict=True)]
+        if self._self_radiance:
+            A = self._self_so.ambient_exchange(E0, L, sun)
+            offset = [a - e for a, e in zip(A, E0, strict=True)]
+        else:
+            F = self._self_F or [None] * k
+            A = [e if f is None else e * f for e, f in zip(E0, F, strict=True)]
+            offset = [np.zeros_like(e) for e in E0]
+        return [a + f for a, f in zip(A, sun, strict=True)], offset
 
     def _ambient(self, Pa, Pd, probes) -> np.ndarray:
         """The probe coefficients ``(P, 9, 3)`` the renderer gets for the frame's ``Pa``,

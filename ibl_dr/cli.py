@@ -251,7 +251,7 @@ def _cmd_render(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with Augmenter(
         scene, offline, model=args.model, lookup=args.lookup, darkening=args.darkening,
-        supersample=args.supersample,
+        supersample=args.supersample, sun_samples=args.sun_samples,
     ) as aug:  # fmt: skip
         a = aug.frame(frame, when)
     write_exr(out / "augmented.exr", a.hdr)
@@ -267,6 +267,7 @@ def _cmd_render(args) -> int:
         "lookup": args.lookup,
         "darkening": args.darkening,
         "supersample": args.supersample,
+        "sun_samples": args.sun_samples,
         "casters": a.casters,
         "ms": a.ms,
         "render_ms": a.layer.ms,
@@ -284,7 +285,8 @@ def _cmd_evaluate(args) -> int:
     out = Path(args.out) if args.out else Path("results") / "evaluate" / Path(args.scene).name
     rep = run_evaluate(
         args.scene, out, offline=args.offline, quick=args.quick, progress=not args.json,
-        workers=args.workers, scheduler=args.scheduler,
+        workers=args.workers, scheduler=args.scheduler, supersample=args.supersample,
+        sun_samples=args.sun_samples,
     )  # fmt: skip
     if args.json:
         print(json.dumps(rep, indent=1, allow_nan=False))
@@ -507,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="samples per side of a pixel: antialiased edges (docs/RENDER.md)",
     )
+    sp.add_argument("--sun-samples", type=int, default=1, metavar="K",
+                    help="directions over the sun's disc for the objects' shadows (penumbrae; "
+                    "default 1: hard shadows)")  # fmt: skip
     sp.add_argument("--exposure", type=float, help="display exposure (default: auto, log-average)")
     sp.set_defaults(func=_cmd_render)
 
@@ -526,6 +531,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--quick", action="store_true", help="two states, fewer reference samples")
     sp.add_argument("--json", action="store_true", help="print the report as JSON")
+    sp.add_argument(
+        "--supersample",
+        type=int,
+        default=1,
+        choices=range(1, 5),
+        metavar="1-4",
+        help="render at N×N samples per pixel (antialiased edges; default 1)",
+    )
+    sp.add_argument(
+        "--sun-samples",
+        type=int,
+        default=1,
+        metavar="K",
+        help="directions over the sun's disc for the objects' shadows (penumbrae; "
+        "default 1: hard shadows)",
+    )
     grp = sp.add_mutually_exclusive_group()
     grp.add_argument("--workers", type=int, help="path-trace the references on N local processes")
     grp.add_argument("--scheduler", help="path-trace the references on a Dask cluster")

@@ -257,12 +257,14 @@ def _mean(entries, path):
 
 
 def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress: bool = True,
-                 workers=None, scheduler=None):  # fmt: skip
+                 workers=None, scheduler=None, supersample: int = 1,
+                 sun_samples: int = 1):  # fmt: skip
     """Evaluate ``scene_path``'s states (:data:`STATES`; ``quick``: two states, fewer samples)
     into ``out``; returns the report (also ``out/evaluate.json``). ``workers`` / ``scheduler``:
     path-trace the references as Dask tasks first (:func:`reference_task`), on a local cluster
     of that many processes or on the cluster at that address; the results equal a serial
-    run's."""
+    run's. ``supersample``, ``sun_samples``: the renderer's (:class:`~ibl_dr.augment.
+    Augmenter`; 2 and 8 make the study's most accurate real-time row, ``ss2-soft8``)."""
     from tqdm import tqdm
 
     from ibl_dr.augment import Augmenter
@@ -301,7 +303,8 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
             reference_task, [t[2] for t in todo], workers=workers, scheduler=scheduler,
             progress=progress, desc="references", scene_path=str(scene.file), quick=quick,
         )  # fmt: skip
-    with Augmenter(scene, offline) as aug:
+    options = {"supersample": int(supersample), "sun_samples": int(sun_samples)}
+    with Augmenter(scene, offline, **options) as aug:
         for (label, when, state), ref in tqdm(
             list(zip(todo, refs, strict=True)), disable=not progress, desc="evaluate"
         ):
@@ -345,6 +348,7 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
         "scene": scene.name,
         "machine": one_line(),
         "quick": quick,
+        "options": options,
         "seconds": time.perf_counter() - t_start,
         "frames": entries,
         "summary": summary,

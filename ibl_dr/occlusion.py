@@ -17,7 +17,7 @@ and the objects' poses only, so it is computed once per pose.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -326,7 +326,11 @@ class SelfOcclusion:
     ``hit_normal`` (unit, facing the ray's origin) and ``hit_albedo`` (RGB, the hit object's);
     the same for the rays that hit a real surface, ``real_vertex``, ``real_position``,
     ``real_normal``, ``real_albedo`` (its surface's mean albedo); ``rays`` per vertex;
-    ``mscene`` the Mitsuba scene (model and objects) and ``real_mscene`` the model alone."""
+    ``mscene`` the Mitsuba scene (model and objects) and ``real_mscene`` the model alone;
+    for :meth:`ambient_exchange`, per object ``hidden_sh`` ``(n_vertices, 9)`` = π/M·Σ Y(ω_i)
+    over the rays that hit an object (the SH basis, :func:`ibl_dr.envmap.sh9_basis`) and
+    ``hit_target`` the vertex nearest each such hit, as an index into all objects' vertices
+    in order (``first`` ``(n_objects,)`` the first index of each object)."""
 
     V: list
     hit_vertex: list
@@ -340,6 +344,49 @@ class SelfOcclusion:
     rays: int
     mscene: object
     real_mscene: object
+    hidden_sh: list = field(default_factory=list)
+    hit_target: list = field(default_factory=list)
+    first: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+
+    def __post_init__(self):
+        self._G = None
+
+    def ambient_exchange(self, E0: list, L: list, extra: list, rounds: int = 3) -> list:
+        r"""Per object ``(n_vertices, 3)``: the ambient irradiance of its vertices with the
+        objects in the way, by radiance (beyond the paper; the ``V``-based fit of
+        :func:`multi_bounce` assumes the hidden light is the average one and that the
+        occluder is lit like the receiver). With ``E0`` the probes' irradiance at each vertex
+        and normal, ``L`` ``(n_vertices, 9, 3)`` the probes' radiance SH there (both per
+        object) and ``extra`` the rest of the light each vertex receives (its sun fill and
+        offsets, per object ``(n_vertices, 3)``):
+
+            A(v) = E0(v) − Σ_k hidden_sh(v)_k·L(v)_k + 1/M·Σ_{hits h} ρ_h·(A(h) + extra(h))
+
+        — the probe radiance the objects hide from ``v`` replaced by the light they reflect
+        towards it (each hit read at its nearest vertex ``h``), by ``rounds`` Jacobi steps
+        from ``A = E0 − hidden``."""
+        from scipy.sparse import csr_matrix
+
+        n_all = sum(len(v) for v in self.V)
+        if self._G is None:
+            rows = np.concatenate(
+                [f + iv for f, iv in zip(self.first, self.hit_vertex, strict=True)]
+            )
+            cols = np.concatenate(self.hit_target)
+            rho = np.concatenate(self.hit_albedo).reshape(-1, 3)
+            self._G = [
+                csr_matrix((rho[:, c] / self.rays, (rows, cols)), shape=(n_all, n_all))
+                for c in range(3)
+            ]
+        E0, L, extra = (
+            np.concatenate([np.asarray(a, np.float64) for a in x]) for x in (E0, L, extra)
+        )
+        hidden_sh = np.concatenate(self.hidden_sh)
+        base = E0 - np.einsum("nk,nkc->nc", hidden_sh, L)
+        A = base.copy()
+        for _ in range(int(rounds)):
+            A = base + np.stack([self._G[c] @ (A[:, c] + extra[:, c]) for c in range(3)], axis=1)
+        return np.split(A, self.first[1:])
 
     def sun_fill(self, l) -> list[np.ndarray]:
         """Per object ``(n_vertices, 3)``: the irradiance per unit ``Pd`` that the sun brings
@@ -388,7 +435,11 @@ def object_self_occlusion(
     Mitsuba rays against the real model and the objects together, as
     :func:`object_sky_occlusion`. ``surface_albedo``: ``{surface: RGB}`` (the offline maps'
     means; by default each surface's prior, or grey 0.5). Depends on the objects' poses only."""
+    from scipy.spatial import cKDTree
+
+    from ibl_dr import mitsuba_scene as MS
     from ibl_dr import offline as O
+    from ibl_dr.envmap import sh9_basis
     from ibl_dr.scene import virtual_mesh
 
     if not scene.virtual_objects:
@@ -397,14 +448,30 @@ def object_self_occlusion(
     ids = R.shape_ids(full)
     rho_shape = np.array([_shape_albedo(scene, i, surface_albedo) for i in ids] + [[0.0, 0.0, 0.0]])
     out = SelfOcclusion([], [], [], [], [], [], [], [], [], rays, full, O.real_scene(scene))
-    for k, obj in enumerate(scene.virtual_objects):
-        m = virtual_mesh(obj)
+    meshes = [virtual_mesh(o) for o in scene.virtual_objects]
+    out.first = np.cumsum([0] + [len(m.vertices) for m in meshes])[:-1]
+    trees = {
+        ids.index(MS.VIRTUAL_PREFIX + o.name): (cKDTree(np.asarray(m.vertices, np.float64)), f)
+        for o, m, f in zip(scene.virtual_objects, meshes, out.first, strict=True)
+    }
+    for k, m in enumerate(meshes):
         n = np.asarray(m.normals, np.float64)
         n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
         p = np.asarray(m.vertices, np.float64)
-        hits, blocked = _cosine_hits_on_objects(full, virtual, p, n, rays, seed + k)
+        o, d = stratified_cosine_rays(p, n, rays, seed + k)
+        hits = R.cast_rays(full, o, d)
+        blocked = hits.valid & virtual[np.maximum(hits.shape_index, 0)]
         real = hits.valid & ~blocked
         out.V.append((1.0 - blocked.reshape(len(n), rays).mean(axis=1)).astype(np.float32))
+        Y = sh9_basis(d) * blocked[:, None] * (np.pi / rays)
+        out.hidden_sh.append(Y.reshape(len(n), rays, 9).sum(axis=1))
+        target = np.zeros(int(blocked.sum()), int)
+        shape_hit = hits.shape_index[blocked]
+        for j, (tree, f) in trees.items():
+            on = shape_hit == j
+            if on.any():
+                target[on] = f + tree.query(hits.position[blocked][on])[1]
+        out.hit_target.append(target)
         for sel, names in ((blocked, "hit"), (real, "real")):
             getattr(out, f"{names}_vertex").append(np.flatnonzero(sel) // rays)
             getattr(out, f"{names}_position").append(hits.position[sel])

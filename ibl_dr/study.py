@@ -15,11 +15,13 @@ the offline env map's resolution):
 - the volume's spacing (×½, ×2, ×4) and direction count (128, 2048);
 - per-pixel instead of per-vertex lookup;
 - the 2-term estimate (the paper's model, no sun bounce);
-- the paper's shadow darkening; no sky occlusion by the objects;
+- the paper's shadow darkening; no sky occlusion by the objects, or the occlusion as a hidden
+  share of the hemisphere (instead of the light exchange by radiance, the default);
 - the env map at ½ and ¼ of its resolution;
-- the render supersampled 2×2 and 3×3 (antialiased silhouettes and shadow edges);
-- without the objects' own occlusion of their ambient (per vertex, with its multi-bounce fill
-  and the light of their sunlit parts; on by default);
+- the render supersampled 2×2 and 3×3 (antialiased silhouettes and shadow edges), soft
+  shadows from 8 directions over the sun's disc, both;
+- without the objects' own occlusion of their ambient (per vertex, with the light of their
+  sunlit parts; by radiance by default), or with it from the visibility fit of Jimenez 2016;
 - the path tracer itself at 32, 128, 512 spp, half sun, half sky (one pass, another seed:
   1000 + spp) — what a reference costs.
 
@@ -74,10 +76,12 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
                {"ambient": "constant", "self_occlusion": False}),
         Config("distant", "distant IBL (one probe at the capture point)", "ambient",
                {"ambient": "distant"}),
-        Config("default", f"volume, spacing {h:g} m, M 512, per vertex, self-occlusion "
-               "(default)", "default"),
+        Config("default", f"volume, spacing {h:g} m, M 512, per vertex, light exchange by "
+               "radiance (default)", "default"),
         Config("no-self-occlusion", "without the objects' own occlusion and light (the paper's)",
                "ambient", {"self_occlusion": False}),
+        Config("self-fit", "the objects' own occlusion by the visibility fit (Jimenez 2016)",
+               "ambient", {"self_occlusion": "fit"}),
         spacing(0.5),
         spacing(2.0),
         spacing(4.0),
@@ -89,10 +93,17 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
                {"darkening": "paper"}),
         Config("no-occlusion", "no sky occlusion by the objects", "darkening",
                {"occlusion": False}),
+        Config("uniform-occlusion", "the objects' sky occlusion as a hidden share (no radiance, "
+               "no light back)", "darkening", {"occlusion": "uniform"}),
         Config("env-half", "env map at 1/2 resolution", "env", {"env_scale": 2}),
         Config("env-quarter", "env map at 1/4 resolution", "env", {"env_scale": 4}),
         Config("ss2", "supersampled 2×2 (antialiased edges)", "antialiasing", {"supersample": 2}),
         Config("ss3", "supersampled 3×3", "antialiasing", {"supersample": 3}),
+        Config("soft8", "soft shadows, 8 sun samples", "antialiasing", {"sun_samples": 8}),
+        Config("ss2-soft8", "supersampled 2×2, 8 sun samples", "antialiasing",
+               {"supersample": 2, "sun_samples": 8}),
+        Config("ss3-soft8", "supersampled 3×3, 8 sun samples", "antialiasing",
+               {"supersample": 3, "sun_samples": 8}),
         Config("pt32", "path traced, 32 spp (16 sun + 16 sky)", "reference", spp=32),
         Config("pt128", "path traced, 128 spp (64 + 64)", "reference", spp=128),
         Config("pt512", "path traced, 512 spp (256 + 256)", "reference", spp=512),

@@ -2,7 +2,7 @@
 """Where the shadow error comes from: the compositor's background factor against the
 reference's, per pixel of the shadow region.
 
-    python scripts/shadow_ratio.py [--scenes courtyard parking] [--supersample 2]
+    python scripts/shadow_ratio.py [--scenes courtyard parking] [--supersample 3] [--sun-samples 8]
 
 On real pixels the augmented frame is ``k·B`` (:mod:`ibl_dr.render.realtime`) and the reference
 in its ratio form is ``B·L_obj/L_noobj`` (:mod:`ibl_dr.differential`), so ``k_true = R/B`` is
@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def scene_rows(name: str, supersample: int) -> list[str]:
+def scene_rows(name: str, supersample: int, sun_samples: int) -> list[str]:
     from ibl_dr.augment import Augmenter
     from ibl_dr.display import auto_exposure, to_display
     from ibl_dr.evaluate import delta_e2000
@@ -40,7 +40,8 @@ def scene_rows(name: str, supersample: int) -> list[str]:
     cache, day = ROOT / ".cache", scene.capture.time.date().isoformat()
     rows = []
     with Augmenter(scene, ROOT / "results" / "offline" / name) as base:
-        aug = base.variant(supersample=supersample) if supersample != 1 else base
+        opts = {"supersample": supersample, "sun_samples": sun_samples}
+        aug = base.variant(**opts) if (supersample, sun_samples) != (1, 1) else base
         for label, clock, sun_scale, sky_scale in STATES[name]:
             when = f"{day}T{clock}:00"
             l = sun_position(scene.site, when).direction
@@ -78,14 +79,16 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", default=["courtyard", "parking"])
-    ap.add_argument("--supersample", type=int, default=2)
+    ap.add_argument("--supersample", type=int, default=3)
+    ap.add_argument("--sun-samples", type=int, default=8)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "shadow_ratio.md")
     args = ap.parse_args(argv)
-    rows = [r for sc in args.scenes for r in scene_rows(sc, args.supersample)]
+    rows = [r for sc in args.scenes for r in scene_rows(sc, args.supersample, args.sun_samples)]
     lines = [
         "# The shadow region: background factor k, ours against the reference's",
         "",
-        f"Command: `python scripts/shadow_ratio.py --supersample {args.supersample}`. "
+        f"Command: `python scripts/shadow_ratio.py --supersample {args.supersample} "
+        f"--sun-samples {args.sun_samples}`. "
         f"Machine: {one_line()}.",  # after the renders: it names Mitsuba's variant
         "",
         "| scene | state | pixels | n | mean k true / ours | mean abs diff | correlation "

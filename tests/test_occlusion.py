@@ -84,3 +84,38 @@ def test_light_exchange_reduces_to_the_uniform_occlusion_and_to_nothing(offline_
     np.testing.assert_allclose(ex.occlusion(Pa, zero, basis, lay, same, [rho]), 0.0, atol=1e-9)
     half = [0.5 * e for e in same]
     np.testing.assert_allclose(ex.occlusion(Pa, zero, basis, lay, half, [rho]), 0.5 * a, atol=1e-9)
+
+
+@pytest.mark.mitsuba
+def test_objects_self_exchange_reduces_to_visibility_under_uniform_light():
+    """Under uniform radiance the probe light the objects hide from a vertex is ``(1 − V)·E0``
+    (``V`` its unblocked share of the cosine rays), so with no light back (zero rounds, or
+    black objects) ``A = V·E0`` to float rounding; with their albedo ``ρ`` they give some
+    back, ``V·E0 ≤ A ≤ E0``, more the more of them a vertex sees."""
+    import dataclasses
+
+    from ibl_dr.envmap import SH_Y00
+    from ibl_dr.occlusion import object_self_occlusion
+    from ibl_dr.scene import load_scene
+
+    scene = load_scene(ROOT / "scenes" / "parking")
+    so = object_self_occlusion(scene, rays=32)
+    n = [len(v) for v in so.V]
+    E = np.array([0.5, 0.7, 1.1])
+    E0 = [np.tile(E, (k, 1)) for k in n]
+    L = [np.zeros((k, 9, 3)) for k in n]
+    for x in L:
+        x[:, 0] = E / (np.pi * SH_Y00)  # E(n) = Â0·L00·Y00
+    zero = [np.zeros((k, 3)) for k in n]
+    V = np.concatenate(so.V).astype(np.float64)[:, None]
+    assert (V < 0.9).sum() > 100  # Suzanne's eyes and ears hide much of their hemisphere
+    np.testing.assert_allclose(np.concatenate(so.ambient_exchange(E0, L, zero, rounds=0)), V * E,
+                               rtol=1e-12, atol=1e-12)  # fmt: skip
+    black = dataclasses.replace(so, hit_albedo=[np.zeros_like(a) for a in so.hit_albedo])
+    np.testing.assert_allclose(np.concatenate(black.ambient_exchange(E0, L, zero)), V * E,
+                               rtol=1e-12, atol=1e-12)  # fmt: skip
+    A = np.concatenate(so.ambient_exchange(E0, L, zero))
+    assert np.all(A >= V * E - 1e-12) and np.all(A <= E + 1e-12)
+    gain = (A - V * E)[:, 1]
+    hidden = 1.0 - V[:, 0]
+    assert gain[hidden > 0.3].mean() > 2 * gain[(hidden > 0) & (hidden < 0.1)].mean()

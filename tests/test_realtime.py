@@ -605,9 +605,9 @@ def test_self_visibility_scales_the_ambient_per_vertex(setups):
 
 @pytest.mark.gl
 def test_soft_shadows_keep_the_umbra_and_grade_the_edges(setups):
-    """Sun samples over the disc: the darkening inside the umbra (2 px from any edge) is the
-    hard shadow's to float rounding; at the edges some pixels take values between the hard
-    shadow's two; one sample is the hard shadow exactly."""
+    """Sun samples over the disc: the darkening inside the umbra (2 px from any edge) is, for
+    nearly every pixel, the hard shadow's to float rounding; at the edges some pixels take
+    values between the hard shadow's two; one sample is the hard shadow exactly."""
     from scipy.ndimage import binary_erosion
 
     from ibl_dr.render.realtime import RealtimeRenderer
@@ -625,8 +625,51 @@ def test_soft_shadows_keep_the_umbra_and_grade_the_edges(setups):
     shade = (kh < 1) & ~hard.coverage
     umbra = binary_erosion(shade, iterations=2)
     assert umbra.sum() > 30, umbra.sum()
-    np.testing.assert_allclose(ks[umbra], kh[umbra], atol=2e-6)
+    # the disc's penumbra may reach 2 px in (the next test checks every pixel)
+    assert np.mean(np.abs(ks[umbra] - kh[umbra]) < 2e-6) >= 0.9
     inside = kh[umbra].mean()
     between = ~hard.coverage & ~soft.coverage & (ks > inside + 0.02) & (ks < 1 - 0.02) & ~shade
     between |= shade & (ks > kh + 0.02)
     assert between.sum() > 10
+
+
+@pytest.mark.gl
+def test_soft_shadows_are_the_mean_light_of_their_sun_samples(setups):
+    """With sun samples the light left on a real pixel, ``k·B``, is the mean over the samples
+    of what each one's hard shadows leave, ``k_i·B_i`` with ``B_i = c·Pa + r_i·Pd·max(n·l_i,
+    0)`` (``r_i``: outside the real shadow volumes of ``l_i``) — in a real caster's penumbra
+    too, where the objects take only the share of the sun the real scene leaves. Tolerance:
+    the soft pass's direct term uses the disc's centre, ``|n·l_i − n·l| ≤ sin(sun radius)``."""
+    from ibl_dr import offline as O
+    from ibl_dr.render.realtime import (
+        _REAL_FLAG,
+        SUN_RADIUS_DEG,
+        RealtimeRenderer,
+        sun_disc_directions,
+    )
+
+    scene, lay, coeffs, c = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    K = 8
+    n = np.nan_to_num(O.camera_gbuffer(scene).normal.astype(np.float64))
+    amb = c * lit.Pa
+    light = B_mean = 0.0
+    r_sum = np.zeros(n.shape[:2])
+    with RealtimeRenderer(scene, lay, sky_weight=c) as r:
+        for d in sun_disc_directions(lit.l, K):
+            res = r.render(dataclasses.replace(lit, l=d), keep_stencil=True)
+            r_i = (res.stencil & _REAL_FLAG) == 0
+            B_i = amb + r_i[..., None] * lit.Pd * np.maximum(n @ d, 0.0)[..., None]
+            light = light + res.darkening * B_i / K
+            B_mean = B_mean + B_i / K
+            r_sum += r_i
+    with RealtimeRenderer(scene, lay, sky_weight=c, sun_samples=K) as r:
+        soft = r.render(lit)
+    real = ~soft.coverage & np.all(B_mean > 0, axis=-1)
+    want = light[real] / B_mean[real]
+    got = soft.darkening[real]
+    # the penumbra of a real caster across the objects' shadow: the case of this test
+    crossing = (r_sum[real] > 0) & (r_sum[real] < K) & (want[:, 0] < 0.9)
+    assert crossing.sum() > 20, crossing.sum()
+    tol = np.sin(np.radians(SUN_RADIUS_DEG)) * (lit.Pd / amb[real]).max()
+    np.testing.assert_allclose(got, want, atol=float(tol))

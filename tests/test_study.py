@@ -93,9 +93,12 @@ def test_configurations_vary_one_option_each():
         assert c.realtime == (c.spp is None)
         assert set(c.options) <= known
         # one change from the default, except the paper's basic rendering, which also turns
-        # off the default's self-occlusion (beyond the paper)
+        # off the default's self-occlusion (beyond the paper), and the antialiasing rows that
+        # combine supersampling with the sun's disc
         if c.name == "basic":
             assert c.options == {"ambient": "constant", "self_occlusion": False}
+        elif c.name.endswith("-soft8"):
+            assert set(c.options) == {"supersample", "sun_samples"}, c.name
         else:
             assert len(c.options) <= 1, c.name
     assert {"default", "no-self-occlusion", "ss2", "pt512"} <= {c.name for c in full}

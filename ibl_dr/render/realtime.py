@@ -227,6 +227,12 @@ void main() {
 """
 
 _DARKEN_VS = G.WORLD_VERTEX_SHADER
+#: The sun samples' real visibility ``f_r``: ``weight`` into the alpha.
+_WEIGHT_FS = """#version 330 core
+uniform float weight;
+out vec4 frag;
+void main() { frag = vec4(0.0, 0.0, 0.0, weight); }
+"""
 _DARKEN_FS = (
     """#version 330 core
 in vec3 v_world;
@@ -238,6 +244,8 @@ uniform int occlusion_on;       // 1: remove the objects' sky occlusion from the
 uniform float weight;           // > 0: accumulate weight·(k − 1) onto 1 (one of the sun
                                 //   samples); 0: write k
 uniform sampler2D ao_tex;       // the objects' occlusion a (RGB), row 0 at the bottom
+uniform int soft_fr;            // 1: f_r from fr_tex (alpha; the sun samples), 0: by state
+uniform sampler2D fr_tex;       // f_r, at the framebuffer's size
 uniform sampler2D b_tex;        // camera-space sun-bounce basis b (RGB) of the current sun
 uniform vec3 Pa;
 uniform vec3 Pd;
@@ -268,15 +276,17 @@ void main() {
         // the light a blocked sun leaves: sky (c·Pa) and the sun's bounce off the scene (b·Pd)
         vec3 amb = texture(c_tex, uv).rgb * Pa + texture(b_tex, uv).rgb * Pd;
         vec3 direct = Pd * max(nl, 0.0);
-        // the ambient's share of the light, 1 where there is no direct light (any ambient)
-        vec3 share = mix(vec3(1.0), amb / max(amb + direct, vec3(1e-30)),
-                         step(vec3(1e-30), direct));
+        // the share of the sun's disc the real scene leaves: all or none by the state, or
+        // the sun samples' mean (a real penumbra)
+        float fr = soft_fr == 1 ? texture(fr_tex, uv).a : (st == 2 ? 0.0 : 1.0);
+        vec3 B = amb + fr * direct;  // the light without the objects
+        vec3 on = step(vec3(1e-30), B);
+        vec3 a_share = mix(vec3(1.0), amb / max(B, vec3(1e-30)), on);  // the ambient's share
+        vec3 d_share = on * direct / max(B, vec3(1e-30));            // the (whole) sun's
         if (st == 0)  // the sun blocked, and the hidden sky
-            k = (1.0 - ao) * share;
-        else if (st == 1)  // sunlit: only the hidden sky
-            k = 1.0 - ao * share;
-        else
-            k = vec3(1.0 - ao);
+            k = 1.0 - ao * a_share - d_share;
+        else  // sunlit or real-shadowed: only the hidden sky
+            k = 1.0 - ao * a_share;
     }
     frag = vec4(weight > 0.0 ? weight * (k - 1.0) : k, 0.0);
 }
@@ -741,6 +751,8 @@ class RealtimeRenderer:
         self.p_volume = G.ShaderProgram(_VOLUME_VS, _DEPTH_FS, name="shadow volume")
         self.p_quad = G.ShaderProgram(_QUAD_VS, _DEPTH_FS, name="stencil quad")
         self.p_darken = G.ShaderProgram(_DARKEN_VS, _DARKEN_FS, name="darkening")
+        # no discard: the stencil test may run before it (llvmpipe)
+        self.p_weight = G.ShaderProgram(_DARKEN_VS, _WEIGHT_FS, name="sun-sample weight")
         self.quad_vao = int(G.GL.glGenVertexArrays(1))
         self.real_buf = [G.MeshBuffers.from_mesh(m) for _, m in self.real]
         self._vis = [np.asarray(v, np.float32) for v in self_visibility]
@@ -785,8 +797,10 @@ class RealtimeRenderer:
         for line in self.caster_log:
             log.info("caster %s", line)
         self.volumes = {"real": _VolumeBuffer(), "virtual": _VolumeBuffer()}
+        # per sun sample: (the real set's volumes, the virtual set's)
         self.soft_volumes = [
-            _VolumeBuffer() for _ in range(self.sun_samples if self.sun_samples > 1 else 0)
+            (_VolumeBuffer(), _VolumeBuffer())
+            for _ in range(self.sun_samples if self.sun_samples > 1 else 0)
         ]
         self.shadow_maps = {
             k: _ShadowMap(v, shadow_map_size) if v else None for k, v in sm_sets.items()
@@ -832,6 +846,14 @@ class RealtimeRenderer:
         self.ao_tex = _image_texture(ao)
         self.c_tex = _image_texture(c)
         self.b_tex = _image_texture(np.zeros((self.height, self.width, 3), np.float32))
+        self.fr_tex = _image_texture(np.zeros((1, 1, 1), np.float32))
+        if self.soft_volumes:  # the sun samples' real visibility, at the framebuffer's size
+            G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, self.fr_tex)
+            G.GL.glTexImage2D(
+                G.GL.GL_TEXTURE_2D, 0, G.GL.GL_RGBA32F, self.fbo.width, self.fbo.height, 0,
+                G.GL.GL_RGBA, G.GL.GL_FLOAT, None,
+            )  # fmt: skip
+            G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, 0)
         self._l = None
         self._sets_on = {"real": True, "virtual": True}
         self._dummy_sm = _image_texture(np.ones((1, 1, 1), np.float32))
@@ -906,10 +928,11 @@ class RealtimeRenderer:
                 self.p_depth.use()
                 sm.render(self.p_depth, l)
         dirs = sun_disc_directions(l, self.sun_samples)
-        for buf, d in zip(self.soft_volumes, dirs, strict=False):
-            parts = [shadow_volume(c, d) for c in self.casters["virtual"]]
-            parts = [p for p in parts if len(p)]
-            buf.upload(np.concatenate(parts) if parts else np.zeros((0, 4), np.float32))
+        for bufs, d in zip(self.soft_volumes, dirs, strict=False):
+            for buf, kind in zip(bufs, ("real", "virtual"), strict=True):
+                parts = [shadow_volume(c, d) for c in self.casters[kind]]
+                parts = [p for p in parts if len(p)]
+                buf.upload(np.concatenate(parts) if parts else np.zeros((0, 4), np.float32))
         self._l = l.copy()
 
     # -- passes
@@ -1134,6 +1157,11 @@ class RealtimeRenderer:
         GL.glBindTexture(GL.GL_TEXTURE_2D, self.b_tex)
         GL.glActiveTexture(GL.GL_TEXTURE0)
         pdk.set_uniform("b_tex", 4)
+        GL.glActiveTexture(GL.GL_TEXTURE5)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, self.fr_tex)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        pdk.set_uniform("fr_tex", 5)
+        pdk.set_uniform("soft_fr", 1 if weight > 0 else 0)
         pdk.set_uniform("occlusion_on", 1 if self.occlusion else 0)
         pdk.set_uniform("weight", float(weight))
         pdk.set_uniform("viewport", np.array([self.fbo.width, self.fbo.height], np.float64))
@@ -1169,13 +1197,48 @@ class RealtimeRenderer:
         GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
 
     def _darken_soft(self, Pa, Pd, l) -> None:
-        """Step 6 once per sun sample: its virtual volumes counted afresh (the real flag kept),
-        then the darkening passes adding ``(k − 1)/n`` onto the cleared 1."""
+        """Step 6 once per sun sample: its real volumes flagged and its virtual volumes counted
+        afresh — a point in the penumbra of a real caster is real-shadowed for some samples
+        only, and the objects take the rest of its sun — then the darkening passes adding
+        ``(k − 1)/n`` onto the cleared 1."""
         GL = G.GL
         n = len(self.soft_volumes)
-        for vol in self.soft_volumes:
+        self._real_visibility(n)
+        for real, virtual in self.soft_volumes:
             GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
-            GL.glStencilMask(_VIRTUAL_BITS)
+            GL.glStencilMask(0xFF)
+            GL.glClearStencil(0)
+            GL.glClear(GL.GL_STENCIL_BUFFER_BIT)
+            GL.glDepthFunc(GL.GL_LESS)
+            GL.glEnable(GL.GL_DEPTH_CLAMP)
+            for vol, mask in ((real, 0xFF), (virtual, _VIRTUAL_BITS)):
+                self.p_volume.use()
+                self.p_volume.set_uniform("clip_from_world", self.clip_from_world)
+                GL.glStencilMask(mask)
+                GL.glStencilFunc(GL.GL_ALWAYS, 0, 0xFF)
+                GL.glStencilOpSeparate(GL.GL_BACK, GL.GL_KEEP, GL.GL_INCR_WRAP, GL.GL_KEEP)
+                GL.glStencilOpSeparate(GL.GL_FRONT, GL.GL_KEEP, GL.GL_DECR_WRAP, GL.GL_KEEP)
+                vol.draw()
+                if vol is real:  # in a real volume of this sample → exactly the flag
+                    GL.glDisable(GL.GL_DEPTH_CLAMP)
+                    self._stencil_quad(GL.GL_LESS, _REAL_FLAG, _VIRTUAL_BITS, 0xFF)
+                    GL.glDepthFunc(GL.GL_LESS)
+                    GL.glEnable(GL.GL_DEPTH_CLAMP)
+            GL.glDisable(GL.GL_DEPTH_CLAMP)
+            GL.glEnable(GL.GL_BLEND)
+            GL.glBlendFuncSeparate(GL.GL_ONE, GL.GL_ONE, GL.GL_ZERO, GL.GL_ONE)
+            self._darken(Pa, Pd, l, sun=True, weight=1.0 / n)
+            GL.glDisable(GL.GL_BLEND)
+
+    def _real_visibility(self, n: int) -> None:
+        """``f_r`` for the soft darkening: per sun sample, its real volumes flagged, then
+        ``1/n`` added onto the alpha of the real surfaces outside them; the alpha is copied to
+        ``fr_tex`` and cleared back (the object pass's coverage is elsewhere)."""
+        GL = G.GL
+        pw = self.p_weight
+        for real, _ in self.soft_volumes:
+            GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
+            GL.glStencilMask(0xFF)
             GL.glClearStencil(0)
             GL.glClear(GL.GL_STENCIL_BUFFER_BIT)
             GL.glDepthFunc(GL.GL_LESS)
@@ -1185,12 +1248,30 @@ class RealtimeRenderer:
             GL.glStencilFunc(GL.GL_ALWAYS, 0, 0xFF)
             GL.glStencilOpSeparate(GL.GL_BACK, GL.GL_KEEP, GL.GL_INCR_WRAP, GL.GL_KEEP)
             GL.glStencilOpSeparate(GL.GL_FRONT, GL.GL_KEEP, GL.GL_DECR_WRAP, GL.GL_KEEP)
-            vol.draw()
+            real.draw()
             GL.glDisable(GL.GL_DEPTH_CLAMP)
+            GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
+            GL.glStencilMask(0x00)
+            GL.glStencilFunc(GL.GL_EQUAL, 0, _VIRTUAL_BITS)  # outside this sample's volumes
+            GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_TRUE)
+            GL.glDepthFunc(GL.GL_LEQUAL)
             GL.glEnable(GL.GL_BLEND)
-            GL.glBlendFuncSeparate(GL.GL_ONE, GL.GL_ONE, GL.GL_ZERO, GL.GL_ONE)
-            self._darken(Pa, Pd, l, sun=True, weight=1.0 / n)
+            GL.glBlendFuncSeparate(GL.GL_ZERO, GL.GL_ONE, GL.GL_ONE, GL.GL_ONE)
+            pw.use()
+            pw.set_uniform("clip_from_world", self.clip_from_world)
+            pw.set_uniform("weight", 1.0 / n)
+            for b in self.real_buf:
+                b.draw()
             GL.glDisable(GL.GL_BLEND)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, self.fr_tex)
+        GL.glCopyTexSubImage2D(GL.GL_TEXTURE_2D, 0, 0, 0, 0, 0, self.fbo.width, self.fbo.height)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        GL.glDisable(GL.GL_STENCIL_TEST)
+        pw.set_uniform("weight", 0.0)  # alpha back to 0 on the real surfaces
+        for b in self.real_buf:
+            b.draw()
+        GL.glEnable(GL.GL_STENCIL_TEST)
+        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
 
     def _occlusion_window(self, on: bool) -> None:
         """Scissor the occlusion passes to the window of the occlusion's nonzero pixels."""
@@ -1215,15 +1296,16 @@ class RealtimeRenderer:
         self.ctx.make_current()
         for b in self.real_buf + self.virtual_buf:
             b.delete()
-        for v in [*self.volumes.values(), *self.soft_volumes]:
+        for v in [*self.volumes.values(), *(b for pair in self.soft_volumes for b in pair)]:
             v.delete()
         for sm in self.shadow_maps.values():
             if sm is not None:
                 sm.delete()
         self.probes.delete()
-        for p in (self.p_depth, self.p_object, self.p_volume, self.p_quad, self.p_darken):
+        for p in (self.p_depth, self.p_object, self.p_volume, self.p_quad, self.p_darken,
+                  self.p_weight):  # fmt: skip
             p.delete()
-        G.GL.glDeleteTextures(4, [self.c_tex, self._dummy_sm, self.ao_tex, self.b_tex])
+        G.GL.glDeleteTextures(5, [self.c_tex, self._dummy_sm, self.ao_tex, self.b_tex, self.fr_tex])
         G.GL.glDeleteVertexArrays(1, [self.quad_vao])
         self.fbo.delete()
         if self._own_ctx:
