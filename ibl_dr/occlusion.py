@@ -148,7 +148,7 @@ class LightExchange:
     positions: np.ndarray
 
     def __post_init__(self):
-        self._sun = (None, None)
+        self._sun = []  # (basis, terms), the newest last: augmenters sharing this exchange
         self.lost_irradiance = np.zeros((len(self.pixels), 3))
 
     def ground_link(self, so: SelfOcclusion) -> list:
@@ -184,11 +184,13 @@ class LightExchange:
         return [-np.stack([C[c] @ aE[:, c] for c in range(3)], axis=1) for C, _ in ground]
 
     def sun_terms(self, basis, layout) -> dict:
-        """Per relight ``basis`` (cached on its identity): ``E_amb`` and ``lost`` per unit
+        """Per relight ``basis`` (the last four cached on their identity — the study's variants
+        share one exchange and take turns): ``E_amb`` and ``lost`` per unit
         ``Pa`` and per unit ``Pd`` (``"seen_a"``, ``"seen_d"``, ``"lost_a"``, ``"lost_d"``, each
         ``(N, 3)``) and, per object, ``g`` ``(N,)`` = 1/M·Σ max(n_i·l, 0)·s(h_i)."""
-        if self._sun[0] is basis:
-            return self._sun[1]
+        for b, terms in self._sun:
+            if b is basis:
+                return terms
         from ibl_dr.volume import source_vector
 
         a = source_vector(layout, basis.a, basis.sky)
@@ -207,7 +209,7 @@ class LightExchange:
                 s = ~R.cast_rays(self.mscene, o, np.broadcast_to(l, o.shape)).valid
                 np.add.at(g, row[lit], c[lit] * s)
             out["g"].append(g / self.rays)
-        self._sun = (basis, out)
+        self._sun = [*self._sun[-3:], (basis, out)]
         return out
 
     def occlusion(self, Pa, Pd, basis, layout, E_objects, albedos, ground=None) -> np.ndarray:
