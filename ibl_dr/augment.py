@@ -172,6 +172,7 @@ class Augmenter:
         )
         self._bounce_shown = None
         self._exchange_vertices = None
+        self._exchange_terms = (None, None)  # (relight basis, its LightExchange.sun_terms)
         self.planner = None
         if plan:
             self.planner = part(
@@ -368,10 +369,13 @@ class Augmenter:
             if self.exchange is not None:
                 if self._ground is None and self._self_so is not None:
                     self._ground = self.exchange.ground_link(self._self_so)
+                if self._exchange_terms[0] is not basis:  # per sun: shadow rays from the hits
+                    self._exchange_terms = (basis, self.exchange.sun_terms(basis, self.layout))
                 a = self.exchange.occlusion(
                     e.Pa, Pd, basis, self.layout,
                     [E[u] for E, u in zip(E_objects, self.exchange.used, strict=True)],
                     [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
+                    terms=self._exchange_terms[1],
                 )  # fmt: skip
                 self.renderer.set_sky_occlusion(a, self.exchange.pixels)
                 if self._ground is not None:
@@ -402,7 +406,7 @@ class Augmenter:
         own occlusion factor), ``"radiance"``: the objects' radiance exchange
         (:meth:`ibl_dr.occlusion.SelfOcclusion.ambient_exchange`, then offset ``A − E0``);
         plus ``Pd`` times the sun fill (:meth:`ibl_dr.render.realtime.RealtimeRenderer.
-        sun_fill`; none for ``Pd = 0``)."""
+        sun_fill`)."""
         from ibl_dr import volume as V
         from ibl_dr.envmap import sh9_irradiance
 
@@ -416,7 +420,9 @@ class Augmenter:
                 n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
                 w = V.trilinear_weights(self.layout, np.asarray(m.vertices, np.float64))
                 self._exchange_vertices.append((w[0], w[1], n))
-        on = np.any(Pd > 0) and self.renderer.self_sun_fill is not None
+        # kept current with the sun even while it is hidden (Pd = 0): the frame it comes out
+        # pays no shadow rays
+        on = self.renderer.self_sun_fill is not None
         k = len(self._exchange_vertices)
         fills = self.renderer.sun_fill(l) if on else [None] * k
         sun = [np.zeros((len(n), 3)) if f is None else Pd * f for (_, _, n), f in

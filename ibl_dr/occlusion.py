@@ -148,7 +148,6 @@ class LightExchange:
     positions: np.ndarray
 
     def __post_init__(self):
-        self._sun = []  # (basis, terms), the newest last: augmenters sharing this exchange
         self.lost_irradiance = np.zeros((len(self.pixels), 3))
 
     def ground_link(self, so: SelfOcclusion) -> list:
@@ -184,13 +183,10 @@ class LightExchange:
         return [-np.stack([C[c] @ aE[:, c] for c in range(3)], axis=1) for C, _ in ground]
 
     def sun_terms(self, basis, layout) -> dict:
-        """Per relight ``basis`` (the last four cached on their identity — the study's variants
-        share one exchange and take turns): ``E_amb`` and ``lost`` per unit
+        """Per relight ``basis`` (the caller keeps them while its sun stays: shadow rays):
+        ``E_amb`` and ``lost`` per unit
         ``Pa`` and per unit ``Pd`` (``"seen_a"``, ``"seen_d"``, ``"lost_a"``, ``"lost_d"``, each
         ``(N, 3)``) and, per object, ``g`` ``(N,)`` = 1/M·Σ max(n_i·l, 0)·s(h_i)."""
-        for b, terms in self._sun:
-            if b is basis:
-                return terms
         from ibl_dr.volume import source_vector
 
         a = source_vector(layout, basis.a, basis.sky)
@@ -209,18 +205,20 @@ class LightExchange:
                 s = ~R.cast_rays(self.mscene, o, np.broadcast_to(l, o.shape)).valid
                 np.add.at(g, row[lit], c[lit] * s)
             out["g"].append(g / self.rays)
-        self._sun = [*self._sun[-3:], (basis, out)]
         return out
 
-    def occlusion(self, Pa, Pd, basis, layout, E_objects, albedos, ground=None) -> np.ndarray:
+    def occlusion(
+        self, Pa, Pd, basis, layout, E_objects, albedos, ground=None, terms=None
+    ) -> np.ndarray:
         """``a`` ``(N, 3)`` for the frame's ``Pa``, ``Pd`` (RGB; ``Pd`` 0 without a sun) and
         relight ``basis``; ``E_objects``: per object, its ambient irradiance ``(n_used, 3)`` at
         its ``used`` vertices; ``albedos``: per object, ``ρ_o`` RGB; ``ground``: :meth:`ground_link`
-        (then a second round, the objects lit by the surfaces as the first left them), or None.
-        0 where ``E_amb`` is 0."""
+        (then a second round, the objects lit by the surfaces as the first left them), or None;
+        ``terms``: :meth:`sun_terms` of ``basis`` when the caller has them. 0 where ``E_amb``
+        is 0."""
         Pa = np.asarray(Pa, np.float64).reshape(1, 3)
         Pd = np.asarray(Pd, np.float64).reshape(1, 3)
-        t = self.sun_terms(basis, layout)
+        t = self.sun_terms(basis, layout) if terms is None else terms
         E = t["seen_a"] * Pa + t["seen_d"] * Pd
         lost = t["lost_a"] * Pa + t["lost_d"] * Pd
 
