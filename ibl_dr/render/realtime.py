@@ -956,7 +956,9 @@ class RealtimeRenderer:
         prog.set_uniform("sm_bias", 1e-4)
         prog.set_uniform("sm_normal_offset", 1.5 * texel)
 
-    def _draw_volumes(self, kind: str, write_mask: int) -> None:
+    def _draw_volumes(self, kind, write_mask: int) -> None:
+        """Count the volumes ``kind`` (``"real"``, ``"virtual"`` or a volume buffer) into the
+        stencil bits ``write_mask`` (z-fail: back faces +1, front faces −1)."""
         GL = G.GL
         self.p_volume.use()
         self.p_volume.set_uniform("clip_from_world", self.clip_from_world)
@@ -964,7 +966,17 @@ class RealtimeRenderer:
         GL.glStencilFunc(GL.GL_ALWAYS, 0, 0xFF)
         GL.glStencilOpSeparate(GL.GL_BACK, GL.GL_KEEP, GL.GL_INCR_WRAP, GL.GL_KEEP)
         GL.glStencilOpSeparate(GL.GL_FRONT, GL.GL_KEEP, GL.GL_DECR_WRAP, GL.GL_KEEP)
-        self.volumes[kind].draw()
+        (self.volumes[kind] if isinstance(kind, str) else kind).draw()
+
+    def _clear_stencil_for_volumes(self) -> None:
+        """Stencil cleared to 0, colour writes off, depth clamped (a sun sample's volumes)."""
+        GL = G.GL
+        GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
+        GL.glStencilMask(0xFF)
+        GL.glClearStencil(0)
+        GL.glClear(GL.GL_STENCIL_BUFFER_BIT)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glEnable(GL.GL_DEPTH_CLAMP)
 
     def _quad(self) -> None:
         self.p_quad.use()
@@ -1205,25 +1217,14 @@ class RealtimeRenderer:
         n = len(self.soft_volumes)
         self._real_visibility(n)
         for real, virtual in self.soft_volumes:
-            GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
-            GL.glStencilMask(0xFF)
-            GL.glClearStencil(0)
-            GL.glClear(GL.GL_STENCIL_BUFFER_BIT)
+            self._clear_stencil_for_volumes()
+            self._draw_volumes(real, 0xFF)
+            GL.glDisable(GL.GL_DEPTH_CLAMP)
+            # in a real volume of this sample → exactly the flag
+            self._stencil_quad(GL.GL_LESS, _REAL_FLAG, _VIRTUAL_BITS, 0xFF)
             GL.glDepthFunc(GL.GL_LESS)
             GL.glEnable(GL.GL_DEPTH_CLAMP)
-            for vol, mask in ((real, 0xFF), (virtual, _VIRTUAL_BITS)):
-                self.p_volume.use()
-                self.p_volume.set_uniform("clip_from_world", self.clip_from_world)
-                GL.glStencilMask(mask)
-                GL.glStencilFunc(GL.GL_ALWAYS, 0, 0xFF)
-                GL.glStencilOpSeparate(GL.GL_BACK, GL.GL_KEEP, GL.GL_INCR_WRAP, GL.GL_KEEP)
-                GL.glStencilOpSeparate(GL.GL_FRONT, GL.GL_KEEP, GL.GL_DECR_WRAP, GL.GL_KEEP)
-                vol.draw()
-                if vol is real:  # in a real volume of this sample → exactly the flag
-                    GL.glDisable(GL.GL_DEPTH_CLAMP)
-                    self._stencil_quad(GL.GL_LESS, _REAL_FLAG, _VIRTUAL_BITS, 0xFF)
-                    GL.glDepthFunc(GL.GL_LESS)
-                    GL.glEnable(GL.GL_DEPTH_CLAMP)
+            self._draw_volumes(virtual, _VIRTUAL_BITS)
             GL.glDisable(GL.GL_DEPTH_CLAMP)
             GL.glEnable(GL.GL_BLEND)
             GL.glBlendFuncSeparate(GL.GL_ONE, GL.GL_ONE, GL.GL_ZERO, GL.GL_ONE)
@@ -1237,18 +1238,8 @@ class RealtimeRenderer:
         GL = G.GL
         pw = self.p_weight
         for real, _ in self.soft_volumes:
-            GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
-            GL.glStencilMask(0xFF)
-            GL.glClearStencil(0)
-            GL.glClear(GL.GL_STENCIL_BUFFER_BIT)
-            GL.glDepthFunc(GL.GL_LESS)
-            GL.glEnable(GL.GL_DEPTH_CLAMP)
-            self.p_volume.use()
-            self.p_volume.set_uniform("clip_from_world", self.clip_from_world)
-            GL.glStencilFunc(GL.GL_ALWAYS, 0, 0xFF)
-            GL.glStencilOpSeparate(GL.GL_BACK, GL.GL_KEEP, GL.GL_INCR_WRAP, GL.GL_KEEP)
-            GL.glStencilOpSeparate(GL.GL_FRONT, GL.GL_KEEP, GL.GL_DECR_WRAP, GL.GL_KEEP)
-            real.draw()
+            self._clear_stencil_for_volumes()
+            self._draw_volumes(real, 0xFF)
             GL.glDisable(GL.GL_DEPTH_CLAMP)
             GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
             GL.glStencilMask(0x00)
