@@ -302,7 +302,9 @@ def _cmd_evaluate(args) -> int:
         )
     print(
         f"summary: ΔE2000 object {s['object_delta_e2000_mean']:.2f}, shadow "
-        f"{s['shadow_delta_e2000_mean']:.2f}; real time {s['realtime_ms_per_frame']:.1f} ms"
+        f"{s['shadow_delta_e2000_mean']:.2f}; real time {s['realtime_ms_per_frame']:.1f} ms "
+        f"({s['realtime_ms_per_frame_sun_moved']:.0f} ms at a new sun, "
+        f"{s['realtime_ms_sun_maps']:.0f} of them the per-sun maps)"
     )
     return 0
 

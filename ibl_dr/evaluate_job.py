@@ -16,8 +16,10 @@ additive form's figures beside it); and their differences:
 - ``Pa``, ``Pd`` against the true lighting of the state;
 - probe irradiance at the object's vertices against Mitsuba's
   (:func:`ibl_dr.evaluate.secondary_irradiance_truth`);
-- real-time milliseconds per frame (estimate + probes + render + composite; the per-sun maps
-  are rebuilt only when the sun moves and timed apart).
+- real-time milliseconds per frame (estimate + probes + render + composite) at a sun that has
+  not moved; ``realtime_ms_sun_moved``: the state's first frame, which rebuilds the per-sun
+  maps, shadow volumes and sun-sample shares, with its stages (``sun_maps``: the estimate and
+  relight bases, most of it).
 
 Writes ``evaluate.json`` (per-frame entries and a ``summary``) and per frame ``augmented.png``,
 ``reference.png``, ``delta_e.png`` and ``reference.exr`` into the output folder.
@@ -147,7 +149,9 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
 
     truth = true_lighting(state)
     B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=cache)
-    aug.frame(B, when)  # warm: the per-sun bases (timed apart)
+    t0 = time.perf_counter()
+    warm = aug.frame(B, when)  # warm: the per-sun bases (timed apart)
+    ms_sun_moved = 1e3 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     a = aug.frame(B, when)
     ms_frame = 1e3 * (time.perf_counter() - t0)
@@ -203,6 +207,8 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
         "plan": None if a.plan is None else a.plan.to_json(),
         "ablation": ablation,
         "realtime_ms": ms_frame,
+        "realtime_ms_sun_moved": ms_sun_moved,
+        "realtime_ms_stages_sun_moved": warm.ms,
         "realtime_ms_stages": a.ms,
     }
 
@@ -342,6 +348,8 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
         "Pd_rel_error": _mean(entries, ("Pd_rel_error",)),
         "probe_irradiance_rel_error": _mean(entries, ("probe_irradiance_rel_error",)),
         "realtime_ms_per_frame": _mean(entries, ("realtime_ms",)),
+        "realtime_ms_per_frame_sun_moved": _mean(entries, ("realtime_ms_sun_moved",)),
+        "realtime_ms_sun_maps": _mean(entries, ("realtime_ms_stages_sun_moved", "sun_maps")),
         "ablation": abl,
     }
     report = {

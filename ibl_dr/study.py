@@ -18,7 +18,7 @@ the offline env map's resolution):
 - the paper's shadow darkening; no sky occlusion by the objects, or the occlusion as a hidden
   share of the hemisphere (instead of the light exchange by radiance, the default);
 - the env map at ½ and ¼ of its resolution;
-- the render supersampled 2×2 and 3×3 (antialiased silhouettes and shadow edges), soft
+- the render supersampled 2×2, 3×3 and 4×4 (antialiased silhouettes and shadow edges), soft
   shadows from 8 directions over the sun's disc, both;
 - without the objects' own occlusion of their ambient (per vertex, with the light of their
   sunlit parts; by radiance by default), or with it from the visibility fit of Jimenez 2016;
@@ -26,7 +26,8 @@ the offline env map's resolution):
   1000 + spp) — what a reference costs.
 
 Time: the real-time pipeline's median wall time per frame (estimate + probes + render +
-composite; the per-sun maps are rebuilt when the sun moves and timed apart), after a warm-up;
+composite; the per-sun maps, shadow volumes and sun-sample shares are rebuilt when the sun
+moves and timed apart: ``ms_sun_moved``, the first frame at each state's sun), after a warm-up;
 a path-traced configuration's wall time of its two crop renders (with and without objects).
 
 Writes ``study.csv`` (one row per scene, frame and configuration), ``study.md`` (the table per
@@ -104,6 +105,9 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
                {"supersample": 2, "sun_samples": 8}),
         Config("ss3-soft8", "supersampled 3×3, 8 sun samples", "antialiasing",
                {"supersample": 3, "sun_samples": 8}),
+        Config("ss4", "supersampled 4×4", "antialiasing", {"supersample": 4}),
+        Config("ss4-soft8", "supersampled 4×4, 8 sun samples", "antialiasing",
+               {"supersample": 4, "sun_samples": 8}),
         Config("pt32", "path traced, 32 spp (16 sun + 16 sky)", "reference", spp=32),
         Config("pt128", "path traced, 128 spp (64 + 64)", "reference", spp=128),
         Config("pt512", "path traced, 512 spp (256 + 256)", "reference", spp=512),
@@ -293,7 +297,9 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                                 base.variant(**cfg.options) if cfg.options else base
                             )
                         aug = variants[cfg.name]
+                        t = time.perf_counter()
                         aug.frame(B, when)  # the per-sun maps of this variant (timed apart)
+                        row["ms_sun_moved"] = 1e3 * (time.perf_counter() - t)
                         aug.estimator.reset_draws()  # every configuration: the same samples
                         a = aug.frame(B, when)
                         ms = None  # timed below, all variants in turn
@@ -314,6 +320,7 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
                         ms = 1e3 * (time.perf_counter() - t)
                         test = DF.composite(pair, B)
                         row["Pa_rel_error"] = None
+                        row["ms_sun_moved"] = None
                     row.update(_errors(test, ref, regions, exposure))
                     row.update(floor)
                     row["ms"] = ms
@@ -350,6 +357,7 @@ def summarise(rows: list[dict]) -> list[dict]:
         e = {"config": n, "label": rs[0]["label"], "group": rs[0]["group"],
              "frames": len(rs), "object_delta_e2000": mean("object_delta_e2000"),
              "shadow_delta_e2000": mean("shadow_delta_e2000"), "ms": mean("ms"),
+             "ms_sun_moved": mean("ms_sun_moved"),
              "object_delta_e2000_additive": mean("object_delta_e2000_additive"),
              "shadow_delta_e2000_additive": mean("shadow_delta_e2000_additive"),
              "reference_noise_object": mean("reference_noise_object"),
@@ -412,18 +420,22 @@ def markdown(summary: list[dict], meta: dict) -> str:
         "Error: mean ΔE2000 of the display images against the reference, over the virtual "
         "object's pixels and over its shadow on the real scene (off the silhouettes); "
         "`mean` is the two averaged. Time: the real-time pipeline's median ms per frame "
-        "(estimate + probes + render + composite) or, for the path tracer, its crop renders. "
+        "(estimate + probes + render + composite) at a sun that has not moved or, for the path "
+        "tracer, its crop renders; *sun moved*: one frame's, the first at a new sun, with the "
+        "per-sun maps, shadow volumes and sun-sample shares rebuilt (one frame per state: "
+        "noisier). "
         "**P**: on the Pareto front — no configuration is more accurate at a time less than "
         f"{100 * TIME_TOLERANCE:.0f} % above its own (timings here scatter by about that much).",
         "",
-        "| configuration | varies | object ΔE | shadow ΔE | mean ΔE | ms / frame | P |",
-        "|---|---|---:|---:|---:|---:|:-:|",
+        "| configuration | varies | object ΔE | shadow ΔE | mean ΔE | ms / frame | sun moved | P |",
+        "|---|---|---:|---:|---:|---:|---:|:-:|",
     ]
     for e in summary:
         lines.append(
             f"| {e['label']} | {e['group']} | {_fmt(e['object_delta_e2000'])} | "
             f"{_fmt(e['shadow_delta_e2000'])} | {_fmt(e['delta_e2000'])} | "
-            f"{_fmt(e['ms'], '{:.1f}')} | {'**P**' if e['pareto'] else ''} |"
+            f"{_fmt(e['ms'], '{:.1f}')} | {_fmt(e.get('ms_sun_moved'), '{:.0f}')} | "
+            f"{'**P**' if e['pareto'] else ''} |"
         )
     front = sorted((e for e in summary if e["pareto"]), key=lambda e: e["ms"])
     lines += ["", "## Along the front: what each step of accuracy costs", "",
@@ -510,7 +522,7 @@ def write_csv(path, rows: list[dict]) -> None:
     cols = ["scene", "frame", "config", "group", "label", "object_delta_e2000",
             "shadow_delta_e2000", "object_rmse_rel", "shadow_rmse_rel",
             "object_delta_e2000_additive", "shadow_delta_e2000_additive", "Pa_rel_error", "ms",
-            "ms_p25", "ms_p75", "reference_spp", "reference_noise_object",
+            "ms_p25", "ms_p75", "ms_sun_moved", "reference_spp", "reference_noise_object",
             "reference_noise_shadow"]  # fmt: skip
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")

@@ -188,6 +188,7 @@ def test_evaluate_quick_runs_end_to_end(offline_quick_parking, tmp_path):
         "Pd_rel_error",
         "probe_irradiance_rel_error",
         "realtime_ms_per_frame",
+        "realtime_ms_per_frame_sun_moved",
         "reference_noise_delta_e2000_object",
         "reference_noise_delta_e2000_shadow",
         "shadow_delta_e2000_mean_additive_reference",

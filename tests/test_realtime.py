@@ -673,3 +673,45 @@ def test_soft_shadows_are_the_mean_light_of_their_sun_samples(setups):
     assert crossing.sum() > 20, crossing.sum()
     tol = np.sin(np.radians(SUN_RADIUS_DEG)) * (lit.Pd / amb[real]).max()
     np.testing.assert_allclose(got, want, atol=float(tol))
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("case", [0, 1], ids=[c[0] for c in CASES])
+def test_soft_shares_are_rebuilt_when_the_sun_moves_and_keep_the_occlusion(setups, case):
+    """The sun samples' shares are kept per sun: a render at ``l₁``, one at ``l₂``, and ``l₁``
+    again give the first image exactly, and ``l₂`` matches a fresh renderer's. With the
+    objects' sky occlusion on, the soft darkening equals the hard one to float rounding
+    away from every shadow edge (3 px: the disc's penumbra reaches 2 px, the previous tests),
+    where all samples agree: the soft pass removes the same ambient share ``a·c·Pa/B``. (The
+    parking's suzanne casts through the shadow map, one for all samples: its shadow's edges
+    too.)"""
+    from scipy.ndimage import binary_dilation
+
+    from ibl_dr.render.realtime import _REAL_FLAG, RealtimeRenderer
+
+    name, when = CASES[case]
+    scene, lay, coeffs, c = setups[name]
+    lit1 = _lighting(scene, when, coeffs)
+    lit2 = _lighting(scene, when[:11] + "13:00:00", coeffs)
+    H, W = c.shape[:2]
+    ao = np.zeros((H, W), np.float32)
+    ao[H // 3 :, W // 4 : 3 * W // 4] = 0.25  # any occlusion: the renderer takes it as given
+    with RealtimeRenderer(scene, lay, sky_weight=c, sky_occlusion=ao, sun_samples=8) as r:
+        a, b, a2 = r.render(lit1), r.render(lit2), r.render(lit1)
+    with RealtimeRenderer(scene, lay, sky_weight=c, sky_occlusion=ao, sun_samples=8) as r:
+        b_fresh = r.render(lit2)
+    with RealtimeRenderer(scene, lay, sky_weight=c, sky_occlusion=ao) as r:
+        hard = r.render(lit1, keep_stencil=True)
+    np.testing.assert_array_equal(a2.layer, a.layer)
+    np.testing.assert_array_equal(b_fresh.layer, b.layer)
+    assert np.abs(a.layer - b.layer).max() > 0.1  # the shadow moved
+    real = ~hard.coverage & ~a.coverage
+    sets = [hard.shadow_on_real() & (hard.darkening[..., 0] < 0.9), (hard.stencil & _REAL_FLAG) > 0]
+    edges = np.logical_or.reduce(
+        [binary_dilation(m, iterations=3) & binary_dilation(~m, iterations=3) for m in sets]
+    )
+    far = real & ~edges
+    occluded_shadow = far & (ao > 0) & sets[0]
+    occluded_lit = far & (ao > 0) & ~sets[0] & ~sets[1]
+    assert occluded_shadow.sum() > 30 and occluded_lit.sum() > 300
+    np.testing.assert_allclose(a.darkening[far], hard.darkening[far], atol=1e-5)

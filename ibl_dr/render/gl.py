@@ -345,7 +345,7 @@ class FloatFramebuffer:
     def _read(self, fmt, gltype, dtype, channels: int) -> np.ndarray:
         self._check()
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self.fbo)
-        if fmt in (GL.GL_RGBA, GL.GL_RGB):
+        if fmt in (GL.GL_RGBA, GL.GL_RGB, GL.GL_RED):
             GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
             GL.glClampColor(GL.GL_CLAMP_READ_COLOR, GL.GL_FALSE)
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
@@ -357,6 +357,10 @@ class FloatFramebuffer:
     def read_rgba(self) -> np.ndarray:
         """``(H, W, 4)`` float32 colour, row 0 at the top."""
         return self._read(GL.GL_RGBA, GL.GL_FLOAT, np.float32, 4)
+
+    def read_red(self) -> np.ndarray:
+        """``(H, W)`` float32 red channel, row 0 at the top."""
+        return self._read(GL.GL_RED, GL.GL_FLOAT, np.float32, 1)
 
     def read_color(self) -> np.ndarray:
         """``(H, W, 3)`` float32 colour (RGB), row 0 at the top."""

@@ -38,7 +38,15 @@ exact in a premultiplied form: with the samples' ``(rgb, α)``, ``P = mean(rgb·
 objects' radiance times their coverage) and ``K = mean(rgb·(1 − α))`` (the background's
 factor), the pixel is ``P + K·B`` (:meth:`RenderResult.composite`) — antialiased object
 silhouettes and shadow edges, which a per-pixel ``(rgb, α)`` cannot hold where an object edge
-and a shadow edge share a pixel. The sun's penumbra (0.53° wide) is not modelled.
+and a shadow edge share a pixel.
+
+**Soft shadows** (``sun_samples = K > 1``): the virtual objects' shadow on the real scene
+averaged over ``K`` directions on the sun's disc (:data:`SUN_RADIUS_DEG`), each with its own
+real and virtual volumes: when the sun moves, per sample, the share ``f_r`` of the disc outside
+every real volume and ``f_v`` in a virtual one and no real one (:meth:`RealtimeRenderer.
+_soft_shares`, functions of the sun alone); then every frame one darkening pass with them
+(:meth:`RealtimeRenderer._darken_soft`). The objects' own sun (step 5) stays the hard one of
+the disc's centre.
 """
 
 from __future__ import annotations
@@ -227,12 +235,34 @@ void main() {
 """
 
 _DARKEN_VS = G.WORLD_VERTEX_SHADER
-#: The sun samples' real visibility ``f_r``: ``weight`` into the alpha.
+#: A sun sample's share ``weight`` onto the channels the colour mask lets through (``f_r``:
+#: alpha, ``f_v``: red); no discard, so the stencil test may run before it (llvmpipe).
 _WEIGHT_FS = """#version 330 core
 uniform float weight;
 out vec4 frag;
-void main() { frag = vec4(0.0, 0.0, 0.0, weight); }
+void main() { frag = vec4(weight); }
 """
+#: :data:`_WEIGHT_FS` where a shadow-map caster of the virtual set shades and the real set's
+#: map does not (the objects' shadow through the fallback maps).
+_WEIGHT_SM_FS = (
+    """#version 330 core
+in vec3 v_world;
+in vec3 v_normal;
+uniform float weight;
+uniform float sm_normal_offset;
+out vec4 frag;
+"""
+    + _SHADOW_MAP_GLSL
+    + """
+void main() {
+    vec3 n = normalize(v_normal);
+    if (!gl_FrontFacing) n = -n;
+    vec3 q = v_world + sm_normal_offset * n;
+    if (sm_lit(0, q) > 0.5 || sm_lit(1, q) < 0.5) discard;
+    frag = vec4(weight);
+}
+"""
+)
 _DARKEN_FS = (
     """#version 330 core
 in vec3 v_world;
@@ -241,11 +271,9 @@ uniform int mode;               // 0: normal-aware, 1: paper
 uniform int use_shadow_map;     // 1: darken only where the virtual shadow map says shadowed
 uniform int state;              // 0: in the objects' sun shadow; 1: sunlit; 2: no sun
 uniform int occlusion_on;       // 1: remove the objects' sky occlusion from the ambient
-uniform float weight;           // > 0: accumulate weight·(k − 1) onto 1 (one of the sun
-                                //   samples); 0: write k
 uniform sampler2D ao_tex;       // the objects' occlusion a (RGB), row 0 at the bottom
-uniform int soft_fr;            // 1: f_r from fr_tex (alpha; the sun samples), 0: by state
-uniform sampler2D fr_tex;       // f_r, at the framebuffer's size
+uniform int soft;               // 1: the sun samples' means from f_tex, every real pixel
+uniform sampler2D f_tex;        // f_r (alpha), f_v (red), at the framebuffer's size
 uniform sampler2D b_tex;        // camera-space sun-bounce basis b (RGB) of the current sun
 uniform vec3 Pa;
 uniform vec3 Pd;
@@ -257,12 +285,34 @@ out vec4 frag;
 """
     + _SHADOW_MAP_GLSL
     + """
+// the shares of the light without the objects, B = amb + fr·direct, that are the ambient's
+// and the (whole) sun's
+void shares(vec3 amb, vec3 direct, float fr, out vec3 a_share, out vec3 d_share) {
+    vec3 B = amb + fr * direct;
+    vec3 on = step(vec3(1e-30), B);
+    a_share = mix(vec3(1.0), amb / max(B, vec3(1e-30)), on);
+    d_share = on * direct / max(B, vec3(1e-30));
+}
+
 void main() {
     vec3 n = normalize(v_normal);
     if (!gl_FrontFacing) n = -n;
     float nl = dot(n, light_dir);
     vec2 uv = gl_FragCoord.xy / viewport;
     vec3 ao = occlusion_on == 1 ? texture(ao_tex, uv).rgb : vec3(0.0);
+    if (soft == 1) {  // the mean over the sun samples of the k below
+        vec4 f = texture(f_tex, uv);  // f_r: outside the real volumes; f_v: in the objects'
+        if (f.r == 0.0 && all(equal(ao, vec3(0.0)))) { frag = vec4(1.0, 1.0, 1.0, 0.0); return; }
+        if (mode == 1) {
+            frag = vec4(1.0 - (nl > 0.0 ? f.r : 0.0) * Pd / max(Pa + Pd, vec3(1e-30)), 0.0);
+            return;
+        }
+        vec3 a_share, d_share;
+        shares(texture(c_tex, uv).rgb * Pa + texture(b_tex, uv).rgb * Pd, Pd * max(nl, 0.0),
+               f.a, a_share, d_share);
+        frag = vec4(1.0 - ao * a_share - f.r * d_share, 0.0);
+        return;
+    }
     vec3 q = v_world + sm_normal_offset * n;
     int st = state;
     if (st != 2 && nl <= 0.0) st = 2;  // facing away from the sun: ambient light only
@@ -276,19 +326,14 @@ void main() {
         // the light a blocked sun leaves: sky (c·Pa) and the sun's bounce off the scene (b·Pd)
         vec3 amb = texture(c_tex, uv).rgb * Pa + texture(b_tex, uv).rgb * Pd;
         vec3 direct = Pd * max(nl, 0.0);
-        // the share of the sun's disc the real scene leaves: all or none by the state, or
-        // the sun samples' mean (a real penumbra)
-        float fr = soft_fr == 1 ? texture(fr_tex, uv).a : (st == 2 ? 0.0 : 1.0);
-        vec3 B = amb + fr * direct;  // the light without the objects
-        vec3 on = step(vec3(1e-30), B);
-        vec3 a_share = mix(vec3(1.0), amb / max(B, vec3(1e-30)), on);  // the ambient's share
-        vec3 d_share = on * direct / max(B, vec3(1e-30));            // the (whole) sun's
+        vec3 a_share, d_share;  // the real scene leaves all of the sun or none, by the state
+        shares(amb, direct, st == 2 ? 0.0 : 1.0, a_share, d_share);
         if (st == 0)  // the sun blocked, and the hidden sky
             k = 1.0 - ao * a_share - d_share;
         else  // sunlit or real-shadowed: only the hidden sky
             k = 1.0 - ao * a_share;
     }
-    frag = vec4(weight > 0.0 ? weight * (k - 1.0) : k, 0.0);
+    frag = vec4(k, 0.0);
 }
 """
 )
@@ -751,8 +796,10 @@ class RealtimeRenderer:
         self.p_volume = G.ShaderProgram(_VOLUME_VS, _DEPTH_FS, name="shadow volume")
         self.p_quad = G.ShaderProgram(_QUAD_VS, _DEPTH_FS, name="stencil quad")
         self.p_darken = G.ShaderProgram(_DARKEN_VS, _DARKEN_FS, name="darkening")
-        # no discard: the stencil test may run before it (llvmpipe)
         self.p_weight = G.ShaderProgram(_DARKEN_VS, _WEIGHT_FS, name="sun-sample weight")
+        self.p_weight_sm = G.ShaderProgram(
+            _DARKEN_VS, _WEIGHT_SM_FS, name="sun-sample weight (maps)"
+        )
         self.quad_vao = int(G.GL.glGenVertexArrays(1))
         self.real_buf = [G.MeshBuffers.from_mesh(m) for _, m in self.real]
         self._vis = [np.asarray(v, np.float32) for v in self_visibility]
@@ -846,15 +893,17 @@ class RealtimeRenderer:
         self.ao_tex = _image_texture(ao)
         self.c_tex = _image_texture(c)
         self.b_tex = _image_texture(np.zeros((self.height, self.width, 3), np.float32))
-        self.fr_tex = _image_texture(np.zeros((1, 1, 1), np.float32))
-        if self.soft_volumes:  # the sun samples' real visibility, at the framebuffer's size
-            G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, self.fr_tex)
+        self.f_tex = _image_texture(np.zeros((1, 1, 1), np.float32))
+        if self.soft_volumes:  # the sun samples' f_r and f_v, at the framebuffer's size
+            G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, self.f_tex)
             G.GL.glTexImage2D(
                 G.GL.GL_TEXTURE_2D, 0, G.GL.GL_RGBA32F, self.fbo.width, self.fbo.height, 0,
                 G.GL.GL_RGBA, G.GL.GL_FLOAT, None,
             )  # fmt: skip
             G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, 0)
         self._l = None
+        self._soft_l = None
+        self._soft_box = None
         self._sets_on = {"real": True, "virtual": True}
         self._dummy_sm = _image_texture(np.ones((1, 1, 1), np.float32))
 
@@ -934,6 +983,7 @@ class RealtimeRenderer:
                 parts = [p for p in parts if len(p)]
                 buf.upload(np.concatenate(parts) if parts else np.zeros((0, 4), np.float32))
         self._l = l.copy()
+        self._soft_l = None  # the sun samples' shares: rebuilt at the next soft darkening
 
     # -- passes
     def _bind_shadow_maps(self, prog: G.ShaderProgram, unit: int, *, real: bool = True) -> None:
@@ -1145,11 +1195,12 @@ class RealtimeRenderer:
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
 
-    def _darken(self, Pa, Pd, l, *, sun: bool, weight: float = 0.0) -> None:
+    def _darken(self, Pa, Pd, l, *, sun: bool, soft: bool = False) -> None:
         """The background factors ``k`` on the real surfaces (module docstring, step 6): in the
         objects' sun shadow (stencil count ≠ 0 and not flagged; or stencil 0 and in a
         shadow-map caster's shadow) and, with the sky occlusion on, everywhere else near the
-        objects (sunlit: stencil 0; real-shadowed: flagged; no sun: all)."""
+        objects (sunlit: stencil 0; real-shadowed: flagged; no sun: all). ``soft``: one pass
+        over every real pixel from the sun samples' ``f_r``, ``f_v`` (:meth:`_darken_soft`)."""
         GL = G.GL
         pdk = self.p_darken
         pdk.use()
@@ -1170,15 +1221,20 @@ class RealtimeRenderer:
         GL.glActiveTexture(GL.GL_TEXTURE0)
         pdk.set_uniform("b_tex", 4)
         GL.glActiveTexture(GL.GL_TEXTURE5)
-        GL.glBindTexture(GL.GL_TEXTURE_2D, self.fr_tex)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, self.f_tex)
         GL.glActiveTexture(GL.GL_TEXTURE0)
-        pdk.set_uniform("fr_tex", 5)
-        pdk.set_uniform("soft_fr", 1 if weight > 0 else 0)
+        pdk.set_uniform("f_tex", 5)
+        pdk.set_uniform("soft", 1 if soft else 0)
         pdk.set_uniform("occlusion_on", 1 if self.occlusion else 0)
-        pdk.set_uniform("weight", float(weight))
         pdk.set_uniform("viewport", np.array([self.fbo.width, self.fbo.height], np.float64))
         self._bind_shadow_maps(pdk, 1)
         GL.glDepthFunc(GL.GL_LEQUAL)
+        if soft:  # every real pixel: k = 1 where neither f_v nor the occlusion changes it
+            GL.glDisable(GL.GL_STENCIL_TEST)
+            GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+            self._draw_darkening(state=0, shadow_map=False)
+            GL.glEnable(GL.GL_STENCIL_TEST)
+            return
         if not sun:  # the sky occlusion alone, every real pixel
             GL.glDisable(GL.GL_STENCIL_TEST)
             GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_FALSE)
@@ -1209,60 +1265,99 @@ class RealtimeRenderer:
         GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
 
     def _darken_soft(self, Pa, Pd, l) -> None:
-        """Step 6 once per sun sample: its real volumes flagged and its virtual volumes counted
-        afresh — a point in the penumbra of a real caster is real-shadowed for some samples
-        only, and the objects take the rest of its sun — then the darkening passes adding
-        ``(k − 1)/n`` onto the cleared 1."""
+        """Step 6 with sun samples: one darkening pass over the window of the sun samples'
+        shares (:meth:`_soft_shares`, rebuilt when the sun has moved) and of the occlusion,
+        ``k = 1 − a·a_share − f_v·d_share`` with ``B = c·Pa + b·Pd + f_r·Pd·max(n·l, 0)``: the
+        mean of the samples' own ``k`` (every term but ``f_v``'s is the same for all samples),
+        so a point in a real caster's penumbra loses to the objects only the sun the real
+        scene leaves it."""
+        if self._soft_l is None:
+            self._soft_shares()
+            self._soft_l = l.copy()
+        boxes = [b for b in (self._soft_box, self.ao_box if self.occlusion else None) if b]
+        if not boxes:
+            return
+        x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+        x1 = max(b[0] + b[2] for b in boxes)
+        y1 = max(b[1] + b[3] for b in boxes)
+        G.GL.glEnable(G.GL.GL_SCISSOR_TEST)
+        G.GL.glScissor(x0, y0, x1 - x0, y1 - y0)
+        self._darken(Pa, Pd, l, sun=True, soft=True)
+        G.GL.glDisable(G.GL.GL_SCISSOR_TEST)
+
+    def _soft_shares(self) -> None:
+        """The sun samples' shares into ``f_tex``, functions of the sun alone (the camera and
+        the geometry are fixed). Per sample, its real volumes counted (``1/n`` onto ``f_r``,
+        the alpha, outside them) then flagged, and its virtual volumes counted afresh (``1/n``
+        onto ``f_v``, the red, in one and not flagged, or in a virtual shadow map's shadow
+        where the stencil is 0). ``_soft_box``: the window (x, y, w, h, GL rows) of the
+        ``f_v > 0`` pixels, None where there are none. The real surfaces are left as cleared."""
         GL = G.GL
         n = len(self.soft_volumes)
-        self._real_visibility(n)
+        pw = self.p_weight
+        pw.use()
+        pw.set_uniform("clip_from_world", self.clip_from_world)
+        GL.glDisable(GL.GL_STENCIL_TEST)
+        GL.glStencilFunc(GL.GL_ALWAYS, 0, 0xFF)
+        self._add_weight(pw, 0.0, (GL.GL_TRUE, GL.GL_TRUE), blend=False)  # f_v, f_r from 0
+        GL.glEnable(GL.GL_STENCIL_TEST)
+        sm_virtual = self.shadow_maps["virtual"] is not None
+        if sm_virtual:
+            self.p_weight_sm.use()
+            self.p_weight_sm.set_uniform("clip_from_world", self.clip_from_world)
+            self._bind_shadow_maps(self.p_weight_sm, 1)
+        red, alpha = (GL.GL_TRUE, GL.GL_FALSE), (GL.GL_FALSE, GL.GL_TRUE)
         for real, virtual in self.soft_volumes:
             self._clear_stencil_for_volumes()
             self._draw_volumes(real, 0xFF)
             GL.glDisable(GL.GL_DEPTH_CLAMP)
+            GL.glStencilFunc(GL.GL_EQUAL, 0, _VIRTUAL_BITS)  # outside this sample's volumes
+            self._add_weight(pw, 1.0 / n, alpha)
             # in a real volume of this sample → exactly the flag
             self._stencil_quad(GL.GL_LESS, _REAL_FLAG, _VIRTUAL_BITS, 0xFF)
             GL.glDepthFunc(GL.GL_LESS)
             GL.glEnable(GL.GL_DEPTH_CLAMP)
             self._draw_volumes(virtual, _VIRTUAL_BITS)
             GL.glDisable(GL.GL_DEPTH_CLAMP)
-            GL.glEnable(GL.GL_BLEND)
-            GL.glBlendFuncSeparate(GL.GL_ONE, GL.GL_ONE, GL.GL_ZERO, GL.GL_ONE)
-            self._darken(Pa, Pd, l, sun=True, weight=1.0 / n)
-            GL.glDisable(GL.GL_BLEND)
-
-    def _real_visibility(self, n: int) -> None:
-        """``f_r`` for the soft darkening: per sun sample, its real volumes flagged, then
-        ``1/n`` added onto the alpha of the real surfaces outside them; the alpha is copied to
-        ``fr_tex`` and cleared back (the object pass's coverage is elsewhere)."""
-        GL = G.GL
-        pw = self.p_weight
-        for real, _ in self.soft_volumes:
-            self._clear_stencil_for_volumes()
-            self._draw_volumes(real, 0xFF)
-            GL.glDisable(GL.GL_DEPTH_CLAMP)
-            GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
-            GL.glStencilMask(0x00)
-            GL.glStencilFunc(GL.GL_EQUAL, 0, _VIRTUAL_BITS)  # outside this sample's volumes
-            GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_TRUE)
-            GL.glDepthFunc(GL.GL_LEQUAL)
-            GL.glEnable(GL.GL_BLEND)
-            GL.glBlendFuncSeparate(GL.GL_ZERO, GL.GL_ONE, GL.GL_ONE, GL.GL_ONE)
-            pw.use()
-            pw.set_uniform("clip_from_world", self.clip_from_world)
-            pw.set_uniform("weight", 1.0 / n)
-            for b in self.real_buf:
-                b.draw()
-            GL.glDisable(GL.GL_BLEND)
-        GL.glBindTexture(GL.GL_TEXTURE_2D, self.fr_tex)
+            # the count cleared where flagged: count ≠ 0 is in the objects' shadow alone
+            self._stencil_quad(GL.GL_EQUAL, _REAL_FLAG, _REAL_FLAG, _VIRTUAL_BITS)
+            GL.glStencilFunc(GL.GL_LESS, 0, _VIRTUAL_BITS)
+            self._add_weight(pw, 1.0 / n, red)
+            if sm_virtual:
+                GL.glStencilFunc(GL.GL_EQUAL, 0, 0xFF)
+                self._add_weight(self.p_weight_sm, 1.0 / n, red)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, self.f_tex)
         GL.glCopyTexSubImage2D(GL.GL_TEXTURE_2D, 0, 0, 0, 0, 0, self.fbo.width, self.fbo.height)
         GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        # the objects' own red is counted in too: a window a little larger, never smaller
+        ys, xs = np.nonzero(self.fbo.read_red()[::-1] > 0)  # GL rows
+        self._soft_box = (
+            (int(xs.min()), int(ys.min()), int(np.ptp(xs)) + 1, int(np.ptp(ys)) + 1)
+            if len(ys)
+            else None
+        )
         GL.glDisable(GL.GL_STENCIL_TEST)
-        pw.set_uniform("weight", 0.0)  # alpha back to 0 on the real surfaces
+        self._add_weight(pw, 1.0, red, blend=False)  # back to the cleared (1, 1, 1, 0)
+        self._add_weight(pw, 0.0, alpha, blend=False)
+        GL.glEnable(GL.GL_STENCIL_TEST)
+
+    def _add_weight(self, prog: G.ShaderProgram, weight: float, channels, *, blend=True) -> None:
+        """``weight`` added (or with ``blend`` False, written) onto the ``channels`` (red,
+        alpha) ``(GLboolean, GLboolean)`` of the real surfaces where the stencil test set by
+        the caller passes."""
+        GL = G.GL
+        GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
+        GL.glStencilMask(0x00)
+        GL.glColorMask(channels[0], GL.GL_FALSE, GL.GL_FALSE, channels[1])
+        GL.glDepthFunc(GL.GL_LEQUAL)
+        if blend:
+            GL.glEnable(GL.GL_BLEND)
+            GL.glBlendFunc(GL.GL_ONE, GL.GL_ONE)
+        prog.use()
+        prog.set_uniform("weight", weight)
         for b in self.real_buf:
             b.draw()
-        GL.glEnable(GL.GL_STENCIL_TEST)
-        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+        GL.glDisable(GL.GL_BLEND)
 
     def _occlusion_window(self, on: bool) -> None:
         """Scissor the occlusion passes to the window of the occlusion's nonzero pixels."""
@@ -1294,9 +1389,9 @@ class RealtimeRenderer:
                 sm.delete()
         self.probes.delete()
         for p in (self.p_depth, self.p_object, self.p_volume, self.p_quad, self.p_darken,
-                  self.p_weight):  # fmt: skip
+                  self.p_weight, self.p_weight_sm):  # fmt: skip
             p.delete()
-        G.GL.glDeleteTextures(5, [self.c_tex, self._dummy_sm, self.ao_tex, self.b_tex, self.fr_tex])
+        G.GL.glDeleteTextures(5, [self.c_tex, self._dummy_sm, self.ao_tex, self.b_tex, self.f_tex])
         G.GL.glDeleteVertexArrays(1, [self.quad_vao])
         self.fbo.delete()
         if self._own_ctx:
