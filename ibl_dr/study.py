@@ -421,9 +421,10 @@ def markdown(summary: list[dict], meta: dict) -> str:
         "object's pixels and over its shadow on the real scene (off the silhouettes); "
         "`mean` is the two averaged. Time: the real-time pipeline's median ms per frame "
         "(estimate + probes + render + composite) at a sun that has not moved or, for the path "
-        "tracer, its crop renders; *sun moved*: one frame's, the first at a new sun, with the "
-        "per-sun maps, shadow volumes and sun-sample shares rebuilt (one frame per state: "
-        "noisier). "
+        "tracer, its crop renders; *sun moved*: the first frame at each state's sun (one frame "
+        "per state: noisier), with what the configuration rebuilds itself — its shadow "
+        "volumes, sun-sample shares and light-exchange terms, and its own per-sun maps where "
+        "it changes them; the default's frame comes first and builds the shared maps. "
         "**P**: on the Pareto front — no configuration is more accurate at a time less than "
         f"{100 * TIME_TOLERANCE:.0f} % above its own (timings here scatter by about that much).",
         "",

@@ -902,7 +902,7 @@ class RealtimeRenderer:
             )  # fmt: skip
             G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, 0)
         self._l = None
-        self._soft_l = None
+        self._soft_stale = True  # the sun samples' shares: rebuilt at the next soft darkening
         self._soft_box = None
         self._sets_on = {"real": True, "virtual": True}
         self._dummy_sm = _image_texture(np.ones((1, 1, 1), np.float32))
@@ -983,7 +983,7 @@ class RealtimeRenderer:
                 parts = [p for p in parts if len(p)]
                 buf.upload(np.concatenate(parts) if parts else np.zeros((0, 4), np.float32))
         self._l = l.copy()
-        self._soft_l = None  # the sun samples' shares: rebuilt at the next soft darkening
+        self._soft_stale = True
 
     # -- passes
     def _bind_shadow_maps(self, prog: G.ShaderProgram, unit: int, *, real: bool = True) -> None:
@@ -1271,9 +1271,9 @@ class RealtimeRenderer:
         mean of the samples' own ``k`` (every term but ``f_v``'s is the same for all samples),
         so a point in a real caster's penumbra loses to the objects only the sun the real
         scene leaves it."""
-        if self._soft_l is None:
+        if self._soft_stale:
             self._soft_shares()
-            self._soft_l = l.copy()
+            self._soft_stale = False
         boxes = [b for b in (self._soft_box, self.ao_box if self.occlusion else None) if b]
         if not boxes:
             return
@@ -1298,7 +1298,6 @@ class RealtimeRenderer:
         pw.use()
         pw.set_uniform("clip_from_world", self.clip_from_world)
         GL.glDisable(GL.GL_STENCIL_TEST)
-        GL.glStencilFunc(GL.GL_ALWAYS, 0, 0xFF)
         self._add_weight(pw, 0.0, (GL.GL_TRUE, GL.GL_TRUE), blend=False)  # f_v, f_r from 0
         GL.glEnable(GL.GL_STENCIL_TEST)
         sm_virtual = self.shadow_maps["virtual"] is not None
