@@ -10,4 +10,4 @@ from ibl_dr import backend as _backend
 
 _backend.bootstrap()
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"

@@ -184,6 +184,13 @@ class Augmenter:
         r"""The OpenGL context the renderer draws in (shared with :meth:`variant`\ s)."""
         return self.renderer.ctx
 
+    def prepare_other_skies(self, l) -> None:
+        """Make now what the estimate may switch to later (the CIE overcast sky's ``c`` at the
+        samples and its relight basis for the sun ``l``), so that a live replay's frame never
+        waits for them (:func:`ibl_dr.replay.replay`'s pre-roll)."""
+        self.estimator.overcast_sky_weight()
+        self.relighter.overcast(self.relighter.basis(l))
+
     def variant(self, **changes) -> Augmenter:
         """An augmenter with ``changes`` to the options (the constructor's keywords), sharing
         this one's OpenGL context and every part the changes do not touch. Close it apart."""
@@ -328,6 +335,8 @@ class Augmenter:
         e = r.estimate
         ms["estimate"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter() - t_maps
+        if r.sky_source.get("selected", "measured") != "measured":
+            basis = self.relighter.overcast(basis)  # the sky the estimate found (sun hidden)
         if self.volume is None:
             self.volume = V.IrradianceVolume(self.layout, basis)
         elif self.volume.basis is not basis:

@@ -38,6 +38,11 @@ NORTH = np.array([0.0, 0.0, -1.0])
 #: ``mitsuba_to_world = world_from_camera @ MITSUBA_FROM_GL_CAMERA``.
 MITSUBA_FROM_GL_CAMERA = np.diag([-1.0, 1.0, -1.0, 1.0])
 
+#: Angular radius of the sun's disc (degrees): half the 0.5358° apparent diameter of Mitsuba's
+#: ``sun`` / ``sunsky`` emitters. Every sun disc of the project (the references' suns, the shadow
+#: rays over the disc, the real-time renderer's soft shadows) uses this one value.
+SUN_RADIUS_DEG = 0.5358 / 2
+
 
 # --------------------------------------------------------------------------- equirect mapping
 

@@ -100,3 +100,15 @@ def sh9_irradiance(coeffs: np.ndarray, normals: np.ndarray) -> np.ndarray:
         raise ValueError(f"coeffs: expected shape (..., 9, 3), got {c.shape}")
     Y = sh9_basis(normals) * A_HAT
     return np.einsum("...k,...kc->...c", Y, c)
+
+
+def rotate_azimuth(L: np.ndarray, degrees: float) -> np.ndarray:
+    """``L`` ``(H, W, C)`` rotated about the zenith so that what was at azimuth ``φ`` is at
+    ``φ + degrees`` (clockwise from north, seen from above): a periodic shift of the columns,
+    linear between columns for a fractional shift."""
+    W = L.shape[1]
+    shift = (float(degrees) / 360.0) * W
+    k = int(np.floor(shift))
+    f = shift - k
+    a = np.roll(L, k, axis=1)
+    return a if f == 0 else (1 - f) * a + f * np.roll(a, 1, axis=1)

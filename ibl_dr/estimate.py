@@ -105,6 +105,7 @@ pure numpy, channel-first ``(3, N)`` arrays, the 2×2 solves in closed form (no 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 import time
@@ -157,6 +158,10 @@ class Estimate:
     invalid samples by reason. ``rel_noise`` ``(3,)``: the fitted relative noise ``σ̂``.
     ``sun_term_mean``: mean ``s·max(n·l, 0)`` of the directly sunlit samples (0 if none).
     ``model``: ``"2term"`` or ``"3term"``. ``reason``: ``"ok"`` or what limited the estimate.
+    ``Pa_sigma_noise``, ``Pd_sigma_noise``: the part of the sigmas that is the samples' noise
+    (it averages out over frames; ``None``: all of it), when a caller has added the model's
+    own error (:class:`ibl_dr.perframe.FrameEstimator`: the sky shape); ``sigma_parts``: the
+    terms of that sum by name.
     """
 
     Pa: np.ndarray
@@ -174,6 +179,9 @@ class Estimate:
     rel_noise: np.ndarray = field(default_factory=lambda: np.zeros(3))
     sun_term_mean: float = 0.0
     iterations: int = 0
+    Pa_sigma_noise: np.ndarray | None = None
+    Pd_sigma_noise: np.ndarray | None = None
+    sigma_parts: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         """JSON-safe dict of every field (lists, floats, ``None`` for ``inf``/NaN)."""
@@ -1032,6 +1040,122 @@ def _solve(
     )
 
 
+@functools.lru_cache(maxsize=256)
+def _t_factor(replicates: int) -> float:
+    """Student-t quantile of ``replicates − 1`` degrees of freedom at the normal's 2σ level,
+    over 2 (0 below 2 replicates)."""
+    if replicates < 2:
+        return 0.0
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf(0.5 + math.erf(2 / math.sqrt(2)) / 2, replicates - 1)) / 2.0
+
+
+#: :func:`cluster_jackknife` leaves out the replicates that keep less of a parameter's
+#: precision than this.
+MIN_KEPT_PRECISION = 0.25
+
+
+@dataclass(frozen=True)
+class ClusterSpread:
+    """What :func:`cluster_jackknife` found: the jackknife standard errors ``Pa``, ``Pd``
+    ``(3,)`` (noise and model error together), the replicates each used ``(3,)`` and the
+    number of clusters ``groups``."""
+
+    Pa: np.ndarray
+    Pd: np.ndarray
+    replicates_pa: np.ndarray
+    replicates_pd: np.ndarray
+    groups: int
+
+    def model_sigmas(self, noise_pa, noise_pd) -> tuple[np.ndarray, np.ndarray]:
+        """``(σ_model_Pa, σ_model_Pd)`` ``(3,)``: the spread beyond the fit's own noise,
+        ``√max(0, σ_jk² − σ_noise²)``, times the Student-t factor of its replicates
+        (``t_{m−1}(0.97725)/2``): with few clusters the spread is itself uncertain, and this
+        keeps ``±2σ`` at the normal's 95.45 %. 0 where fewer than 2 replicates were left."""
+
+        def one(jk, noise, m):
+            noise = np.where(np.isfinite(noise), noise, 0.0)
+            k = np.array([_t_factor(int(x)) for x in m])
+            return k * np.sqrt(np.maximum(jk**2 - noise**2, 0.0))
+
+        return one(self.Pa, noise_pa, self.replicates_pa), one(
+            self.Pd, noise_pd, self.replicates_pd
+        )
+
+
+def cluster_jackknife(I, X, est: Estimate, clusters, *, model: str = "3term",
+                      cutoff: float = 4.0) -> ClusterSpread:  # fmt: skip
+    """Leave-one-cluster-out jackknife of the fit ``est`` (:class:`ClusterSpread`) on samples
+    ``I`` ``(n, 3)`` with packed columns ``X`` ``(17, n)`` (:data:`PACK_ROWS`), ``clusters``
+    ``(n,)`` int labels (e.g. surface × sunlit): the fit's weighted least squares (weights
+    ``1/ẑ²`` of ``est``'s prediction, its inliers ``|r| ≤ cutoff·σ̂``) re-solved without each
+    cluster in turn, ``σ² = (m−1)/m Σ_g (θ₍₋g₎ − θ̂)²`` about the all-sample solution ``θ̂``
+    over the ``m`` replicates used (Efron & Stein 1981; cluster-robust: samples of one surface
+    share its model errors — a sky shape that is wrong lights one wall too much and another
+    too little, and the clusters then disagree more than their noise says). Channels where
+    ``est`` did not fit ``Pd`` (its sigma 0 or inf) are re-solved for ``Pa`` alone. A replicate
+    that keeps less than :data:`MIN_KEPT_PRECISION` of a parameter's precision (its cluster
+    held most of the information, e.g. the only shadowed surface for ``Pa``) is left out for
+    that parameter — it would measure the noise amplified, not the model's error. Fewer than 2
+    clusters give ``inf``."""
+    It = np.asarray(I, dtype=np.float64).T
+    lab = np.unique(np.asarray(clusters), return_inverse=True)[1]
+    G = int(lab.max()) + 1 if lab.size else 0
+    if G < 2:
+        inf = np.full(3, np.inf)
+        return ClusterSpread(inf, inf, np.zeros(3, int), np.zeros(3, int), G)
+    z = np.pi * It / X[0:3]
+    c = X[3:6]
+    g = np.broadcast_to(X[6] * np.maximum(X[7], 0.0), c.shape)
+    if model == "3term":
+        g = g + X[8:11]
+    Pa, Pd = est.Pa[:, None], est.Pd[:, None]
+    zh = c * Pa + g * Pd
+    ok = zh > 0
+    r = np.where(ok, z / np.where(ok, zh, 1.0) - 1.0, np.inf)
+    tau = cutoff * np.maximum(est.rel_noise, 1e-6)[:, None]
+    w = np.where(np.abs(r) <= tau, 1.0 / np.where(ok, zh, 1.0) ** 2, 0.0)
+    pd_free = np.isfinite(est.Pd_sigma) & (est.Pd_sigma > 0)
+
+    onehot = np.zeros((lab.size, G))
+    onehot[np.arange(lab.size), lab] = 1.0
+    wc, wg = w * c, w * g
+    S = list((np.stack([wc * c, wc * g, wg * g, wc * z, wg * z]).reshape(15, -1) @ onehot)
+             .reshape(5, 3, G))  # fmt: skip
+    T = [x.sum(axis=1, keepdims=True) for x in S]
+    cc, cg, gg, cz, gz = (t - x for t, x in zip(T, S, strict=True))  # leave-one-out sums
+    det = cc * gg - cg * cg
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pa2, pd2 = (gg * cz - cg * gz) / det, (cc * gz - cg * cz) / det
+        pa1 = cz / cc
+    pa = np.where(pd_free[:, None], pa2, pa1)
+    pd = np.where(pd_free[:, None], pd2, 0.0)
+
+    with np.errstate(divide="ignore", invalid="ignore"):  # the all-sample solution
+        det_all = T[0] * T[2] - T[1] ** 2
+        pa_all = np.where(pd_free[:, None], (T[2] * T[3] - T[1] * T[4]) / det_all, T[3] / T[0])
+        pd_all = np.where(pd_free[:, None], (T[0] * T[4] - T[1] * T[3]) / det_all, 0.0)
+
+        # the precision of each parameter a replicate keeps: leaving out a cluster that holds
+        # most of it measures the noise amplified, not the model's error
+        prec_pa = np.where(pd_free[:, None], det / gg, cc)
+        prec_pa_all = np.where(pd_free[:, None], det_all / T[2], T[0])
+        keep_pa = prec_pa >= MIN_KEPT_PRECISION * prec_pa_all
+        keep_pd = det / cc >= MIN_KEPT_PRECISION * det_all / T[0]
+
+    def jk(v, full, keep):
+        keep = keep & np.isfinite(v)
+        n = keep.sum(axis=1)
+        var = (n - 1) / np.maximum(n, 1) * np.sum(np.where(keep, (v - full) ** 2, 0.0), axis=1)
+        return np.where(n >= 2, np.sqrt(var), 0.0), n
+
+    (sd_pa, m_pa), (sd_pd, m_pd) = jk(pa, pa_all, keep_pa), jk(pd, pd_all, keep_pd)
+    sd_pd = np.where(pd_free, sd_pd, 0.0)
+    m_pd = np.where(pd_free, m_pd, 0)
+    return ClusterSpread(sd_pa, sd_pd, m_pa, m_pd, G)
+
+
 # --------------------------------------------------------------------------- temporal filter
 
 
@@ -1140,9 +1264,21 @@ class TemporalFilter:
         dt_s = float(dt_s)
         if not (math.isfinite(dt_s) and dt_s >= 0):
             raise ValueError(f"TemporalFilter.update: dt_s must be finite and ≥ 0, got {dt_s!r}")
+
+        def parts(sig, noise):  # (the frame's noise, the model's error that does not average)
+            sig = np.asarray(sig, dtype=np.float64)
+            if noise is None:
+                return sig, np.zeros(3)
+            noise = np.asarray(noise, dtype=np.float64)
+            with np.errstate(invalid="ignore"):
+                sys2 = np.where(np.isfinite(sig), np.maximum(sig**2 - noise**2, 0.0), 0.0)
+            return noise, sys2
+
+        n_pa, sys_pa = parts(estimate.Pa_sigma, estimate.Pa_sigma_noise)
+        n_pd, sys_pd = parts(estimate.Pd_sigma, estimate.Pd_sigma_noise)
         with np.errstate(invalid="ignore", over="ignore"):
-            Pa, P_pa, st_a = self._step("Pa", estimate.Pa, estimate.Pa_sigma, dt_s)
-            Pd, P_pd, st_d = self._step("Pd", estimate.Pd, estimate.Pd_sigma, dt_s)
+            Pa, P_pa, st_a = self._step("Pa", estimate.Pa, n_pa, dt_s)
+            Pd, P_pd, st_d = self._step("Pd", estimate.Pd, n_pd, dt_s)
         visible = estimate.sun_visible
         if st_d == "held" and self._last is not None:
             visible = self._last.sun_visible
@@ -1150,8 +1286,10 @@ class TemporalFilter:
             estimate,
             Pa=Pa.copy(),
             Pd=Pd.copy(),
-            Pa_sigma=np.sqrt(P_pa),
-            Pd_sigma=np.sqrt(P_pd),
+            Pa_sigma=np.sqrt(P_pa + sys_pa),
+            Pd_sigma=np.sqrt(P_pd + sys_pd),
+            Pa_sigma_noise=np.sqrt(P_pa) if estimate.Pa_sigma_noise is not None else None,
+            Pd_sigma_noise=np.sqrt(P_pd) if estimate.Pd_sigma_noise is not None else None,
             sun_visible=bool(visible),
             reason=f"{estimate.reason}; temporal filter: Pa {st_a}, Pd {st_d}",
         )

@@ -28,23 +28,67 @@ Writes ``evaluate.json`` (per-frame entries and a ``summary``) and per frame ``a
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-#: (label, local clock time, sun_scale, sky_scale) per embedded scene, on its capture day.
+
+@dataclass(frozen=True)
+class LightingState:
+    """One evaluation frame's lighting: ``label``, local ``clock`` time (HH:MM) on ``day``
+    (ISO date; default the scene's capture day), ``sun_scale``, ``sky_scale``, and ``sky``: the
+    scene's own sky when ``None``, else a ``[capture.truth]``-like table of another
+    (:func:`ibl_dr.skies.sky_state`)."""
+
+    label: str
+    clock: str
+    sun_scale: float = 1.0
+    sky_scale: float = 1.0
+    sky: dict | None = None
+    day: str | None = None
+
+    def when(self, scene) -> str:
+        return f"{self.day or scene.capture.time.date().isoformat()}T{self.clock}:00"
+
+    def state(self, scene):
+        """``(when, sky state)`` of this frame at ``scene``."""
+        from ibl_dr.skies import sky_state
+        from ibl_dr.sun import sun_position
+
+        when = self.when(scene)
+        l = sun_position(scene.site, when).direction
+        st = sky_state(scene, l, sun_scale=self.sun_scale, sky_scale=self.sky_scale,
+                       sky=self.sky)  # fmt: skip
+        return when, st
+
+
+#: Other skies for the states (``match_Pa``: as bright as the scene's own sky at that sun).
+CITY_OVERCAST = {"sky": "hdri", "file": "sky/city.exr", "heading_deg": 0.0, "match_Pa": True}
+CIE_OVERCAST = {"sky": "cie", "type": 1, "Pa": [1.0, 1.0, 1.0], "match_Pa": True}
+
+#: The lighting states of each embedded scene, on its capture day.
 STATES = {
     "courtyard": [
-        ("morning", "10:00", 1.0, 1.0),
-        ("noon", "13:00", 1.0, 1.0),
-        ("afternoon", "17:30", 1.0, 1.0),
-        ("cloud", "13:00", 0.2, 1.1),
+        LightingState("morning", "10:00"),
+        LightingState("noon", "13:00"),
+        LightingState("afternoon", "17:30"),
+        LightingState("cloud", "13:00", 0.2, 1.1),
     ],
     "parking": [
-        ("morning", "10:00", 1.0, 1.0),
-        ("noon", "13:00", 1.0, 1.0),
-        ("afternoon", "15:30", 1.0, 1.0),
-        ("cloud", "13:00", 0.2, 1.1),
+        LightingState("morning", "10:00"),
+        LightingState("noon", "13:00"),
+        LightingState("afternoon", "15:30"),
+        LightingState("cloud", "13:00", 0.2, 1.1),
+    ],
+    # under the real sky of its capture (park.exr), the sun moved in azimuth at the capture's
+    # elevation (a later day: the map turned with it is then still a real sky); the overcast
+    # state under city.exr
+    "plaza": [
+        LightingState("clear", "17:09"),
+        LightingState("sun moved 15°", "18:54", day="2026-04-10"),
+        LightingState("thin cloud", "17:09", 0.35, 1.1),
+        LightingState("overcast", "17:09", 0.0, 0.8, CITY_OVERCAST),
     ],
 }
 FRAME_SPP = 128
@@ -185,6 +229,7 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
     return {
         "label": label,
         "time": str(when),
+        "sky": state.kind,
         "sun_scale": state.sun_scale,
         "sky_scale": state.sky_scale,
         "Pa": e.Pa,
@@ -274,11 +319,9 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
     from tqdm import tqdm
 
     from ibl_dr.augment import Augmenter
-    from ibl_dr.frames import SkyState
     from ibl_dr.io import json_safe, write_json_atomic
     from ibl_dr.machine import one_line
     from ibl_dr.scene import load_scene
-    from ibl_dr.sun import sun_position
 
     scene = load_scene(scene_path)
     if scene.name not in STATES:
@@ -291,16 +334,10 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
     states = STATES[scene.name]
     if quick:
         states = [states[1], states[3]]
-    day = scene.capture.time.date().isoformat()
     cache = Path(__file__).resolve().parents[1] / ".cache" / "frames"
     t_start = time.perf_counter()
     entries = []
-    todo = []
-    for label, clock, sun_scale, sky_scale in states:
-        when = f"{day}T{clock}:00"
-        sp = sun_position(scene.site, when)
-        state = SkyState.of_scene(scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale)
-        todo.append((label, when, state))
+    todo = [(s.label, *s.state(scene)) for s in states]
     refs = [None] * len(todo)
     if workers or scheduler:
         from ibl_dr.sequence import run_tasks

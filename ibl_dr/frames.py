@@ -1,9 +1,10 @@
-"""Synthetic camera frames: the real scene path-traced by Mitsuba under a known ``sunsky`` state,
-with sensor noise, and the true lighting that made them (for evaluation).
+"""Synthetic camera frames: the real scene path-traced by Mitsuba under a known sky state, with
+sensor noise, and the true lighting that made them (for evaluation).
 
-The true ``Pd`` is the ``sunsky`` sun's irradiance at normal incidence (Mitsuba's own emitter
-sampling, sky off) times ``sun_scale``; the true ``Pa`` is the horizontal irradiance of its sky
-(sun off) times ``sky_scale`` — the definitions of docs/CONVENTIONS.md.
+A state is a :class:`SkyState` (``sunsky``) or one of :mod:`ibl_dr.skies` (a real HDR sky, a
+CIE sky). For ``sunsky`` the true ``Pd`` is its sun's irradiance at normal incidence (Mitsuba's
+own emitter sampling, sky off) times ``sun_scale``; the true ``Pa`` is the horizontal irradiance
+of its sky (sun off) times ``sky_scale`` — the definitions of docs/CONVENTIONS.md.
 """
 
 from __future__ import annotations
@@ -27,16 +28,7 @@ class SkyState:
     sun_scale: float = 1.0
     sky_scale: float = 1.0
     ground_albedo: float = 0.2
-
-    @classmethod
-    def of_scene(cls, scene: Scene, l, **overrides) -> SkyState:
-        """The sky of the scene's capture (``[capture.truth]``: turbidity, ground albedo) with
-        the sun at ``l``; ``overrides`` (e.g. ``sun_scale``) replace fields. A scene without
-        that table gets the defaults."""
-        truth = scene.capture.truth or {}
-        kw = {k: float(truth[k]) for k in ("turbidity", "ground_albedo") if k in truth}
-        kw.update(overrides)
-        return cls(tuple(float(x) for x in l), **kw)
+    kind: str = "sunsky"
 
     def emitter(self, *, sun: bool = True, sky: bool = True) -> dict:
         return MS.sunsky_dict(
@@ -47,9 +39,24 @@ class SkyState:
             sky_scale=self.sky_scale if sky else 0.0,
         )
 
+    def lighting(self, *, height: int = 128) -> dict:
+        """``{"Pa": (3,), "Pd": (3,)}`` (:func:`true_lighting`; ``Pa`` by quadrature of the
+        sky at ``height`` rows)."""
+        return _sunsky_lighting(self, height=height)
 
-def true_lighting(state: SkyState, *, height: int = 128) -> dict:
-    """``{"Pa": (3,), "Pd": (3,)}`` of a sky state (see the module docstring)."""
+    def key(self) -> tuple:
+        """What the rendered light depends on (for cache digests)."""
+        return (tuple(round(float(x), 9) for x in self.l), self.turbidity, self.sun_scale,
+                self.sky_scale, self.ground_albedo)  # fmt: skip
+
+
+def true_lighting(state, *, height: int | None = None) -> dict:
+    """``{"Pa": (3,), "Pd": (3,)}`` of a sky state (see the module docstring); ``height``: the
+    rows of the ``sunsky`` sky's quadrature (the other skies' truths are exact)."""
+    return state.lighting() if height is None else state.lighting(height=height)
+
+
+def _sunsky_lighting(state: SkyState, *, height: int = 128) -> dict:
     from ibl_dr.sky import horizontal_sky_irradiance, sunsky_sky_map
 
     mi = R.mi()
@@ -76,6 +83,11 @@ def true_lighting(state: SkyState, *, height: int = 128) -> dict:
     return {"Pa": Pa, "Pd": Pd}
 
 
+#: How :func:`render_frame` renders (a change re-renders :func:`cached_frame`'s frames): 2 = a
+#: sky of two lights rendered light by light.
+FRAME_METHOD = 2
+
+
 def render_frame(
     scene: Scene,
     state: SkyState,
@@ -85,15 +97,24 @@ def render_frame(
     include_virtual: bool = False,
     max_depth: int = 8,
 ) -> np.ndarray:
-    """The scene's camera view ``(H, W, 3)`` path-traced under ``state`` (true albedo)."""
-    ms = MS.build(
-        scene,
-        emitter=state.emitter(),
-        sensors={"camera": MS.perspective_sensor_dict(scene.camera, spp=spp)},
-        include_virtual=include_virtual,
-        integrator={"type": "path", "max_depth": max_depth},
-    )
-    return R.render(ms, spp=spp, seed=seed).astype(np.float64)
+    """The scene's camera view ``(H, W, 3)`` path-traced under ``state`` (true albedo).
+
+    A sky of two lights (:mod:`ibl_dr.skies`: an ``envmap`` and a sun disc) is rendered as two
+    images of ``spp/2`` samples each, the sun alone and the sky alone, summed: in one render
+    Mitsuba would pick one of the two lights per sample, a coin flip that leaves ≈ 7 % noise
+    on a sunlit pixel at 128 spp (``sunsky`` samples its own sun and sky in one emitter)."""
+    sensor = MS.perspective_sensor_dict(scene.camera, spp=spp)
+    integrator = {"type": "path", "max_depth": max_depth}
+    lights = state.emitter()
+    parts = [lights] if "type" in lights or len(lights) < 2 else [{k: v} for k, v in lights.items()]
+    n = spp if len(parts) == 1 else max(spp // len(parts), 1)
+    out = 0.0
+    for j, em in enumerate(parts):
+        ms = MS.build(scene, emitter=em, sensors={"camera": {**sensor, "sampler": {
+            **sensor["sampler"], "sample_count": n}}}, include_virtual=include_virtual,
+            integrator=integrator)  # fmt: skip
+        out = out + R.render(ms, spp=n, seed=seed * len(parts) + j).astype(np.float64)
+    return out
 
 
 def add_sensor_noise(
@@ -118,8 +139,7 @@ def cached_frame(scene: Scene, label: str, state: SkyState, *, spp: int, cache) 
 
     from ibl_dr.io import read_exr, write_exr
 
-    key = repr((tuple(round(float(x), 9) for x in state.l), state.turbidity, state.sun_scale,
-                state.sky_scale, state.ground_albedo, spp, scene.camera.resolution))  # fmt: skip
+    key = repr((FRAME_METHOD, state.key(), spp, scene.camera.resolution))
     digest = hashlib.sha1(key.encode()).hexdigest()[:10]
     f = Path(cache) / f"{scene.name}_{label.replace(' ', '_')}_{digest}.exr"
     if f.is_file():

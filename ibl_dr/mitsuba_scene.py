@@ -178,13 +178,15 @@ def build(
     include_virtual: bool = False,
     albedo: dict | None = None,
 ):
-    """Load a Mitsuba scene of the real surfaces (+ virtual objects), one emitter and sensors
-    (``albedo``: per-surface constant albedos, see :func:`surface_shapes`)."""
+    """Load a Mitsuba scene of the real surfaces (+ virtual objects), its lights and sensors
+    (``albedo``: per-surface constant albedos, see :func:`surface_shapes`). ``emitter``: one
+    emitter plugin dict (it has a ``"type"``), or scene entries ``{name: plugin}`` of several
+    lights (:mod:`ibl_dr.skies`: a sky ``envmap`` and a sun disc)."""
     mi = R.mi()
     d = {"type": "scene"}
     d.update(surface_shapes(scene, include_virtual=include_virtual, albedo=albedo))
     if emitter is not None:
-        d["sky"] = emitter
+        d.update({"sky": emitter} if "type" in emitter else emitter)
     for k, s in (sensors or {}).items():
         d[k] = s
     d["integrator"] = integrator or {"type": "path", "max_depth": 8}

@@ -35,7 +35,13 @@ from ibl_dr.hdri_sun import detect_sun, remove_sun
 from ibl_dr.io import read_exr, write_exr, write_figure, write_json_atomic, write_png
 from ibl_dr.preview import read_capture
 from ibl_dr.scene import Scene, load_scene, probe_grid_coverage
-from ibl_dr.sky import complete_sky, fit_sky, horizontal_sky_irradiance
+from ibl_dr.sky import (
+    TURBIDITIES,
+    complete_sky,
+    fit_sky,
+    horizontal_sky_irradiance,
+    seen_sky_fraction,
+)
 from ibl_dr.sun import sun_position
 
 log = logging.getLogger(__name__)
@@ -252,6 +258,13 @@ def run_offline(
         "fit_scale": fit.scale.tolist(),
         "fit_log_rms": fit.log_rms,
         "fit_texels": fit.n_texels,
+        "fit_at_grid_edge": fit.turbidity in (TURBIDITIES[0], TURBIDITIES[-1]),
+        "completion": "model × per-elevation median ratio of the seen sky",
+        "completion_log_rms": fit.completion_log_rms,
+        # the per-frame sky: the measurement at the capture's sun, carried to others
+        # (ibl_dr.sky.SkyShapeSource); the fit completes the hidden sky
+        "source": "measured",
+        "seen_fraction": seen_sky_fraction(g.sky, L_sky),
     }
 
     # ---- shadow maps

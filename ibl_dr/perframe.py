@@ -11,8 +11,9 @@ random candidates (saturated ones excluded first) and one call of
 
     I = ρ/π · (c·Pa + Pd·(s·max(n·l, 0) + b))      (3-term; 2-term: without b)
 
-``c`` is the sky weight of the current sky *shape* (``sky="shape"``, a Hosek–Wilkie sky of the
-offline fit's turbidity for the current sun) or of the paper's uniform dome (``"uniform"``).
+``c`` is the sky weight of the current sky *shape* (``sky="shape"``: the sky the capture
+measured, carried to the current sun, :class:`ibl_dr.sky.SkyShapeSource`) or of the paper's
+uniform dome (``"uniform"``).
 With the sun below the horizon only ``Pa`` is solved (``Pd = 0``) on the uniform-dome ``c``:
 no sun direction is used and no basis is computed.
 """
@@ -68,6 +69,9 @@ OFFLINE_FILES = (
     "albedo_inverse_gi.exr",
     "envmap_surface_id.exr",
 )
+#: ``reason`` says the model's error dominates when it is over twice the noise and over this
+#: share of the estimate (a few percent: the accuracy the estimate aims at).
+MODEL_ERROR_NOTE = 0.02
 #: Fewer unsaturated candidates than this in a frame is an error (``estimate``'s default
 #: ``min_samples``).
 _MIN_SAMPLES = 10
@@ -125,7 +129,9 @@ class FrameResult:
     ``l`` ``(3,)``: the sun direction the model inputs were computed for (the cached basis's,
     within ``threshold_deg`` of ``sun.direction``); ``None`` with the sun below the horizon.
     ``basis_recomputed``: whether this frame recomputed the per-sun basis. ``sky``: the ``c``
-    used (``"shape"`` | ``"uniform"``; always ``"uniform"`` at night). ``rows``, ``cols``
+    used (``"shape"`` | ``"uniform"``; always ``"uniform"`` at night); ``sky_source``: where its
+    shape came from (:meth:`ibl_dr.sky.SkyShapeSource.to_json` and ``moved_deg``, the sun's
+    distance from the capture's). ``rows``, ``cols``
     ``(n,)``: the sampled pixels. ``n_saturated``: candidates excluded as saturated."""
 
     estimate: Estimate
@@ -134,6 +140,7 @@ class FrameResult:
     time_utc: pd.Timestamp
     basis_recomputed: bool
     sky: str
+    sky_source: dict
     rows: np.ndarray
     cols: np.ndarray
     n_saturated: int
@@ -154,6 +161,7 @@ class FrameResult:
             l=self.l,
             time=self.time_utc.isoformat(),
             sky=self.sky,
+            sky_source=self.sky_source,
             basis_recomputed=self.basis_recomputed,
             n_samples=len(self.rows),
             n_saturated_candidates=self.n_saturated,
@@ -192,6 +200,8 @@ class FrameEstimator:
         paper's).
     smooth_k : ``b`` and ``c_shape`` averaged over this many neighbouring candidates
         (:func:`ibl_dr.samples.smooth_over_neighbours`; 1: off).
+    sky_carry : how the measured sky is carried to another sun
+        (:data:`ibl_dr.sky.CARRY_METHODS`; ``"ratio"``, chosen by measurement: docs/SKIES.md).
 
     The estimate corrects for the Monte Carlo noise of ``b`` and ``c_shape`` (their ``SE²``,
     ``c_var`` / ``b_var`` of :func:`ibl_dr.estimate.estimate`); docs/PERFRAME.md has why.
@@ -214,6 +224,7 @@ class FrameEstimator:
         check_cache_key: bool = True,
         sampling: str = "footprint",
         smooth_k: int = 8,
+        sky_carry: str = "ratio",
     ):
         if model not in MODELS:
             raise ValueError(f"FrameEstimator: model must be one of {MODELS}, got {model!r}")
@@ -236,7 +247,7 @@ class FrameEstimator:
         W_env, H_env = self.scene.capture.resolution
         _, far = footprint_distance_range(self.scene, height=H_env, width=W_env)
         try:
-            self.maps: CameraMaps = load_camera_maps(self.offline_dir, far=far)
+            self.maps: CameraMaps = load_camera_maps(self.offline_dir, far=far, sky_carry=sky_carry)
         except KeyError as exc:
             raise ValueError(
                 f"{self.offline_dir / 'offline.json'}: no {exc} entry; "
@@ -273,6 +284,8 @@ class FrameEstimator:
         self._real = None  # the real scene for the shadow rays
         self._packed = None  # (basis, its packed inputs)
         self._night = None
+        self._c_overcast = None  # (c, var c) of the CIE overcast sky, made when first needed
+        self._cluster_labels = None  # (the packed basis they were made for, labels (K,))
         self.rng = np.random.default_rng((int(seed), 1))
 
     @property
@@ -364,6 +377,149 @@ class FrameEstimator:
             self._packed = (B, X, columns_valid(X))
         return self._packed[1], self._packed[2], B.l.copy(), recomputed, self.sky
 
+    def _fit(self, I_k, Xk, sun: SunPosition, sky: str, checked: bool, sat_k, *,
+             sun_up: bool | None = None):  # fmt: skip
+        """:func:`ibl_dr.estimate.estimate` of the drawn samples (packed columns ``Xk``)."""
+        three = self.model == "3term"
+        sun_up = sun.above_horizon if sun_up is None else sun_up
+        noisy = sun.above_horizon  # Monte Carlo noise of the path-traced columns (dilution)
+        use_c_var, use_b_var = noisy and sky == "shape", noisy and three and sun_up
+        if checked:  # columns checked once per sun: only the pixels are checked per frame
+            return estimate_packed(
+                I_k, Xk, model=self.model, sun_above_horizon=sun_up, c_var=use_c_var,
+                b_var=use_b_var,
+            )  # fmt: skip
+        return estimate(
+            I_k, Xk[0:3].T, Xk[3:6].T, Xk[6], Xk[7], Xk[8:11].T if three else None,
+            model=self.model, sun_above_horizon=sun_up, saturated=sat_k,
+            c_var=Xk[11:14].T if use_c_var else None, b_var=Xk[14:17].T if use_b_var else None,
+        )  # fmt: skip
+
+    def overcast_sky_weight(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(c, var c)`` ``(K, 3)`` at the candidates for the CIE standard overcast sky (type 1,
+        CIE S 011/E:2003): rotationally symmetric, so one for every sun; path-traced once, on
+        the first frame that needs it (:meth:`_sky_choice`), at a quarter of ``spp`` (an
+        alternative tested against the frame; its Monte Carlo variance enters the fit)."""
+        if self._c_overcast is None:
+            from ibl_dr.samples import sky_weight_at
+            from ibl_dr.skies import cie_sky_map
+
+            H = self.maps.sky.L_measured.shape[0]
+            shape = cie_sky_map(1, (0.0, 1.0, 0.0), (1.0, 1.0, 1.0), height=H)
+            self._c_overcast = sky_weight_at(
+                self.scene, self.maps, self.rows, self.cols, shape, spp=max(16, self.spp // 4),
+                seed=self.seed + 3, smooth_k=self.smooth_k,
+            )  # fmt: skip
+        return self._c_overcast
+
+    def _sky_choice(self, I_k, Xk, k, est, sun: SunPosition):
+        """The captured sky may not be the frame's: when the sun is not visible, or when the
+        samples' surfaces disagree beyond their noise (:meth:`_model_error_dominates`), the
+        fit is redone with the CIE overcast sky's ``c``, with the sun and without, and the
+        candidate whose samples fit best (smallest relative residual ``σ̂``, median over
+        channels; the captured sky on a tie) is kept — a phantom sun read off a wrong sky shape
+        loses to the overcast sky without one. Returns ``(estimate, its packed columns,
+        "measured" | "overcast (CIE 1)")``."""
+        if est.sun_visible and not self._model_error_dominates(est, I_k, Xk, k, sun):
+            return est, Xk, "measured"
+        c, c_var = self.overcast_sky_weight()
+        Xo = Xk.copy()
+        Xo[3:6], Xo[11:14] = c[k].T, c_var[k].T
+        own = est if est.sun_visible else self._fit_sky_only(I_k, Xk)
+        cands = [(own, "measured", Xk)]
+        cands.append((self._fit(I_k, Xo, sun, "shape", False, np.zeros(len(k), bool)),
+                      "overcast (CIE 1)", Xo))  # fmt: skip
+        cands.append((self._fit_sky_only(I_k, Xo), "overcast (CIE 1)", Xo))
+        best = min(range(len(cands)), key=lambda j: (np.median(cands[j][0].rel_noise), j))
+        if best == 0:
+            return est, Xk, "measured"
+        fit, name, X = cands[best]
+        why = (f"sky: the CIE overcast shape{' and the sun' if best == 1 else ''} fit the frame "
+               f"better than the captured sky (relative residual "
+               f"{np.median(fit.rel_noise):.3g} vs {np.median(own.rel_noise):.3g})")  # fmt: skip
+        if best == 2:
+            fit = dataclasses.replace(fit, Pd_sigma=est.Pd_sigma)
+        return dataclasses.replace(fit, reason=f"{fit.reason}; {why}"), X, name
+
+    def _model_error_dominates(self, est, I_k, Xk, k, sun: SunPosition) -> bool:
+        """Whether the model's error between the samples' surfaces (:meth:`_model_sigmas`)
+        exceeds twice the noise and :data:`MODEL_ERROR_NOTE` of ``Pa`` in some channel."""
+        m_pa, _, _ = self._model_sigmas(est, I_k, Xk, k, sun)
+        return bool(np.any((m_pa > 2 * est.Pa_sigma) & (m_pa > MODEL_ERROR_NOTE * np.abs(est.Pa))))
+
+    def _model_sigmas(self, est, I_k, Xk, k, sun: SunPosition):
+        """``(σ_Pa, σ_Pd, clusters)`` of the model's error between the samples' surfaces ×
+        lit/shadowed (:meth:`ibl_dr.estimate.ClusterSpread.model_sigmas`)."""
+        from ibl_dr.estimate import cluster_jackknife
+
+        spread = cluster_jackknife(I_k, Xk, est, self._clusters(sun)[k], model=self.model)
+        if spread.groups < 2:
+            return np.zeros(3), np.zeros(3), spread.groups
+        m_pa, m_pd = spread.model_sigmas(est.Pa_sigma, est.Pd_sigma)
+        return m_pa, m_pd, spread.groups
+
+    def _fit_sky_only(self, I_k, Xk):
+        """``Pa`` alone (``Pd = 0``) on the drawn samples (every column checked)."""
+        return estimate(
+            I_k, Xk[0:3].T, Xk[3:6].T, Xk[6], Xk[7], Xk[8:11].T, model=self.model,
+            sun_above_horizon=False, c_var=Xk[11:14].T,
+        )  # fmt: skip
+
+    def _with_model_error(self, est, I_k, Xk, k, sun: SunPosition, sky: str, src: dict):
+        """``est`` with the sigmas of the model's own error added to the samples' noise:
+
+        * ``clusters``: the spread beyond the noise of the leave-one-surface-out jackknife over
+          the samples' surfaces × lit / shadowed (:func:`ibl_dr.estimate.cluster_jackknife`):
+          a wrong sky shape (or any model error shared by one surface's samples) makes the
+          surfaces disagree;
+        * ``hidden sky``: the sky the capture point did not see (its share ``1 − seen`` of
+          ``Pa``) comes from the fitted model, whose error there is taken as its typical
+          error on the seen sky, ``e^{log_rms} − 1`` (a scale error of ``c`` that no frame
+          can reveal);
+
+        ``σ_Pa = √(σ_noise² + σ_clusters² + σ_hidden²)``, ``σ_Pd = √(σ_noise² + σ_clusters²)``;
+        ``sigma_parts`` has each term, ``reason`` says when the model's error dominates."""
+        jk_pa, jk_pd, groups = self._model_sigmas(est, I_k, Xk, k, sun)
+        hidden = np.zeros(3)
+        if sky == "shape" and src.get("selected") == "measured":
+            sk = self.maps.sky
+            hidden = (1.0 - sk.seen_fraction) * np.expm1(sk.log_rms) * est.Pa
+        n_pa, n_pd = est.Pa_sigma, est.Pd_sigma
+        pa = np.sqrt(n_pa**2 + jk_pa**2 + hidden**2)
+        pd = np.sqrt(n_pd**2 + jk_pd**2)
+        parts = {
+            "noise": {"Pa": n_pa, "Pd": n_pd},
+            "clusters": {"Pa": jk_pa, "Pd": jk_pd, "groups": groups},
+            "hidden_sky": {"Pa": hidden},
+        }
+        reason = est.reason
+        model_pa = np.maximum(jk_pa, hidden)
+        pd_noise = np.where(np.isfinite(n_pd), n_pd, np.inf)
+        big = (model_pa > 2 * n_pa) & (model_pa > MODEL_ERROR_NOTE * np.abs(est.Pa))
+        big_pd = (jk_pd > 2 * pd_noise) & (jk_pd > MODEL_ERROR_NOTE * np.abs(est.Pd))
+        if big.any() or big_pd.any():
+            w = int(np.argmax(model_pa / np.maximum(n_pa, 1e-300)))
+            note = (f"the model's error dominates the sigmas (Pa {'RGB'[w]}: noise {n_pa[w]:.3g},"
+                    f" between surfaces {jk_pa[w]:.3g}, hidden sky {hidden[w]:.3g})")  # fmt: skip
+            reason = note if reason == "ok" else f"{reason}; {note}"
+        return dataclasses.replace(
+            est, Pa_sigma=pa, Pd_sigma=pd, Pa_sigma_noise=n_pa, Pd_sigma_noise=n_pd,
+            sigma_parts=parts, reason=reason,
+        )  # fmt: skip
+
+    def _clusters(self, sun: SunPosition) -> np.ndarray:
+        """Cluster label per candidate ``(K,)`` for the model's error
+        (:func:`ibl_dr.estimate.cluster_jackknife`): its surface × directly sunlit or not —
+        the level at which a sky shape's error is shared (patches of one surface share it
+        too, and would hide it). Made once per packed basis."""
+        key = None if not sun.above_horizon or self._packed is None else self._packed[1]
+        if self._cluster_labels is None or self._cluster_labels[0] is not key:
+            lab = self.maps.surface_id[self.rows, self.cols].astype(np.int64) * 2
+            if key is not None:
+                lab = lab + (key[6] * np.maximum(key[7], 0.0) > 0)
+            self._cluster_labels = (key, lab)
+        return self._cluster_labels[1]
+
     def estimate(
         self, frame: Frame | np.ndarray, when: str | _dt.datetime | SunPosition
     ) -> FrameResult:
@@ -402,32 +558,13 @@ class FrameEstimator:
         else:
             I_k = self.groups.mean(frame.I, k)
         Xk = np.take(X, k, axis=1)
-        three = self.model == "3term"
-        noisy = sun.above_horizon  # Monte Carlo noise of the path-traced columns (dilution)
-        use_c_var, use_b_var = noisy and sky == "shape", noisy and three
-        if checked:  # columns checked once per sun: only the pixels are checked per frame
-            est = estimate_packed(
-                I_k,
-                Xk,
-                model=self.model,
-                sun_above_horizon=sun.above_horizon,
-                c_var=use_c_var,
-                b_var=use_b_var,
-            )
-        else:
-            est = estimate(
-                I_k,
-                Xk[0:3].T,
-                Xk[3:6].T,
-                Xk[6],
-                Xk[7],
-                Xk[8:11].T if three else None,
-                model=self.model,
-                sun_above_horizon=sun.above_horizon,
-                saturated=sat[k],
-                c_var=Xk[11:14].T if use_c_var else None,
-                b_var=Xk[14:17].T if use_b_var else None,
-            )
+        est = self._fit(I_k, Xk, sun, sky, checked, sat[k])
+        src = {"source": "uniform dome"}
+        if sky == "shape" and l is not None:
+            src = {**self.maps.sky.to_json(), "moved_deg": self.maps.sky.moved_deg(l),
+                   "selected": "measured"}  # fmt: skip
+            est, Xk, src["selected"] = self._sky_choice(I_k, Xk, k, est, sun)
+        est = self._with_model_error(est, I_k, Xk, k, sun, sky, src)
         return FrameResult(
             estimate=est,
             sun=sun,
@@ -435,6 +572,7 @@ class FrameEstimator:
             time_utc=sun.time_utc,
             basis_recomputed=recomputed,
             sky=sky,
+            sky_source=src,
             rows=r,
             cols=q,
             n_saturated=int(sat.sum()),

@@ -12,7 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ibl_dr import backend
-from ibl_dr.conventions import check_equirect_shape, pixel_directions, row_theta_bounds
+from ibl_dr.conventions import (
+    SUN_RADIUS_DEG,
+    check_equirect_shape,
+    pixel_directions,
+    row_theta_bounds,
+)
 
 EQUIRECT_SENSOR = "ibl_dr_equirect"
 
@@ -337,7 +342,7 @@ def sun_visibility(
     l: np.ndarray,
     *,
     disc_rays: int = 1,
-    sun_radius_deg: float = 0.2666,
+    sun_radius_deg: float = SUN_RADIUS_DEG,
     seed: int = 0,
 ) -> np.ndarray:
     """Sun visibility ``s`` ``(N,)`` in [0, 1] by shadow rays toward ``l`` (unit, to the sun).

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ibl_dr.io import read_exr
+from ibl_dr.sky import SkyShapeSource, load_sky_source
 
 MODELS = ("2term", "3term")
 _TILE = 128  # texels per vectorised inner loop of the relight kernel
@@ -153,7 +154,7 @@ class EnvMaps:
     distance: np.ndarray
     l_capture: np.ndarray
     surface_albedo: dict
-    sky_turbidity: float
+    sky: SkyShapeSource
 
     def downsampled(self, f: int) -> EnvMaps:
         """The maps at ``1/f`` of the resolution (``f`` divides ``H`` and ``W``): radiometric
@@ -195,9 +196,10 @@ class EnvMaps:
         )
 
 
-def load_envmaps(offline_dir: str | Path) -> EnvMaps:
+def load_envmaps(offline_dir: str | Path, *, sky_carry: str = "ratio") -> EnvMaps:
     """Read the env maps written by ``ibl-dr offline`` into ``offline_dir``; a missing file is a
-    ``FileNotFoundError`` naming it and the command that makes it."""
+    ``FileNotFoundError`` naming it and the command that makes it. ``sky_carry``: how the
+    measured sky is carried to other suns (:data:`ibl_dr.sky.CARRY_METHODS`)."""
     import json
 
     from ibl_dr.offline import normalised_sky
@@ -238,7 +240,7 @@ def load_envmaps(offline_dir: str | Path) -> EnvMaps:
         distance=m1("envmap_distance"),
         l_capture=np.asarray(rep["sun"]["model_direction"], dtype=np.float64),
         surface_albedo=rep["albedo"]["inverse_gi"]["surface_mean"],
-        sky_turbidity=float(rep["sky"]["fit_turbidity"]),
+        sky=load_sky_source(d, rep, method=sky_carry),
     )
 
 
@@ -299,10 +301,35 @@ class SunRelighter:
             )
         self.cache = O.SunMapCache(self._compute, threshold_deg=threshold_deg)
         self.smooth_cache = O.SunMapCache(self._smooth, threshold_deg=smooth_threshold_deg)
+        self._overcast_sky = None  # (L̂, a) of the CIE overcast sky, made on first use
+        self._overcast_basis = None  # (the basis it was made from, the overcast basis)
 
     def basis(self, l) -> RelightBasis:
         """The relight basis for sun direction ``l`` (cached while the sun moves ≤ threshold)."""
         return self.cache.get(l)
+
+    def overcast(self, basis: RelightBasis) -> RelightBasis:
+        """``basis`` with the sky of the CIE standard overcast sky (type 1) instead of the
+        captured one — its shape on the sky texels and its sky weight ``c`` on the surfaces
+        (the fast radiosity, made once on first use: the sky is the same for every sun) — for
+        the frames whose estimate found that sky fitting better
+        (:meth:`ibl_dr.perframe.FrameEstimator._sky_choice`); the sun terms are kept."""
+        from ibl_dr import offline as O
+        from ibl_dr.skies import cie_sky_map
+
+        if self._overcast_sky is None:
+            m = self.maps
+            shape = cie_sky_map(1, (0.0, 1.0, 0.0), (1.0, 1.0, 1.0), height=m.surface.shape[0])
+            V = O.sky_visibility(self.mscene, self.g, sky_shape=shape, rays=4 * self.c_rays)
+            c = O.sky_weight_fast(
+                self.mscene, self.scene, self.g, self.far, m.surface_albedo, sky_shape=shape,
+                rays=self.c_rays, visibility=V,
+            )  # fmt: skip
+            self._overcast_sky = (shape, np.where(m.surface[..., None], m.rho / np.pi * c, shape))
+        if self._overcast_basis is None or self._overcast_basis[0] is not basis:
+            shape, a = self._overcast_sky
+            self._overcast_basis = (basis, dataclasses.replace(basis, a=a, sky=shape))
+        return self._overcast_basis[1]
 
     def _compute(self, l: np.ndarray) -> RelightBasis:
         from ibl_dr import offline as O
@@ -322,7 +349,6 @@ class SunRelighter:
         """``(b, sky shape, c)`` for sun ``l``: the path-traced, slowly varying terms."""
         from ibl_dr import offline as O
         from ibl_dr.albedo import EdgeAwareFilter
-        from ibl_dr.sky import sunsky_sky_map
 
         m = self.maps
         H, W = m.surface.shape
@@ -332,7 +358,7 @@ class SunRelighter:
             b, _ = O.sun_bounce_basis(self.scene, self.g, m.surface_albedo, l, spp=self.b_spp)
             b = EdgeAwareFilter.for_gbuffer(self.g, s=s)(b)
         if self.sky == "shape":
-            shape, _ = O.normalised_sky(sunsky_sky_map(l, H, W, turbidity=m.sky_turbidity))
+            shape = m.sky.shape(l, height=H)
             V = O.sky_visibility(self.mscene, self.g, sky_shape=shape, rays=4 * self.c_rays)
             c = O.sky_weight_fast(
                 self.mscene,

@@ -418,13 +418,16 @@ def _clear_outputs(out: Path) -> None:
 
 
 def _warm(aug, seq, hw) -> None:
-    """Build the per-sun maps of the first readable frame (its result is dropped)."""
+    """Build the per-sun maps of the first readable frame (its result is dropped) and the other
+    skies the estimate may switch to (:meth:`ibl_dr.augment.Augmenter.prepare_other_skies`)."""
     from ibl_dr.sequence import read_or_error
 
     for entry in seq.frames:
         frame = read_or_error(entry, hw)
         if not isinstance(frame, Exception):
-            aug.frame(frame, entry.time)
+            a = aug.frame(frame, entry.time)
+            if a.result.sky == "shape" and a.result.l is not None:
+                aug.prepare_other_skies(a.result.l)
             return
 
 
@@ -436,13 +439,13 @@ def evaluate_frame(scene, seq, entry, frame, a, out: Path, *, spp: int, passes: 
     from ibl_dr.display import auto_exposure, to_display
     from ibl_dr.evaluate import delta_e2000, region_metrics
     from ibl_dr.evaluate_job import _heat, _regions
-    from ibl_dr.frames import SkyState
     from ibl_dr.io import write_png
     from ibl_dr.sequence import truth_of
+    from ibl_dr.skies import sky_state
     from ibl_dr.study import cached_reference
 
     t = truth_of(seq, entry.index)
-    state = SkyState.of_scene(scene, t["l"], sun_scale=t["sun_scale"], sky_scale=t["sky_scale"])
+    state = sky_state(scene, t["l"], sun_scale=t["sun_scale"], sky_scale=t["sky_scale"])
     cache = Path(__file__).resolve().parents[1] / ".cache" / "references"
     ref = cached_reference(scene, state, frame.I, spp=spp, max_passes=passes, cache=cache)
     regions = _regions(ref, a.layer, ref.R, frame.I)

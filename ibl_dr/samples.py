@@ -18,13 +18,15 @@ import numpy as np
 from ibl_dr import reference as R
 from ibl_dr.albedo import AlbedoEnv
 from ibl_dr.io import read_exr
+from ibl_dr.sky import SkyShapeSource, load_sky_source
 
 
 @dataclass(frozen=True)
 class CameraMaps:
     """The offline camera maps the estimate needs, ``(H, W, …)``; ``surface_albedo`` per surface
     RGB, ``albedo_env`` the albedo env map that reflects the light of the Mitsuba bounce scenes
-    (:class:`ibl_dr.albedo.AlbedoEnv`), ``sky_turbidity`` of the fitted sky."""
+    (:class:`ibl_dr.albedo.AlbedoEnv`), ``sky`` the sky for any sun
+    (:class:`ibl_dr.sky.SkyShapeSource`)."""
 
     position: np.ndarray
     normal: np.ndarray
@@ -33,14 +35,15 @@ class CameraMaps:
     albedo: np.ndarray
     c_uniform: np.ndarray
     surface_albedo: dict
-    sky_turbidity: float
+    sky: SkyShapeSource
     albedo_env: AlbedoEnv
 
 
-def load_camera_maps(offline_dir: Path, *, far: np.ndarray) -> CameraMaps:
-    """Read the camera maps written by ``ibl-dr offline`` (``offline_dir``), and the albedo env
-    map with its surface ids; ``far`` ``(H_env, W_env)`` the footprint's farthest hit
-    (:func:`ibl_dr.offline.footprint_distance_range`)."""
+def load_camera_maps(offline_dir: Path, *, far: np.ndarray, sky_carry: str = "ratio") -> CameraMaps:
+    """Read the camera maps written by ``ibl-dr offline`` (``offline_dir``), the albedo env
+    map with its surface ids and the measured sky; ``far`` ``(H_env, W_env)`` the footprint's
+    farthest hit (:func:`ibl_dr.offline.footprint_distance_range`); ``sky_carry`` how the sky
+    is carried to other suns (:data:`ibl_dr.sky.CARRY_METHODS`)."""
     import json
 
     d = Path(offline_dir)
@@ -60,7 +63,7 @@ def load_camera_maps(offline_dir: Path, *, far: np.ndarray) -> CameraMaps:
         albedo=m("camera_albedo"),
         c_uniform=m("camera_sky_weight"),
         surface_albedo=rep["albedo"]["inverse_gi"]["surface_mean"],
-        sky_turbidity=float(rep["sky"]["fit_turbidity"]),
+        sky=load_sky_source(d, rep, method=sky_carry),
         albedo_env=AlbedoEnv(rho=m("albedo_inverse_gi"), far=far, surface_id=sid_env),
     )
 
@@ -111,8 +114,6 @@ def sample_basis(
     averages those two over neighbouring candidates, :func:`smooth_over_neighbours`)."""
     from ibl_dr import mitsuba_scene as MS
     from ibl_dr.albedo import sun_emitter_dict
-    from ibl_dr.offline import normalised_sky
-    from ibl_dr.sky import sunsky_sky_map
 
     l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
     p = maps.position[rows, cols]
@@ -121,14 +122,13 @@ def sample_basis(
     s = R.sun_visibility(real, p, n, l, disc_rays=disc_rays, seed=seed)
     sun_scene, _bsdf = maps.albedo_env.scene(scene, sun_emitter_dict(l, (1.0, 1.0, 1.0)))
     b, b_se = R.hemisphere_irradiance(sun_scene, p, n, spp=spp, seed=seed + 1)
-    shape, _ = normalised_sky(sunsky_sky_map(l, 128, 256, turbidity=maps.sky_turbidity))
-    sky_scene, _bsdf = maps.albedo_env.scene(scene, R.envmap_emitter_dict(shape.astype(np.float32)))
-    c_shape, c_se = R.hemisphere_irradiance(sky_scene, p, n, spp=spp, seed=seed + 2)
-    b_var, c_var = b_se**2, c_se**2
+    b_var = b_se**2
     if smooth_k > 1:
         sid = maps.surface_id[rows, cols]
         b, b_var = smooth_over_neighbours(b, b_var, p, n, sid, k=smooth_k)
-        c_shape, c_var = smooth_over_neighbours(c_shape, c_var, p, n, sid, k=smooth_k)
+    c_shape, c_var = sky_weight_at(
+        scene, maps, rows, cols, maps.sky.shape(l), spp=spp, seed=seed + 2, smooth_k=smooth_k
+    )
     return SampleBasis(
         rows=rows,
         cols=cols,
@@ -142,6 +142,30 @@ def sample_basis(
         c_shape_var=c_var,
         b_var=b_var,
     )
+
+
+def sky_weight_at(
+    scene,
+    maps: CameraMaps,
+    rows,
+    cols,
+    shape: np.ndarray,
+    *,
+    spp: int,
+    seed: int = 0,
+    smooth_k: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sky weight ``c`` ``(K, 3)`` and its Monte Carlo variance at the candidate pixels for
+    the normalised sky ``shape`` ``(H, W, 3)``: the irradiance from that sky, the real surfaces
+    carrying the albedo env map (Mitsuba path tracing, ``spp`` per point), averaged over
+    ``smooth_k`` neighbours (:func:`smooth_over_neighbours`)."""
+    p, n = maps.position[rows, cols], maps.normal[rows, cols]
+    sky_scene, _bsdf = maps.albedo_env.scene(scene, R.envmap_emitter_dict(shape.astype(np.float32)))
+    c, c_se = R.hemisphere_irradiance(sky_scene, p, n, spp=spp, seed=seed)
+    c_var = c_se**2
+    if smooth_k > 1:
+        c, c_var = smooth_over_neighbours(c, c_var, p, n, maps.surface_id[rows, cols], k=smooth_k)
+    return c, c_var
 
 
 @dataclass(frozen=True)

@@ -249,7 +249,7 @@ def plan_day(scene, *, date=None, start="09:00", end="18:00", frames=24, weather
     passing_cloud_day`). Returns the specs and a description for ``sequence.json``. Frames with
     the sun below the horizon are refused (the generator makes daylight sequences)."""
     from ibl_dr import weather as WX
-    from ibl_dr.frames import SkyState
+    from ibl_dr.skies import sky_state
     from ibl_dr.sun import parse_time, sun_position
 
     if int(frames) < 1:
@@ -268,7 +268,7 @@ def plan_day(scene, *, date=None, start="09:00", end="18:00", frames=24, weather
         sp = sun_position(scene.site, t)
         if not sp.above_horizon:
             raise ValueError(f"frame {k} at {t.isoformat()}: the sun is below the horizon")
-        state = SkyState.of_scene(scene, sp.direction, sun_scale=float(b), sky_scale=float(d))
+        state = sky_state(scene, sp.direction, sun_scale=float(b), sky_scale=float(d))
         specs.append(FrameSpec(k, t, state))
     desc = {"weather_file": c.file.name, "weather_site": c.name, "weather_day_of_year": day,
             "date": date, "start": start, "end": end, "frames": int(frames)}  # fmt: skip

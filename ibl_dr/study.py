@@ -163,9 +163,7 @@ def cached_reference(scene, state, B, *, spp, max_passes, cache) -> Reference:
 
     # the scene's files (objects included) and the package version, the state, the sampling
     # REFERENCE_METHOD: how the pair is rendered and composited (a change re-renders)
-    key = repr((REFERENCE_METHOD, cache_key(scene, "full"),
-                tuple(round(float(x), 9) for x in state.l), state.turbidity, state.sun_scale,
-                state.sky_scale, state.ground_albedo, spp, max_passes,
+    key = repr((REFERENCE_METHOD, cache_key(scene, "full"), state.key(), spp, max_passes,
                 scene.camera.resolution))  # fmt: skip
     h = hashlib.sha1(key.encode())
     h.update(np.ascontiguousarray(B, dtype=np.float32).tobytes())
@@ -254,8 +252,7 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
     from ibl_dr.augment import Augmenter
     from ibl_dr.display import auto_exposure
     from ibl_dr.evaluate_job import FRAME_SPP, STATES, _regions, reference_noise
-    from ibl_dr.frames import SkyState, cached_frame, true_lighting
-    from ibl_dr.sun import sun_position
+    from ibl_dr.frames import cached_frame, true_lighting
 
     scene = _checked_scene(scene_path)
     offline = Path(offline) if offline else Path("results") / "offline" / scene.name
@@ -265,18 +262,14 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
     reps = reps or (5 if quick else 15)
     cfgs = configurations(scene, quick=quick)
     root = Path(__file__).resolve().parents[1] / ".cache"
-    day = scene.capture.time.date().isoformat()
     rows = []
     with Augmenter(scene, offline) as base:
         variants = {}
         try:
             bar = tqdm(total=len(states) * len(cfgs), disable=not progress, desc=scene.name)
-            for label, clock, sun_scale, sky_scale in states:
-                when = f"{day}T{clock}:00"
-                sp = sun_position(scene.site, when)
-                state = SkyState.of_scene(
-                    scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale
-                )
+            for ls in states:
+                label = ls.label
+                when, state = ls.state(scene)
                 B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=root / "frames")
                 a0 = base.frame(B, when)
                 truth = true_lighting(state)

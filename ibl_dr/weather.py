@@ -146,3 +146,40 @@ def scales_at(c: Clearness, day_of_year: int, times_utc, longitude_deg: float):
             raise ValueError(f"{c.file}: day {day_of_year} has no reliable hour")
         out.append(np.interp(dst_h, h[order][ok], k[ok]))  # holds the end values outside
     return out[0], out[1]
+
+
+def direct_to_diffuse(
+    elevation_deg: float,
+    *,
+    files=PVLIB_TMY,
+    half_width_deg: float = 3.0,
+    min_clearness_index: float = 0.5,
+) -> tuple[float, int]:
+    """``(DNI/DHI, hours)``: the median direct-normal to diffuse-horizontal ratio of the clear
+    hours (clearness index ``k_t = GHI / (E₀ sin el) ≥ min_clearness_index``) whose apparent
+    solar elevation lies within ``half_width_deg`` of ``elevation_deg``, over the TMY3
+    ``files`` (measured-or-typical hourly values; mid-hour sun positions). A measured answer to
+    "how much stronger than its sky is a clear sun this high", for a capture whose sun is
+    clipped (:func:`ibl_dr.skies.clipped_sun_irradiance`)."""
+    import pvlib
+
+    ratios = []
+    for name in files:
+        f = tmy_path(name)
+        df, meta = pvlib.iotools.read_tmy3(f, coerce_year=2021, map_variables=True)
+        mid = df.index - pd.Timedelta(minutes=30)
+        loc = pvlib.location.Location(meta["latitude"], meta["longitude"])
+        el = loc.get_solarposition(mid)["apparent_elevation"].to_numpy()
+        ghi, dni, dhi = (df[k].to_numpy(dtype=np.float64) for k in ("ghi", "dni", "dhi"))
+        e0 = np.asarray(pvlib.irradiance.get_extra_radiation(mid), dtype=np.float64)
+        kt = ghi / (e0 * np.sin(np.radians(np.maximum(el, 0.1))))
+        near = np.abs(el - elevation_deg) <= half_width_deg
+        sel = near & (dhi > 0) & (kt >= min_clearness_index)
+        ratios.append(dni[sel] / dhi[sel])
+    r = np.concatenate(ratios)
+    if len(r) == 0:
+        raise ValueError(
+            f"no clear hour (k_t ≥ {min_clearness_index}) within {half_width_deg}° of "
+            f"{elevation_deg:.2f}° elevation in {', '.join(map(str, files))}"
+        )
+    return float(np.median(r)), len(r)

@@ -27,37 +27,56 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.io import write_json_atomic, write_text_atomic  # noqa: E402
+from ibl_dr.evaluate_job import CIE_OVERCAST, CITY_OVERCAST  # noqa: E402
+from ibl_dr.evaluate_job import LightingState as S  # noqa: E402
+from ibl_dr.io import json_safe, write_json_atomic, write_text_atomic  # noqa: E402
 from ibl_dr.machine import one_line  # noqa: E402
 
-#: (label, local time, sun_scale, sky_scale) per scene; capture days of the scenes.
+#: The frames of each scene, on its capture day: the sunsky scenes under their own analytic sky
+#: and a CIE overcast sky (a shape their capture never showed); the plaza under the real sky of
+#: its capture (sun as captured, moved, behind cloud) and two overcast skies of other makes.
 STATES = {
-    "courtyard": (
-        "2026-06-21",
-        [
-            ("morning", "09:30", 1.0, 1.0),
-            ("noon", "13:00", 1.0, 1.0),
-            ("afternoon", "17:00", 1.0, 1.0),
-            ("evening", "19:30", 1.0, 1.0),
-            ("thin cloud", "13:00", 0.5, 1.0),
-            ("cloud", "13:00", 0.2, 1.1),
-            ("overcast", "13:00", 0.0, 0.6),
-        ],
-    ),
-    "parking": (
-        "2026-10-15",
-        [
-            ("morning", "09:30", 1.0, 1.0),
-            ("noon", "13:00", 1.0, 1.0),
-            ("afternoon", "15:30", 1.0, 1.0),
-            ("thin cloud", "13:00", 0.5, 1.0),
-            ("cloud", "13:00", 0.2, 1.1),
-            ("overcast", "13:00", 0.0, 0.6),
-        ],
-    ),
+    "courtyard": [
+        S("morning", "09:30"),
+        S("noon", "13:00"),
+        S("afternoon", "17:00"),
+        S("evening", "19:30"),
+        S("thin cloud", "13:00", 0.5, 1.0),
+        S("cloud", "13:00", 0.2, 1.1),
+        S("overcast", "13:00", 0.0, 0.6),
+        S("overcast, CIE 1", "13:00", 0.0, 0.6, CIE_OVERCAST),
+    ],
+    "parking": [
+        S("morning", "09:30"),
+        S("noon", "13:00"),
+        S("afternoon", "15:30"),
+        S("thin cloud", "13:00", 0.5, 1.0),
+        S("cloud", "13:00", 0.2, 1.1),
+        S("overcast", "13:00", 0.0, 0.6),
+        S("overcast, CIE 1", "13:00", 0.0, 0.6, CIE_OVERCAST),
+    ],
+    "plaza": [
+        S("clear", "17:09"),
+        S("sun moved 7°", "18:29", day="2026-03-29"),
+        S("sun moved 15°", "18:54", day="2026-04-10"),
+        S("thin cloud", "17:09", 0.35, 1.1),
+        S("cloud, moved 15°", "18:54", 0.35, 1.1, day="2026-04-10"),
+        S("overcast, city HDR", "17:09", 0.0, 0.8, CITY_OVERCAST),
+        S("overcast, CIE 1", "17:09", 0.0, 0.8, CIE_OVERCAST),
+    ],
 }
 CONFIGS = [
     ("3-term, sky shape, footprint", dict(model="3term", sky="shape", sampling="footprint")),
+    # how the measured sky is carried to another sun (docs/SKIES.md): only where it can differ,
+    # under the real sky (under sunsky the fit is exact and every carry is the model)
+    (
+        "3-term, captured sky not carried",
+        dict(model="3term", sky="shape", sampling="footprint", sky_carry="capture"),
+    ),
+    (
+        "3-term, fitted sky model only",
+        dict(model="3term", sky="shape", sampling="footprint", sky_carry="model"),
+    ),
     ("3-term, sky shape, per pixel", dict(model="3term", sky="shape", sampling="pixel")),
     ("2-term (paper), uniform dome", dict(model="2term", sky="uniform", sampling="pixel")),
     ("2-term, sky shape, footprint", dict(model="2term", sky="shape", sampling="footprint")),
@@ -82,7 +101,7 @@ def main(argv=None) -> int:
         write_text_atomic(ROOT / "results" / "estimate.md", md)
         return 0
 
-    from ibl_dr.frames import SkyState, cached_frame, true_lighting
+    from ibl_dr.frames import cached_frame, true_lighting
     from ibl_dr.offline_job import ensure_offline
     from ibl_dr.perframe import FrameEstimator
     from ibl_dr.scene import load_scene
@@ -94,26 +113,34 @@ def main(argv=None) -> int:
     for name in a.scenes:
         scene = load_scene(ROOT / "scenes" / name)
         off = ensure_offline(scene, ROOT / "results" / "offline" / name)
-        day, states = STATES[name]
-        ests = {lab: FrameEstimator(scene, off, **kw) for lab, kw in CONFIGS}
-        for label, clock, sun_scale, sky_scale in states:
-            when = f"{day}T{clock}:00"
+        ests = {lab: FrameEstimator(scene, off, **kw) for lab, kw in CONFIGS
+                if "sky_carry" not in kw or scene.capture.truth.get("sky") == "hdri"}  # fmt: skip
+        for ls in STATES[name]:
+            label, sun_scale = ls.label, ls.sun_scale
+            when, state = ls.state(scene)
             sp = sun_position(scene.site, when)
-            state = SkyState.of_scene(scene, sp.direction, sun_scale=sun_scale, sky_scale=sky_scale)
             truth = true_lighting(state)
             I = cached_frame(scene, label, state, spp=a.spp, cache=cache)
             for lab, fe in ests.items():
                 t0 = time.perf_counter()
                 fe.estimate(I, when)  # warm: the per-sun basis (timed apart)
                 t_basis = time.perf_counter() - t0
-                errs, vis, ms = [], [], []
+                errs, vis, ms, inside, rel_sig, chosen = [], [], [], [], [], []
+                sun = fe.sun_at(when)
                 for _ in range(a.draws):
                     t0 = time.perf_counter()
-                    e = fe.estimate(I, when).estimate
+                    r = fe.estimate(I, sun)
+                    e = r.estimate
                     ms.append(1e3 * (time.perf_counter() - t0))
                     pd = np.where(truth["Pd"] > 0, e.Pd / np.maximum(truth["Pd"], 1e-300) - 1, e.Pd)
                     errs.append(np.concatenate([e.Pa / truth["Pa"] - 1, pd]))
                     vis.append(e.sun_visible)
+                    err = np.abs(np.concatenate([e.Pa - truth["Pa"], e.Pd - truth["Pd"]]))
+                    sig = np.concatenate([e.Pa_sigma, e.Pd_sigma])
+                    inside.append(err <= 2 * sig)
+                    ref = np.concatenate([truth["Pa"], truth["Pd"]])
+                    rel_sig.append(np.where(ref > 0, sig / np.where(ref > 0, ref, 1.0), np.nan))
+                    chosen.append(r.sky_source.get("selected", r.sky_source.get("source")))
                 E = np.array(errs)
                 med = np.median(E, axis=0)
                 rows.append(
@@ -122,8 +149,9 @@ def main(argv=None) -> int:
                         state=label,
                         time=when,
                         sun_elevation_deg=sp.elevation_deg,
+                        sky=state.kind,
                         sun_scale=sun_scale,
-                        sky_scale=sky_scale,
+                        sky_scale=ls.sky_scale,
                         config=lab,
                         Pa_true=truth["Pa"].tolist(),
                         Pd_true=truth["Pd"].tolist(),
@@ -136,6 +164,11 @@ def main(argv=None) -> int:
                         Pd_overcast=med[3:].tolist() if sun_scale == 0 else None,
                         rel_error_spread=E.std(axis=0).tolist(),
                         sun_visible_fraction=float(np.mean(vis)),
+                        Pa_within_2sigma=float(np.mean(np.array(inside)[:, :3])),
+                        Pd_within_2sigma=float(np.mean(np.array(inside)[:, 3:])),
+                        Pa_sigma_rel_median=np.median(np.array(rel_sig)[:, :3], 0).tolist(),
+                        Pd_sigma_rel_median=np.median(np.array(rel_sig)[:, 3:], 0).tolist(),
+                        sky_selected=max(set(chosen), key=chosen.count),
                         basis_seconds=t_basis,
                         estimate_ms_median=float(np.median(ms)),
                     )
@@ -146,17 +179,19 @@ def main(argv=None) -> int:
                     flush=True,
                 )
     out = ROOT / "results"
+    md = _markdown(rows, a, time.perf_counter() - t_start, one_line())
     write_json_atomic(
         out / "estimate_study.json",
-        {
-            "machine": one_line(),
-            "draws": a.draws,
-            "spp": a.spp,
-            "seconds": time.perf_counter() - t_start,
-            "rows": rows,
-        },
+        json_safe(
+            {  # an undetermined sigma (inf) is written as null
+                "machine": one_line(),
+                "draws": a.draws,
+                "spp": a.spp,
+                "seconds": time.perf_counter() - t_start,
+                "rows": rows,
+            }
+        ),
     )
-    md = _markdown(rows, a, time.perf_counter() - t_start, one_line())
     write_text_atomic(out / "estimate.md", md)
     return 0
 
@@ -167,6 +202,8 @@ def _pct3(v) -> str:
 
 def _summary(rows, config: str) -> str:
     mine = [r for r in rows if r["config"] == config]
+    if not mine:
+        return ""
     sunny = [r for r in mine if r["sun_scale"] > 0]
     ok_pa = sum(r["Pa_abs_rel_error_max_channel"] <= 0.02 for r in mine)
     ok_pd = sum(r["Pd_abs_rel_error_max_channel"] <= 0.02 for r in sunny)
@@ -179,6 +216,21 @@ def _summary(rows, config: str) -> str:
     )
 
 
+def _coverage(rows, config: str) -> str:
+    """The σ coverage line over every frame of ``config`` (the goal: ≥ 90 % within 2σ)."""
+    mine = [r for r in rows if r["config"] == config]
+    out = []
+    real = [r for r in mine if r["sky"] != "sunsky"]
+    analytic = [r for r in mine if r["sky"] == "sunsky"]
+    for label, sel in (("all frames", mine), ("other skies", real), ("sunsky", analytic)):
+        if not sel:
+            continue
+        pa = np.mean([r["Pa_within_2sigma"] for r in sel])
+        pd = np.mean([r["Pd_within_2sigma"] for r in sel if r["sun_scale"] > 0] or [np.nan])
+        out.append(f"{label} ({len(sel)} frames): Pa {pa:.0%}, Pd {pd:.0%}")
+    return f"**σ coverage, {config}** (truth within 2σ, channel-draws): " + "; ".join(out) + "."
+
+
 def _markdown(rows, a, seconds, machine) -> str:
     L = [
         "# Illumination estimate on path-traced frames",
@@ -186,16 +238,25 @@ def _markdown(rows, a, seconds, machine) -> str:
         "Made by `python scripts/estimate_study.py`"
         + (f" ({seconds / 60:.0f} min" if seconds else " (")
         + f"{'; ' if seconds else ''}frames cached in `.cache/frames`) on {machine}.",
-        f"Frames: Mitsuba `sunsky`, {a.spp} spp, 1 % sensor noise; {a.draws} draws of 500 "
-        "samples per frame; the median signed relative error per channel (R G B, %) and, for "
-        "the goal (≤ 2 %), the largest |median| over channels. Overcast rows give `Pd` "
-        "itself (truth 0) and the share of draws with `sun_visible`.",
+        f"Frames: Mitsuba path tracing under the state's sky ({a.spp} spp, 1 % sensor noise): "
+        "`sunsky` for the embedded sunsky scenes, a CIE overcast sky (a shape their captures "
+        "never showed), and for the plaza the real sky of its capture (park.exr) and a real "
+        "overcast one (city.exr; docs/SKIES.md); "
+        f"{a.draws} draws of 500 samples per frame; the median signed relative error per "
+        "channel (R G B, %) and, for the goal (≤ 2 %), the largest |median| over channels. "
+        "Overcast rows give `Pd` itself (truth 0) and the share of draws with `sun_visible`. "
+        "`2σ`: the share of channel-draws whose truth lies within 2 reported sigmas (Pa / Pd); "
+        "`sky`: the sky shape the estimate chose (the captured one, `measured`, or the CIE "
+        "overcast one).",
         "",
         *[_summary(rows, c) + "  " for c, _ in CONFIGS],
         "",
-        "| scene | state | sun el. | model | Pa error R G B (%) | Pd error R G B (%) | "
-        "largest Pa / Pd error (%) | sun_visible |",
-        "|---|---|---|---|---|---|---|---|",
+        _coverage(rows, CONFIGS[0][0]),
+        "",
+        "| scene | state | sky | sun el. | model | Pa error R G B (%) | Pd error R G B (%) | "
+        "largest Pa / Pd error (%) | σ Pa R G B (%) | within 2σ Pa / Pd | chosen sky | "
+        "sun_visible |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         pd = (
@@ -207,8 +268,12 @@ def _markdown(rows, a, seconds, machine) -> str:
         if r["Pd_abs_rel_error_max_channel"] is not None:
             mx += f" / {100 * r['Pd_abs_rel_error_max_channel']:.1f}"
         L.append(
-            f"| {r['scene']} | {r['state']} | {r['sun_elevation_deg']:.0f}° | {r['config']} | "
+            f"| {r['scene']} | {r['state']} | {r.get('sky', 'sunsky')} | "
+            f"{r['sun_elevation_deg']:.0f}° | {r['config']} | "
             f"{_pct3(r['Pa_rel_error_median'])} | {pd} | {mx} | "
+            f"{' '.join(f'{100 * x:.1f}' for x in r.get('Pa_sigma_rel_median', []))} | "
+            f"{r.get('Pa_within_2sigma', float('nan')):.2f} / "
+            f"{r.get('Pd_within_2sigma', float('nan')):.2f} | {r.get('sky_selected', '')} | "
             f"{r['sun_visible_fraction']:.2f} |"
         )
     return "\n".join(L) + "\n"

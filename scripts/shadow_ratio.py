@@ -32,20 +32,18 @@ def scene_rows(name: str, supersample: int, sun_samples: int) -> list[str]:
     from ibl_dr.display import auto_exposure, to_display
     from ibl_dr.evaluate import delta_e2000
     from ibl_dr.evaluate_job import FRAME_SPP, STATES, _regions
-    from ibl_dr.frames import SkyState, cached_frame
+    from ibl_dr.frames import cached_frame
     from ibl_dr.study import _checked_scene, cached_reference
-    from ibl_dr.sun import sun_position
 
     scene = _checked_scene(ROOT / "scenes" / name)
-    cache, day = ROOT / ".cache", scene.capture.time.date().isoformat()
+    cache = ROOT / ".cache"
     rows = []
     with Augmenter(scene, ROOT / "results" / "offline" / name) as base:
         opts = {"supersample": supersample, "sun_samples": sun_samples}
         aug = base.variant(**opts) if (supersample, sun_samples) != (1, 1) else base
-        for label, clock, sun_scale, sky_scale in STATES[name]:
-            when = f"{day}T{clock}:00"
-            l = sun_position(scene.site, when).direction
-            state = SkyState.of_scene(scene, l, sun_scale=sun_scale, sky_scale=sky_scale)
+        for ls in STATES[name]:
+            label = ls.label
+            when, state = ls.state(scene)
             B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=cache / "frames")
             a0 = base.frame(B, when)  # the regions from the default render, as the study does
             ref = cached_reference(scene, state, B, spp=512, max_passes=8,

@@ -32,7 +32,8 @@ sys.path.insert(0, str(ROOT))
 from ibl_dr.io import write_figure, write_json_atomic, write_text_atomic  # noqa: E402
 from ibl_dr.machine import one_line  # noqa: E402
 
-LATER = {"courtyard": "2026-06-21T17:00:00", "parking": "2026-10-15T14:00:00"}
+LATER = {"courtyard": "2026-06-21T17:00:00", "parking": "2026-10-15T14:00:00",
+         "plaza": "2026-04-10T18:54:00"}  # fmt: skip
 SPACINGS = (0.125, 0.25, 0.5, 1.0)
 DIRECTIONS = (128, 256, 512, 1024)
 
@@ -61,7 +62,7 @@ def _vertices(scene, n: int):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", nargs="+", default=["courtyard", "parking"])
+    ap.add_argument("--scenes", nargs="+", default=["courtyard", "parking", "plaza"])
     ap.add_argument("--vertices", type=int, default=1000)
     ap.add_argument("--spp", type=int, default=16384)
     a = ap.parse_args(argv)
@@ -70,9 +71,10 @@ def main(argv=None) -> int:
     from ibl_dr import relight as RL
     from ibl_dr import volume as V
     from ibl_dr.evaluate import secondary_irradiance_truth
-    from ibl_dr.frames import SkyState, true_lighting
+    from ibl_dr.frames import true_lighting
     from ibl_dr.offline_job import ensure_offline
     from ibl_dr.scene import load_scene
+    from ibl_dr.skies import sky_state
     from ibl_dr.sun import sun_position
 
     rows, t_start = [], time.perf_counter()
@@ -93,7 +95,7 @@ def main(argv=None) -> int:
         for when in (scene.capture.time, LATER[name]):
             sp = sun_position(scene.site, when)
             when = _local_iso(when, scene.site.timezone)
-            state = SkyState.of_scene(scene, sp.direction)
+            state = sky_state(scene, sp.direction)
             truth = true_lighting(state)
             t0 = time.perf_counter()
             E_gt, se = secondary_irradiance_truth(scene, state, p, n, spp=a.spp)

@@ -411,6 +411,30 @@ CASES = [
         ("elsewhere", "lighting states"),
     ),
     Case(
+        "evaluate: a real-sky capture.truth without its sky file",
+        "evaluate",
+        lambda t: [
+            "evaluate",
+            str(_scene_copy(t, _edit('sky = "sunsky"', 'sky = "hdri"\nheading_deg = 10.0'))),
+            "--out",
+            str(t / "ev"),
+        ],
+        "error",
+        ("scene.toml", "capture.truth.file", "missing"),
+    ),
+    Case(
+        "evaluate: an unknown sky kind in capture.truth",
+        "evaluate",
+        lambda t: [
+            "evaluate",
+            str(_scene_copy(t, _edit('sky = "sunsky"', 'sky = "clouds"'))),
+            "--out",
+            str(t / "ev"),
+        ],
+        "error",
+        ("capture.truth.sky", "clouds"),
+    ),
+    Case(
         "study: a scene without lighting states",
         "study",
         lambda t: [

@@ -25,7 +25,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.mark.parametrize("name", ["courtyard", "parking"])
+@pytest.mark.parametrize("name", ["courtyard", "parking", "plaza"])
 def test_info_summarises_embedded_scenes(name):
     r = _cli("info", f"scenes/{name}")
     assert r.returncode == 0, r.stderr

@@ -661,3 +661,75 @@ def test_compiled_kernels_equal_the_numpy_reference():
             worst, np.abs(fast.Pa - ref.Pa).max() / scale, np.abs(fast.Pd - ref.Pd).max() / scale
         )
     assert worst < 1e-8
+
+
+# --------------------------------------------------------------------------- model error
+
+
+def _pack(d) -> np.ndarray:
+    """The estimate's channel-first column pack (ibl_dr.estimate.PACK_ROWS) of a sample set."""
+    from ibl_dr.estimate import PACK_ROWS
+
+    n = len(d["s"])
+    X = np.zeros((PACK_ROWS, n))
+    X[0:3], X[3:6], X[6], X[7] = d["rho"].T, d["c"].T, d["s"], d["n_dot_l"]
+    X[8:11] = d["b"].T
+    return X
+
+
+def test_cluster_jackknife_is_the_noise_when_the_model_holds():
+    """Clusters of samples whose model is right: the leave-one-cluster-out jackknife agrees with
+    the fit's own sigma (the ratio of their mean squares over 60 seeds is 1 within the
+    jackknife's spread with 20 clusters, ±0.3 per seed: ±0.04 in the mean of 360), and the
+    model error it reports beyond the noise is small against the noise."""
+    from ibl_dr.estimate import cluster_jackknife
+
+    ratios, model = [], []
+    for seed in range(60):
+        d, rng = samples(n=600, seed=2000 + seed, noise=0.01)
+        e = estimate(**d)
+        sp = cluster_jackknife(d["I"], _pack(d), e, rng.integers(0, 20, 600))
+        assert sp.groups == 20 and np.all(sp.replicates_pa == 20)
+        ratios.append(np.concatenate([sp.Pa / e.Pa_sigma, sp.Pd / e.Pd_sigma]) ** 2)
+        m_pa, _ = sp.model_sigmas(e.Pa_sigma, e.Pd_sigma)
+        model.append(m_pa / e.Pa_sigma)
+    np.testing.assert_allclose(np.mean(ratios), 1.0, atol=0.15)
+    assert np.median(model) < 0.5
+
+
+def test_cluster_jackknife_covers_a_model_error_shared_by_surfaces():
+    """A sky weight wrong by a different factor on each of 8 surfaces and channels (±10 %):
+    the fit's own sigma misses the resulting bias (< 50 % inside 2σ), the noise plus the
+    model's spread between the surfaces covers it at 2σ in at least 90 % of the 600
+    channel-estimates (the goal of docs/SKIES.md)."""
+    from ibl_dr.estimate import cluster_jackknife
+
+    inside_noise, inside, n = 0, 0, 0
+    for seed in range(200):
+        d, rng = samples(n=600, seed=5000 + seed, noise=0.01)
+        lab = rng.integers(0, 8, 600)
+        wrong = dict(d, c=d["c"] * rng.uniform(0.9, 1.1, (8, 3))[lab])
+        e = estimate(**wrong)
+        m_pa, _ = cluster_jackknife(d["I"], _pack(wrong), e, lab).model_sigmas(
+            e.Pa_sigma, e.Pd_sigma
+        )
+        err = np.abs(e.Pa - PA)
+        inside_noise += int(np.count_nonzero(err <= 2 * e.Pa_sigma))
+        inside += int(np.count_nonzero(err <= 2 * np.hypot(e.Pa_sigma, m_pa)))
+        n += 3
+    assert inside >= 0.9 * n and inside_noise < 0.5 * n, (inside, inside_noise, n)
+
+
+def test_cluster_jackknife_needs_two_clusters_and_leaves_out_a_cluster_holding_a_parameter():
+    """One cluster: no spread (inf). A cluster holding every shadowed sample (most of Pa's
+    precision): its replicate is left out for Pa, not for Pd."""
+    from ibl_dr.estimate import cluster_jackknife
+
+    d, _ = samples(seed=5, noise=0.01)
+    e = estimate(**d)
+    sp = cluster_jackknife(d["I"], _pack(d), e, np.zeros(500, int))
+    assert sp.groups == 1 and np.all(np.isinf(sp.Pa)) and np.all(np.isinf(sp.Pd))
+    lit = d["s"] * np.maximum(d["n_dot_l"], 0) > 0
+    lab = np.where(lit, np.arange(500) % 5, 5)  # cluster 5: every shadowed sample
+    sp = cluster_jackknife(d["I"], _pack(d), e, lab)
+    assert sp.groups == 6 and np.all(sp.replicates_pa == 5) and np.all(sp.replicates_pd == 6)

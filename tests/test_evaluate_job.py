@@ -34,15 +34,16 @@ def test_differential_composite_is_the_background_where_the_object_has_no_influe
     from ibl_dr import differential as DF
     from ibl_dr import offline as O
     from ibl_dr import volume as V
-    from ibl_dr.frames import SkyState, render_frame
+    from ibl_dr.frames import render_frame
     from ibl_dr.render.mitsuba_check import reference_layer
     from ibl_dr.render.realtime import Lighting
     from ibl_dr.scene import load_scene
+    from ibl_dr.skies import sky_state
     from ibl_dr.sun import sun_position
 
     scene = _small(load_scene(ROOT / "scenes" / "courtyard"))
     l = sun_position(scene.site, "2026-06-21T17:30:00").direction
-    state = SkyState.of_scene(scene, l)
+    state = sky_state(scene, l)
     g = O.envmap_gbuffer(scene, height=32, width=64)
     _, far = O.footprint_distance_range(scene, height=32, width=64)
     lay = V.probe_layout(scene, g.surface_id, far, M=16)
@@ -128,12 +129,12 @@ def test_sun_and_sky_rendered_apart_sum_to_the_sunsky_render():
     from ibl_dr import differential as DF
     from ibl_dr import mitsuba_scene as MS
     from ibl_dr import reference as R
-    from ibl_dr.frames import SkyState
     from ibl_dr.scene import load_scene
+    from ibl_dr.skies import sky_state
     from ibl_dr.sun import sun_position
 
     scene = _small(load_scene(ROOT / "scenes" / "courtyard"))
-    state = SkyState.of_scene(scene, sun_position(scene.site, "2026-06-21T10:00:00").direction)
+    state = sky_state(scene, sun_position(scene.site, "2026-06-21T10:00:00").direction)
     mask = np.zeros((120, 160), bool)
     mask[60:80, 70:90] = True  # any pixels: only the box matters here
     pair = DF.render_pair(scene, state, mask, mask, spp=128, max_passes=1, margin=100)
@@ -206,14 +207,14 @@ def test_references_on_a_dask_cluster_equal_a_serial_run():
     """The references ``ibl-dr evaluate --workers N`` path-traces as tasks equal the serial
     ones, bit for bit (masks, both renders, their halves)."""
     from ibl_dr.evaluate_job import reference_task
-    from ibl_dr.frames import SkyState
     from ibl_dr.scene import load_scene
     from ibl_dr.sequence import run_tasks
+    from ibl_dr.skies import sky_state
     from ibl_dr.sun import sun_position
 
     scene = load_scene(ROOT / "scenes" / "parking")
     l = sun_position(scene.site, "2026-10-15T13:00:00").direction
-    states = [SkyState.of_scene(scene, l), SkyState.of_scene(scene, l, sun_scale=0.2)]
+    states = [sky_state(scene, l), sky_state(scene, l, sun_scale=0.2)]
     kw = dict(scene_path=str(scene.root), quick=True, spp=8, passes=2)
     serial = run_tasks(reference_task, states, progress=False, **kw)
     dask = run_tasks(reference_task, states, workers=2, progress=False, **kw)

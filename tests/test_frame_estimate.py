@@ -336,8 +336,9 @@ def test_footprint_groups_share_one_texel_and_one_surface(exact):
 )
 def test_estimate_on_mitsuba_frames(exact, when, sun_scale, sky_scale):
     """A path-traced frame (Mitsuba ``sunsky``, 16 spp, 1 % sensor noise) of the parking scene:
-    Pa and Pd within the 2 % goal plus 3σ of this estimate's own noise (quick-profile maps, a
-    16-spp frame; `results/estimate.md` has the full-quality figures)."""
+    Pa and Pd within the 2 % goal plus 3σ of this estimate's own noise (``*_sigma_noise``: the
+    full sigmas add the model's error, which a 16-spp frame cannot tell from its noise with
+    four surfaces; quick-profile maps; `results/estimate.md` has the full-quality figures)."""
     from ibl_dr.frames import SkyState, add_sensor_noise, render_frame, true_lighting
 
     fe = exact[0]
@@ -347,9 +348,11 @@ def test_estimate_on_mitsuba_frames(exact, when, sun_scale, sky_scale):
     I = add_sensor_noise(render_frame(fe.scene, st, spp=16), rel_sigma=0.01, seed=3)
     e = fe.estimate(I, when).estimate
     assert e.sun_visible and e.model == "3term"
-    assert np.all(np.abs(e.Pa - truth["Pa"]) <= 0.02 * truth["Pa"] + 3 * e.Pa_sigma)
-    assert np.all(np.abs(e.Pd - truth["Pd"]) <= 0.02 * truth["Pd"] + 3 * e.Pd_sigma)
-    assert np.all(e.Pa_sigma < 0.06 * truth["Pa"]) and np.all(e.Pd_sigma < 0.04 * truth["Pd"])
+    assert np.all(np.abs(e.Pa - truth["Pa"]) <= 0.02 * truth["Pa"] + 3 * e.Pa_sigma_noise)
+    assert np.all(np.abs(e.Pd - truth["Pd"]) <= 0.02 * truth["Pd"] + 3 * e.Pd_sigma_noise)
+    assert np.all(e.Pa_sigma_noise < 0.06 * truth["Pa"])
+    assert np.all(e.Pd_sigma_noise < 0.04 * truth["Pd"])
+    assert np.all(e.Pa_sigma >= e.Pa_sigma_noise) and np.all(e.Pd_sigma >= e.Pd_sigma_noise)
 
 
 @pytest.mark.mitsuba
@@ -387,3 +390,66 @@ def test_footprint_mean_compiled_equals_numpy():
     sel = rng.choice(G, 9, replace=False)
     np.testing.assert_allclose(fg.mean(X, sel), want[sel], rtol=1e-14)
     np.testing.assert_allclose(fg.mean(X.astype(np.float32), sel), want[sel], rtol=1e-6)
+
+
+# --------------------------------------------------------------------------- other skies
+
+
+@pytest.mark.mitsuba
+@pytest.mark.gl
+def test_overcast_frame_of_another_sky_shape_selects_the_overcast_sky(exact):
+    """A CIE standard overcast frame (no sun, a shape the sunsky capture never showed): the
+    captured sky's shape would read a phantom sun and Pa 30 % low (results/estimate.md); the
+    estimate finds the overcast sky fitting better, says so, and gets Pa within the 3 % goal
+    plus 2σ; sun not visible."""
+    from ibl_dr.evaluate_job import CIE_OVERCAST
+    from ibl_dr.frames import add_sensor_noise, render_frame, true_lighting
+    from ibl_dr.skies import sky_state
+
+    fe = exact[0]
+    when = "2026-10-15T13:00:00"
+    st = sky_state(fe.scene, fe.sun_at(when).direction, sun_scale=0.0, sky_scale=0.6,
+                   sky=CIE_OVERCAST)  # fmt: skip
+    truth = true_lighting(st)
+    I = add_sensor_noise(render_frame(fe.scene, st, spp=16), rel_sigma=0.01, seed=5)
+    r = fe.estimate(I, when)
+    e = r.estimate
+    assert not e.sun_visible and r.sky_source["selected"] == "overcast (CIE 1)"
+    assert "CIE overcast" in e.reason
+    assert np.all(np.abs(e.Pa - truth["Pa"]) <= 0.03 * truth["Pa"] + 2 * e.Pa_sigma)
+    assert np.all(e.Pa_sigma < 0.05 * truth["Pa"])
+
+
+@pytest.mark.mitsuba
+@pytest.mark.gl
+def test_sigmas_cover_the_error_under_skies_the_capture_never_saw(exact):
+    """The parking scene (captured under Hosek–Wilkie's sky) framed under CIE standard skies
+    with a sun (type 12, clear; type 7, partly cloudy with a bright circumsolar sky; the sun a
+    disc of the sunsky sun's irradiance) at two times: the captured sky's shape is wrong for
+    these frames. Over the 4 frames × 3 draws × 6 channels the truth lies within 2σ in at least
+    75 % (the goal is 90 %; with ~24 frame-channels of shared errors, 75 % is its binomial 5 %
+    lower bound), where the noise part of the sigma alone holds under half."""
+    from ibl_dr.frames import SkyState, add_sensor_noise, render_frame, true_lighting
+    from ibl_dr.skies import sky_state
+
+    fe = exact[0]
+    inside, inside_noise = [], []
+    for when in ("2026-10-15T13:00:00", "2026-10-15T11:00:00"):
+        sun = fe.sun_at(when)
+        Pd = true_lighting(SkyState(tuple(sun.direction), turbidity=2.5))["Pd"]
+        for sky_type in (12, 7):
+            cie = {"sky": "cie", "type": sky_type, "Pa": [0.5, 0.7, 1.0],
+                   "sun_irradiance": Pd.tolist(), "match_Pa": True}  # fmt: skip
+            st = sky_state(fe.scene, sun.direction, sky=cie)
+            truth = true_lighting(st)
+            I = add_sensor_noise(render_frame(fe.scene, st, spp=16), rel_sigma=0.01, seed=6)
+            t = np.concatenate([truth["Pa"], truth["Pd"]])
+            for _ in range(3):
+                e = fe.estimate(I, sun).estimate
+                err = np.abs(np.concatenate([e.Pa, e.Pd]) - t)
+                inside.append(err <= 2 * np.concatenate([e.Pa_sigma, e.Pd_sigma]))
+                inside_noise.append(err <= 2 * np.concatenate([e.Pa_sigma_noise, e.Pd_sigma_noise]))
+    assert np.mean(inside) >= 0.75 and np.mean(inside_noise) < 0.5, (
+        np.mean(inside),
+        np.mean(inside_noise),
+    )

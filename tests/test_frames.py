@@ -43,8 +43,10 @@ def test_sample_basis_on_a_small_camera(tmp_path):
     from ibl_dr.albedo import AlbedoEnv
     from ibl_dr.offline import camera_gbuffer
     from ibl_dr.samples import CameraMaps, candidate_pixels, sample_basis
+    from ibl_dr.sky import SkyShapeSource, sunsky_sky_map
     from ibl_dr.sun import direction_from_angles
 
+    l0 = direction_from_angles(25.0, 140.0)
     scene = load_scene(ROOT / "scenes" / "parking")
     cam = dataclasses.replace(
         scene.camera,
@@ -65,7 +67,14 @@ def test_sample_basis_on_a_small_camera(tmp_path):
         albedo=np.full((48, 64, 3), 0.2),
         c_uniform=np.ones((48, 64, 3)),
         surface_albedo={s.name: [0.2, 0.2, 0.2] for s in scene.surfaces},
-        sky_turbidity=2.5,
+        sky=SkyShapeSource(  # a capture of Hosek–Wilkie's own sky (the fit is exact)
+            L_measured=sunsky_sky_map(l0, 32, 64, turbidity=2.5),
+            l_capture=l0,
+            turbidity=2.5,
+            scale=np.ones(3),
+            log_rms=0.0,
+            seen_fraction=1.0,
+        ),
         albedo_env=AlbedoEnv(  # albedo 0.2 wherever a point maps
             rho=np.full((8, 16, 3), 0.2),
             far=np.full((8, 16), np.inf),

@@ -173,16 +173,21 @@ def test_json_has_the_keys_and_is_strict_json(real):
             assert abs(np.linalg.norm(j["direction"]) - 1) < 1e-9
 
 
-@pytest.mark.parametrize("name", ["courtyard", "parking"])
+@pytest.mark.parametrize("name", ["courtyard", "parking", "plaza"])
 def test_synthetic_capture_direction_within_one_texel_of_true_sun(name):
+    """The embedded captures' suns (Hosek–Wilkie's; the plaza's: a disc under a real sky) are
+    found within a texel of the solar model, unclipped, with the irradiance they were given:
+    the plaza's disc to 1 % (the sky behind it adds a little)."""
     scene = load_scene(ROOT / "scenes" / name / "scene.toml")
     truth = sun_position(scene.site, scene.capture.time).direction
     det = detect_sun_file(scene.capture.file)
     H = det.shape[0]
     assert det.sun_visible and det.kind == "disc" and not det.clipped
     assert angle_deg(det.direction, truth) <= texel_deg(H)
-    assert det.direct_to_diffuse > 1.0  # a clear Hosek–Wilkie sun
+    assert det.direct_to_diffuse > 1.0  # a clear sun
     assert det.irradiance is not None and min(det.irradiance) > 0
+    if scene.capture.truth.get("sky") == "hdri":
+        np.testing.assert_allclose(det.irradiance, scene.capture.truth["sun_irradiance"], rtol=0.01)
 
 
 # ------------------------------------------------------------------------------ synthetic discs

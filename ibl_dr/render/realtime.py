@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ibl_dr.conventions import SUN_RADIUS_DEG
 from ibl_dr.envmap import A_HAT
 from ibl_dr.render import gl as G
 from ibl_dr.render.shadow_volume import Caster, prepare_caster, shadow_volume
@@ -69,10 +70,6 @@ LOOKUPS = ("vertex", "pixel")
 #: How far (degrees) the sun moves before the self-occlusion's sun fill is recomputed: it is
 #: smooth in ``l`` (an average over the occluders' normals), unlike the shadow volumes.
 FILL_THRESHOLD_DEG = 0.5
-#: Angular radius of the sun's disc (degrees): half the 0.5358° apparent diameter of Mitsuba's
-#: ``sun`` / ``sunsky`` emitters (the references' sun). :class:`RealtimeRenderer`'s
-#: ``sun_samples`` spread the virtual objects' shadow over it.
-SUN_RADIUS_DEG = 0.5358 / 2
 #: Samples per side of a camera pixel (:class:`RealtimeRenderer` ``supersample``).
 SUPERSAMPLES = (1, 2, 3, 4)
 DARKENING = ("normal", "paper")
