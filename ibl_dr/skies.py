@@ -160,6 +160,10 @@ class HdriSky:
     sky_scale: float = 1.0
     kind: str = "hdri"
 
+    def __post_init__(self):
+        if not np.any(np.asarray(self.sun_irradiance) > 0):  # no sun: nothing to scale
+            object.__setattr__(self, "sun_scale", 0.0)
+
     @property
     def map(self) -> HdriMap:
         return hdri_sky_map(self.file)

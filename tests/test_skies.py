@@ -244,3 +244,28 @@ def test_completion_corrects_the_fit_per_elevation_where_the_sky_was_hidden():
     Pa = horizontal_sky_irradiance(truth)
     np.testing.assert_allclose(horizontal_sky_irradiance(L), Pa, rtol=0.01)
     assert fit.completion_log_rms < 0.05 < fit.log_rms
+
+
+@pytest.mark.mitsuba
+@pytest.mark.gl
+def test_overcast_relight_basis_swaps_the_sky_and_keeps_the_sun(offline_quick_parking):
+    """The relight basis the renderer switches to when the estimate finds the CIE overcast sky
+    (docs/SKIES.md §3): its sky texels the overcast sky (horizontal irradiance 1), its sun terms
+    the captured basis's, its ``a`` on surfaces ρ/π·c with ``c`` in (0, 1.5] (a sky weight
+    normalised to 1 on open ground), and made once for a basis."""
+    from ibl_dr import relight as RL
+    from ibl_dr.scene import load_scene
+    from ibl_dr.sky import horizontal_sky_irradiance
+
+    maps = RL.load_envmaps(offline_quick_parking)
+    rl = RL.SunRelighter(load_scene(PLAZA.parent / "parking"), maps, c_rays=8)
+    base = rl.basis(maps.l_capture)
+    oc = rl.overcast(base)
+    assert rl.overcast(base) is oc and np.array_equal(oc.d, base.d)
+    np.testing.assert_allclose(horizontal_sky_irradiance(oc.sky), 1.0, rtol=1e-9)
+    d = pixel_directions(*oc.sky.shape[:2])
+    zen, hor = oc.sky[0, 0, 1], oc.sky[d[..., 1] > 0][:, 1].min()
+    assert zen / hor == pytest.approx(1 + 4 * np.exp(-0.7), rel=0.05)  # CIE 1: 3:1
+    srf = maps.surface & np.all(maps.rho > 0.02, axis=-1)
+    c = oc.a[srf] / (maps.rho[srf] / np.pi)
+    assert np.all(c > 0) and np.all(c < 1.5)
