@@ -1084,6 +1084,15 @@ class ClusterSpread:
         )
 
 
+def _dense_labels(labels: np.ndarray) -> np.ndarray:
+    """``labels`` renumbered 0 … m−1 in sorted order (``np.unique``'s inverse; a bincount for
+    small non-negative labels, the per-frame case)."""
+    if labels.size and labels.dtype.kind in "iu" and labels.min() >= 0 and labels.max() < 65536:
+        present = np.bincount(labels) > 0
+        return (np.cumsum(present) - 1)[labels]
+    return np.unique(labels, return_inverse=True)[1].reshape(-1)
+
+
 def cluster_jackknife(I, X, est: Estimate, clusters, *, model: str = "3term",
                       cutoff: float = 4.0) -> ClusterSpread:  # fmt: skip
     """Leave-one-cluster-out jackknife of the fit ``est`` (:class:`ClusterSpread`) on samples
@@ -1100,7 +1109,7 @@ def cluster_jackknife(I, X, est: Estimate, clusters, *, model: str = "3term",
     that parameter — it would measure the noise amplified, not the model's error. Fewer than 2
     clusters give ``inf``."""
     It = np.asarray(I, dtype=np.float64).T
-    lab = np.unique(np.asarray(clusters), return_inverse=True)[1]
+    lab = _dense_labels(np.asarray(clusters))
     G = int(lab.max()) + 1 if lab.size else 0
     if G < 2:
         inf = np.full(3, np.inf)

@@ -286,6 +286,7 @@ class FrameEstimator:
         self._night = None
         self._c_overcast = None  # (c, var c) of the CIE overcast sky, made when first needed
         self._cluster_labels = None  # (the packed basis they were made for, labels (K,))
+        self._last_model_sigmas = None  # (the fit, its model sigmas): one jackknife per fit
         self.rng = np.random.default_rng((int(seed), 1))
 
     @property
@@ -417,7 +418,8 @@ class FrameEstimator:
         samples' surfaces disagree beyond their noise (:meth:`_model_error_dominates`), the
         fit is redone with the CIE overcast sky's ``c``, with the sun and without, and the
         candidate whose samples fit best (smallest relative residual ``σ̂``, median over
-        channels; the captured sky on a tie) is kept — a phantom sun read off a wrong sky shape
+        channels; the captured sky on a tie) is kept; the overcast fit with the sun is a candidate
+        only when its sun passes the ``sun_visible`` rule — a phantom sun read off a wrong sky shape
         loses to the overcast sky without one. Returns ``(estimate, its packed columns,
         "measured" | "overcast (CIE 1)")``."""
         if est.sun_visible and not self._model_error_dominates(est, I_k, Xk, k, sun):
@@ -426,20 +428,23 @@ class FrameEstimator:
         Xo = Xk.copy()
         Xo[3:6], Xo[11:14] = c[k].T, c_var[k].T
         own = est if est.sun_visible else self._fit_sky_only(I_k, Xk)
-        cands = [(own, "measured", Xk)]
-        cands.append((self._fit(I_k, Xo, sun, "shape", False, np.zeros(len(k), bool)),
-                      "overcast (CIE 1)", Xo))  # fmt: skip
+        with_sun = self._fit(I_k, Xo, sun, "shape", False, np.zeros(len(k), bool))
+        cands = [(own, "measured", Xk), (with_sun, "overcast (CIE 1)", Xo)]
         cands.append((self._fit_sky_only(I_k, Xo), "overcast (CIE 1)", Xo))
+        if not with_sun.sun_visible:  # a sun that fails the rule is no candidate
+            del cands[1]
         best = min(range(len(cands)), key=lambda j: (np.median(cands[j][0].rel_noise), j))
         if best == 0:
             return est, Xk, "measured"
         fit, name, X = cands[best]
-        why = (f"sky: the CIE overcast shape{' and the sun' if best == 1 else ''} fit the frame "
+        sunny = fit is with_sun
+        why = (f"sky: the CIE overcast shape{' and the sun' if sunny else ''} fit the frame "
                f"better than the captured sky (relative residual "
                f"{np.median(fit.rel_noise):.3g} vs {np.median(own.rel_noise):.3g})")  # fmt: skip
-        if best == 2:
-            fit = dataclasses.replace(fit, Pd_sigma=est.Pd_sigma)
-        return dataclasses.replace(fit, reason=f"{fit.reason}; {why}"), X, name
+        base = fit.reason
+        if not sunny:  # the sky-only fit's own note ("only Pa solved") says nothing of this sun
+            fit, base = dataclasses.replace(fit, Pd_sigma=est.Pd_sigma), est.reason
+        return dataclasses.replace(fit, reason=f"{base}; {why}"), X, name
 
     def _model_error_dominates(self, est, I_k, Xk, k, sun: SunPosition) -> bool:
         """Whether the model's error between the samples' surfaces (:meth:`_model_sigmas`)
@@ -452,11 +457,15 @@ class FrameEstimator:
         lit/shadowed (:meth:`ibl_dr.estimate.ClusterSpread.model_sigmas`)."""
         from ibl_dr.estimate import cluster_jackknife
 
+        if self._last_model_sigmas is not None and self._last_model_sigmas[0] is est:
+            return self._last_model_sigmas[1]  # the same fit, asked by the sky choice first
         spread = cluster_jackknife(I_k, Xk, est, self._clusters(sun)[k], model=self.model)
         if spread.groups < 2:
-            return np.zeros(3), np.zeros(3), spread.groups
-        m_pa, m_pd = spread.model_sigmas(est.Pa_sigma, est.Pd_sigma)
-        return m_pa, m_pd, spread.groups
+            out = np.zeros(3), np.zeros(3), spread.groups
+        else:
+            out = (*spread.model_sigmas(est.Pa_sigma, est.Pd_sigma), spread.groups)
+        self._last_model_sigmas = (est, out)
+        return out
 
     def _fit_sky_only(self, I_k, Xk):
         """``Pa`` alone (``Pd = 0``) on the drawn samples (every column checked)."""
