@@ -1093,6 +1093,42 @@ def _dense_labels(labels: np.ndarray) -> np.ndarray:
     return np.unique(labels, return_inverse=True)[1].reshape(-1)
 
 
+def _cluster_sums_numpy(I, X, Pa, Pd, tau, three: bool, lab, G: int) -> np.ndarray:
+    """``(5, 3, G)`` per-cluster weighted sums of :func:`cluster_jackknife` (the readable
+    reference of :func:`ibl_dr.kernels.cluster_sums`): ``Σ w c², Σ w c g, Σ w g², Σ w c z,
+    Σ w g z`` with ``w = 1/ẑ²`` on the inliers ``|z/ẑ − 1| ≤ τ``."""
+    c = X[3:6]
+    g = np.broadcast_to(X[6] * np.maximum(X[7], 0.0), c.shape)
+    if three:
+        g = g + X[8:11]
+    zh = c * Pa[:, None] + g * Pd[:, None]
+    ok = zh > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.pi * np.asarray(I, dtype=np.float64).T / X[0:3]
+        r = np.where(ok, z / np.where(ok, zh, 1.0) - 1.0, np.inf)
+    w = np.where(np.abs(r) <= tau[:, None], 1.0 / np.where(ok, zh, 1.0) ** 2, 0.0)
+    z = np.where(w > 0, z, 0.0)  # an outlier's z may be inf: 0·inf would poison the sums
+    onehot = np.zeros((lab.size, G))
+    onehot[np.arange(lab.size), lab] = 1.0
+    wc, wg = w * c, w * g
+    return (np.stack([wc * c, wc * g, wg * g, wc * z, wg * z]).reshape(15, -1) @ onehot).reshape(
+        5, 3, G
+    )
+
+
+def _cluster_sums(I, X, Pa, Pd, tau, three: bool, lab, G: int) -> np.ndarray:
+    """:func:`_cluster_sums_numpy`, compiled (:func:`ibl_dr.kernels.cluster_sums`)."""
+    from ibl_dr.kernels import cluster_sums
+
+    out = np.empty((5, 3, G))
+    cluster_sums(
+        np.ascontiguousarray(X, dtype=np.float64), np.ascontiguousarray(I, dtype=np.float64),
+        np.asarray(Pa, np.float64), np.asarray(Pd, np.float64), np.asarray(tau, np.float64),
+        bool(three), np.ascontiguousarray(lab, dtype=np.int64), out,
+    )  # fmt: skip
+    return out
+
+
 def cluster_jackknife(I, X, est: Estimate, clusters, *, model: str = "3term",
                       cutoff: float = 4.0) -> ClusterSpread:  # fmt: skip
     """Leave-one-cluster-out jackknife of the fit ``est`` (:class:`ClusterSpread`) on samples
@@ -1108,30 +1144,14 @@ def cluster_jackknife(I, X, est: Estimate, clusters, *, model: str = "3term",
     held most of the information, e.g. the only shadowed surface for ``Pa``) is left out for
     that parameter — it would measure the noise amplified, not the model's error. Fewer than 2
     clusters give ``inf``."""
-    It = np.asarray(I, dtype=np.float64).T
     lab = _dense_labels(np.asarray(clusters))
     G = int(lab.max()) + 1 if lab.size else 0
     if G < 2:
         inf = np.full(3, np.inf)
         return ClusterSpread(inf, inf, np.zeros(3, int), np.zeros(3, int), G)
-    z = np.pi * It / X[0:3]
-    c = X[3:6]
-    g = np.broadcast_to(X[6] * np.maximum(X[7], 0.0), c.shape)
-    if model == "3term":
-        g = g + X[8:11]
-    Pa, Pd = est.Pa[:, None], est.Pd[:, None]
-    zh = c * Pa + g * Pd
-    ok = zh > 0
-    r = np.where(ok, z / np.where(ok, zh, 1.0) - 1.0, np.inf)
-    tau = cutoff * np.maximum(est.rel_noise, 1e-6)[:, None]
-    w = np.where(np.abs(r) <= tau, 1.0 / np.where(ok, zh, 1.0) ** 2, 0.0)
+    tau = cutoff * np.maximum(est.rel_noise, 1e-6)
     pd_free = np.isfinite(est.Pd_sigma) & (est.Pd_sigma > 0)
-
-    onehot = np.zeros((lab.size, G))
-    onehot[np.arange(lab.size), lab] = 1.0
-    wc, wg = w * c, w * g
-    S = list((np.stack([wc * c, wc * g, wg * g, wc * z, wg * z]).reshape(15, -1) @ onehot)
-             .reshape(5, 3, G))  # fmt: skip
+    S = list(_cluster_sums(I, X, est.Pa, est.Pd, tau, model == "3term", lab, G))
     T = [x.sum(axis=1, keepdims=True) for x in S]
     cc, cg, gg, cz, gz = (t - x for t, x in zip(T, S, strict=True))  # leave-one-out sums
     det = cc * gg - cg * cg

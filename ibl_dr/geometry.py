@@ -47,7 +47,8 @@ class TriangleMesh:
         n = None
         if self.normals is not None:
             n = self.normals @ np.linalg.inv(m[:3, :3])
-            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
         faces = self.faces if np.linalg.det(m[:3, :3]) > 0 else self.faces[:, ::-1]
         return TriangleMesh(v, faces.copy(), self.uv, n)
 

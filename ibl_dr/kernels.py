@@ -345,3 +345,33 @@ def resolve(samples, s, P, K, layer):
                 layer[i, j, 0] = k0 * inv / (1.0 - a)
                 layer[i, j, 1] = k1 * inv / (1.0 - a)
                 layer[i, j, 2] = k2 * inv / (1.0 - a)
+
+
+@njit(cache=True, error_model="numpy")
+def cluster_sums(X, I, Pa, Pd, tau, three, lab, out):
+    """``out`` ``(5, 3, G)``: per cluster ``lab[i]`` and channel, the weighted sums
+    ``Σ w c², Σ w c g, Σ w g², Σ w c z, Σ w g z`` of :func:`ibl_dr.estimate.cluster_jackknife`
+    (``z = π I/ρ``, ``g = s·max(n·l, 0) [+ b]``, ``w = 1/ẑ²`` for ``|z/ẑ − 1| ≤ τ``, else 0;
+    ``X`` the packed columns ``(17, n)``, ``I`` ``(n, 3)``). One pass over the samples instead
+    of a one-hot matrix product (:func:`ibl_dr.estimate._cluster_sums_numpy`)."""
+    out[:] = 0.0
+    for i in range(I.shape[0]):
+        sun = X[6, i] * max(X[7, i], 0.0)
+        q = lab[i]
+        for k in range(3):
+            c = X[3 + k, i]
+            g = sun + X[8 + k, i] if three else sun
+            zh = c * Pa[k] + g * Pd[k]
+            if not zh > 0:
+                continue
+            z = math.pi * I[i, k] / X[k, i]
+            if not abs(z / zh - 1.0) <= tau[k]:
+                continue
+            w = 1.0 / (zh * zh)
+            wc = w * c
+            wg = w * g
+            out[0, k, q] += wc * c
+            out[1, k, q] += wc * g
+            out[2, k, q] += wg * g
+            out[3, k, q] += wc * z
+            out[4, k, q] += wg * z

@@ -244,7 +244,7 @@ class FrameEstimator:
         )
         from ibl_dr.offline import footprint_distance_range
 
-        W_env, H_env = self.scene.capture.resolution
+        W_env, H_env = self._capture_size()
         _, far = footprint_distance_range(self.scene, height=H_env, width=W_env)
         try:
             self.maps: CameraMaps = load_camera_maps(self.offline_dir, far=far, sky_carry=sky_carry)
@@ -288,6 +288,19 @@ class FrameEstimator:
         self._cluster_labels = None  # (the packed basis they were made for, labels (K,))
         self._last_model_sigmas = None  # (the fit, its model sigmas): one jackknife per fit
         self.rng = np.random.default_rng((int(seed), 1))
+
+    def _capture_size(self) -> tuple[int, int]:
+        """``(W, H)`` of the capture: ``capture.resolution``, else (it is optional) the size the
+        offline step read from the file (``offline.json`` ``capture.shape``)."""
+        if self.scene.capture.resolution:
+            return tuple(self.scene.capture.resolution)
+        shape = (self.report.get("capture") or {}).get("shape")
+        if not shape:
+            raise ValueError(
+                f"{self.offline_dir / 'offline.json'}: no capture.shape entry; "
+                f"{_run_offline_hint(self.scene, self.offline_dir)}"
+            )
+        return int(shape[1]), int(shape[0])
 
     @property
     def hw(self) -> tuple[int, int]:

@@ -11,6 +11,7 @@ misspelt or unit-less key never silently falls back to a default.
 from __future__ import annotations
 
 import difflib
+import logging
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +22,8 @@ import numpy as np
 from ibl_dr.conventions import check_rigid, look_at
 from ibl_dr.geometry import TriangleMesh, box, cylinder, pose_matrix, quad
 from ibl_dr.sun import Site, parse_time
+
+log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 PRIMITIVES = ("box", "quad", "cylinder")
@@ -570,16 +573,23 @@ def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
 
 
 def _mesh_from_file(path: Path) -> TriangleMesh:
+    """The mesh of ``path`` with trimesh's area-weighted vertex normals. A vertex that only
+    zero-area faces use has no normal (trimesh gives 0): it gets +Y — such faces cover no pixel
+    and no ray hits them, so any unit normal renders the same — and a warning gives the count."""
     from ibl_dr.io import load_mesh
 
     m = load_mesh(path)
     uv = getattr(m.visual, "uv", None)
     uv = None if uv is None or len(uv) != len(m.vertices) else np.asarray(uv, dtype=np.float64)
+    n = np.array(m.vertex_normals, dtype=np.float64)
+    lone = ~(np.linalg.norm(n, axis=1) > 0)
+    if lone.any():
+        n[lone] = (0.0, 1.0, 0.0)
+        log.warning(
+            "%s: %d vertices only on zero-area faces; their normal set to +Y", path, lone.sum()
+        )
     return TriangleMesh(
-        np.asarray(m.vertices, dtype=np.float64),
-        np.asarray(m.faces, dtype=np.int64),
-        uv,
-        np.asarray(m.vertex_normals, dtype=np.float64),
+        np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64), uv, n
     )
 
 

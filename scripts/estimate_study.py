@@ -4,8 +4,9 @@
     python scripts/estimate_study.py [--scenes courtyard parking] [--draws 20] [--spp 128]
 
 For each scene: frames at several sun positions and sun/sky scales (a cloud over the sun, an
-overcast sky), path-traced by Mitsuba ``sunsky`` with 1 % sensor noise (``ibl_dr.frames``); the
-true ``Pa``, ``Pd`` of each state (docs/CONVENTIONS.md). Each frame is estimated ``--draws``
+overcast sky), path-traced by Mitsuba under the state's sky (``sunsky``, CIE, or the plaza's
+real one; ``ibl_dr.skies``) with 1 % sensor noise (``ibl_dr.frames``); the true ``Pa``, ``Pd``
+of each state (docs/CONVENTIONS.md). Each frame is estimated ``--draws``
 times from 500 random samples by :class:`ibl_dr.perframe.FrameEstimator`, for the 3-term model
 (ours; footprint and per-pixel sampling) and the paper's 2-term model (uniform-dome and
 sky-shape ``c``). Needs the full offline maps in ``results/offline/<scene>`` (made by
@@ -143,6 +144,7 @@ def main(argv=None) -> int:
                     chosen.append(r.sky_source.get("selected", r.sky_source.get("source")))
                 E = np.array(errs)
                 med = np.median(E, axis=0)
+                seen = _completed_sky_error(fe, ls, sp, truth)
                 rows.append(
                     dict(
                         scene=name,
@@ -169,6 +171,10 @@ def main(argv=None) -> int:
                         Pa_sigma_rel_median=np.median(np.array(rel_sig)[:, :3], 0).tolist(),
                         Pd_sigma_rel_median=np.median(np.array(rel_sig)[:, 3:], 0).tolist(),
                         sky_selected=max(set(chosen), key=chosen.count),
+                        Pa_completed_sky_rel_error=None if seen is None else seen.tolist(),
+                        Pa_rel_error_vs_completed_sky=None
+                        if seen is None
+                        else ((1 + med[:3]) / (1 + seen) - 1).tolist(),
                         basis_seconds=t_basis,
                         estimate_ms_median=float(np.median(ms)),
                     )
@@ -194,6 +200,45 @@ def main(argv=None) -> int:
     )
     write_text_atomic(out / "estimate.md", md)
     return 0
+
+
+def _completed_sky_error(fe, ls, sp, truth) -> np.ndarray | None:
+    """The ``Pa`` error of the sky the estimate assumes for this sun (the capture's sky,
+    completed where the scene hid it, carried to the sun: ``fe.maps.sky.radiance``) against the
+    frame's own sky, per channel; ``None`` for another sky than the scene's or no sky shape.
+    No frame can correct it (a scale error of ``c`` is absorbed by ``Pa``): the part of the
+    estimate's error that comes from the sky no sample sees (docs/SKIES.md)."""
+    from ibl_dr.sky import horizontal_sky_irradiance
+
+    if ls.sky is not None or fe.sky != "shape" or not sp.above_horizon or ls.sky_scale <= 0:
+        return None
+    Pa = horizontal_sky_irradiance(fe.maps.sky.radiance(sp.direction))
+    return Pa / (truth["Pa"] / ls.sky_scale) - 1
+
+
+def _hidden_sky_table(rows, config: str) -> list[str]:
+    mine = [r for r in rows if r["config"] == config and r.get("sky") == "hdri"
+            and r.get("Pa_completed_sky_rel_error") is not None]  # fmt: skip
+    if not mine:
+        return []
+    L = [
+        f"**The sky no sample sees** ({config}, real-sky frames): the `Pa` error of the sky the "
+        "estimate assumes (the capture's sky completed where the scene hid it, carried to the "
+        "sun) against the frame's sky, and the estimate's error against that sky's own `Pa` "
+        "(what is left to the estimator; docs/SKIES.md).",
+        "",
+        "| state | completed sky's Pa error R G B (%) | estimate's Pa error (%) | "
+        "estimate vs the completed sky (%) | largest |",
+        "|---|---|---|---|---|",
+    ]
+    for r in mine:
+        v = r["Pa_rel_error_vs_completed_sky"]
+        L.append(
+            f"| {r['state']} | {_pct3(r['Pa_completed_sky_rel_error'])} | "
+            f"{_pct3(r['Pa_rel_error_median'])} | {_pct3(v)} | "
+            f"{100 * max(abs(x) for x in v):.1f} |"
+        )
+    return [*L, ""]
 
 
 def _pct3(v) -> str:
@@ -253,6 +298,7 @@ def _markdown(rows, a, seconds, machine) -> str:
         "",
         _coverage(rows, CONFIGS[0][0]),
         "",
+        *_hidden_sky_table(rows, CONFIGS[0][0]),
         "| scene | state | sky | sun el. | model | Pa error R G B (%) | Pd error R G B (%) | "
         "largest Pa / Pd error (%) | σ Pa R G B (%) | within 2σ Pa / Pd | chosen sky | "
         "sun_visible |",

@@ -142,3 +142,13 @@ def test_cuda_variant_on_a_gpu():
         pytest.skip("no CUDA device usable here")
     r = _run("from ibl_dr import backend; backend.mitsuba(); print(backend.active_variant())")
     assert r.stdout.strip() == "cuda_ad_rgb", r.stderr
+
+
+def test_machine_names_its_widest_vector_instruction_set():
+    from ibl_dr.machine import describe, one_line, simd_level
+
+    assert simd_level(["sse4_2", "avx", "avx2", "avx512f", "avx512vl"]) == "AVX-512"
+    assert simd_level(["sse4_2", "avx", "avx2", "fma"]) == "AVX2"
+    assert simd_level(["sse4_2"]) == "SSE4.2" and simd_level([]) == "other"
+    d = describe()
+    assert f"{d['cpu']} ({d['simd']}), {d['cores']} cores" in one_line()

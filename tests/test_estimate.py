@@ -677,6 +677,32 @@ def _pack(d) -> np.ndarray:
     return X
 
 
+def test_cluster_sums_compiled_equal_the_numpy_reference():
+    """ibl_dr.kernels.cluster_sums against its numpy reference, 2- and 3-term, with outliers,
+    zero predictions and a zero albedo (z = inf: out of the sums in both)."""
+    import ibl_dr.estimate as E
+
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        n = int(rng.integers(5, 700))
+        X = np.zeros((E.PACK_ROWS, n))
+        X[0:3] = rng.uniform(0.05, 0.9, (3, n))
+        X[3:6] = rng.uniform(0.0, 1.0, (3, n)) * (rng.random(n) > 0.05)
+        X[6], X[7] = rng.random(n) < 0.6, rng.uniform(-0.3, 1, n)
+        X[8:11] = rng.uniform(0, 0.3, (3, n))
+        X[0, 0] = 0.0  # z = inf
+        Pa, Pd = rng.uniform(0.1, 1, 3), rng.uniform(0, 3, 3) * (trial % 4 != 0)
+        I = rng.uniform(0.0, 1.0, (n, 3))
+        tau = rng.uniform(0.05, 2.0, 3)
+        lab = rng.integers(0, int(rng.integers(1, 12)), n)
+        G = int(lab.max()) + 1
+        for three in (True, False):
+            ref = E._cluster_sums_numpy(I, X, Pa, Pd, tau, three, lab, G)
+            fast = E._cluster_sums(I, X, Pa, Pd, tau, three, lab, G)
+            assert np.isfinite(fast).all()
+            np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
 def test_cluster_jackknife_is_the_noise_when_the_model_holds():
     """Clusters of samples whose model is right: the leave-one-cluster-out jackknife agrees with
     the fit's own sigma (the ratio of their mean squares over 60 seeds is 1 within the

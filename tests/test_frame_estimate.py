@@ -241,6 +241,31 @@ def test_two_term_uniform_sky_and_the_basis_cache(offline_quick_parking):
 
 @pytest.mark.mitsuba
 @pytest.mark.gl
+def test_capture_without_its_resolution_takes_the_size_offline_read(
+    offline_quick_parking, tmp_path
+):
+    import shutil
+
+    from ibl_dr.perframe import FrameEstimator
+    from ibl_dr.scene import load_scene
+
+    dst = tmp_path / "parking"
+    shutil.copytree(PARKING, dst)
+    toml = dst / "scene.toml"
+    text = toml.read_text()
+    assert "resolution = [512, 256]\n" in text  # [capture]'s: optional, "from the file"
+    toml.write_text(text.replace("resolution = [512, 256]\n", "", 1))
+    scene = load_scene(dst)
+    assert scene.capture.resolution is None
+    fe = FrameEstimator(scene, offline_quick_parking, n_candidates=600, check_cache_key=False)
+    assert fe._capture_size() == (512, 256)
+    r0, c0 = fe.rows, fe.cols
+    I = _paint(fe, fe.maps.albedo[r0, c0] / np.pi * fe.maps.c_uniform[r0, c0] * PA)
+    np.testing.assert_allclose(fe.estimate(I, "2026-10-15T23:30").estimate.Pa, PA, rtol=1e-6)
+
+
+@pytest.mark.mitsuba
+@pytest.mark.gl
 def test_sun_below_the_horizon_solves_pa_only(offline_quick_parking):
     from ibl_dr.perframe import FrameEstimator
 

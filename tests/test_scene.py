@@ -145,3 +145,23 @@ def test_mesh_that_decodes_to_nothing_is_an_error(tmp_path):
     s = load_scene(_write(tmp_path, text))
     with pytest.raises(ValueError, match=r"empty\.obj"):
         surface_mesh(s.surface("wall"))
+
+
+def test_mesh_with_a_degenerate_face_loads_without_nan_or_numpy_warning(tmp_path, caplog):
+    import warnings
+
+    import trimesh
+
+    from ibl_dr.scene import _mesh_from_file
+
+    ico = trimesh.creation.icosphere(1)
+    v = np.vstack([ico.vertices, [[2.0, 2.0, 2.0], [3.0, 3.0, 3.0]]])
+    f = np.vstack([ico.faces, [[len(v) - 2, len(v) - 1, len(v) - 1]]])  # zero area
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "degenerate.ply")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's divide warning would raise here
+        m = _mesh_from_file(tmp_path / "degenerate.ply").transformed(np.diag([2.0, 2, 2, 1]))
+    assert np.isfinite(m.normals).all()
+    np.testing.assert_allclose(np.linalg.norm(m.normals, axis=1), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(m.normals[-2:], [[0, 1, 0], [0, 1, 0]], atol=1e-12)
+    assert "2 vertices only on zero-area faces" in caplog.text
