@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -197,7 +198,7 @@ def test_evaluate_quick_runs_end_to_end(offline_quick_parking, tmp_path):
         assert s[key] is not None and np.isfinite(s[key]), key
     assert len(rep["frames"]) == 2
     for f in rep["frames"]:
-        d = out / f["label"]
+        d = out / f["folder"]
         assert (d / "augmented.png").is_file() and (d / "reference.exr").is_file()
 
 
@@ -226,3 +227,13 @@ def test_references_on_a_dask_cluster_equal_a_serial_run():
         np.testing.assert_array_equal(pa.halves[1], pb.halves[1])
         # 8 spp a pass: 4 of the sun and 4 of the sky (cloud: both lights too), 2 passes
         assert pa.spp == pb.spp == 16 and pa.box == pb.box
+
+
+def test_state_folders_are_portable_names():
+    from ibl_dr.evaluate_job import STATES, folder_name
+
+    assert folder_name("sun moved 15°") == "sun_moved_15deg"
+    for states in STATES.values():
+        names = [folder_name(ls.label) for ls in states]
+        assert all(re.fullmatch(r"[A-Za-z0-9._-]+", n) for n in names)
+        assert len(set(names)) == len(names)  # one folder per state of a scene
