@@ -30,6 +30,8 @@ import csv
 import logging
 import math
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -100,6 +102,31 @@ class _Video:
 
     def close(self) -> None:
         self.gen.close()
+
+
+class _StopOnSigint:
+    """Between :meth:`install` and :meth:`restore` (in the main thread), a first SIGINT
+    (Ctrl-C) only sets ``requested``: the replay stops between two frames, so the CSV, the MP4
+    (closed by ffmpeg, not killed mid-fragment) and the JSON hold the same frames. A second
+    SIGINT raises :class:`KeyboardInterrupt` at once."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
 
 
 class _Window:
@@ -274,7 +301,9 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
     t_seq0 = seq.frames[0].time
     rows = vid = win = None
     bar = tqdm(total=n_total, disable=not progress, desc="replay", unit="frame")
+    stop = _StopOnSigint()
     try:
+        stop.install()
         if show:
             if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
                 win = _Window()
@@ -294,6 +323,8 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
                 return t_clock0[0] + (seq.frames[k].time - t_seq0).total_seconds() / speed
 
             for k in range(n_total):
+                if stop.requested:
+                    raise KeyboardInterrupt
                 entry = seq.frames[k]
                 if realtime:
                     late = k + 1 < len(seq) and time.perf_counter() > _due(seq, k + 1)
@@ -354,6 +385,7 @@ def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime
         interrupted = True
         log.warning("replay: interrupted; the outputs so far are complete")
     finally:
+        stop.restore()
         bar.close()
         if rows is not None:
             rows.close()

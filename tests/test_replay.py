@@ -135,14 +135,20 @@ def test_realtime_pacing_drops_frames_it_cannot_keep_up_with(
     assert slow["dropped"] == 0  # the pre-roll built the sun maps before the clock started
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_replay(seq, out, offline, n_rows: int, *, session: bool):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     scene = str(ROOT / "scenes" / "parking")
     cmd = [sys.executable, "-m", "ibl_dr.cli", "replay", scene, str(seq), "--out", str(out),
            "--offline", str(offline), "--quiet", "--every", "5"]  # fmt: skip
     log = open(out.parent / "replay.log", "wb")
+    # Ctrl-C as a user at a terminal sends it: a shell's background job (``make test &``)
+    # ignores SIGINT, and a child would inherit that, so the default is restored for it
     p = subprocess.Popen(cmd, env=env, cwd=ROOT, start_new_session=session, stdout=log,
-                         stderr=subprocess.STDOUT)  # fmt: skip
+                         stderr=subprocess.STDOUT, preexec_fn=_default_sigint)  # fmt: skip
     deadline = time.monotonic() + 240
     csv_f = out / "replay.csv"
     while time.monotonic() < deadline:
