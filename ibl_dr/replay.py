@@ -115,7 +115,9 @@ class _StopOnSigint:
         self._old = None
 
     def install(self) -> None:
-        if threading.current_thread() is threading.main_thread():
+        """Take over SIGINT, unless it is ignored (``nohup``, a shell's background job)."""
+        main = threading.current_thread() is threading.main_thread()
+        if main and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
             self._old = signal.signal(signal.SIGINT, self._handler)
 
     def _handler(self, signum, frame):

@@ -213,3 +213,26 @@ def test_memory_stays_flat_over_a_long_sequence(parking_sequence, offline_quick_
         tracemalloc.stop()
     # 200 frames later: what the summary keeps (a few floats a frame) and nothing else
     assert traced[239] - traced[40] < 200 * 2048
+
+
+def test_first_ctrl_c_asks_to_stop_the_second_interrupts_an_ignored_one_stays_ignored():
+    from ibl_dr.replay import _StopOnSigint
+
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        stop = _StopOnSigint()
+        stop.install()
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.requested  # the replay stops between two frames
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+        stop.restore()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # nohup, a background job
+        stop = _StopOnSigint()
+        stop.install()
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        stop.restore()
+    finally:
+        signal.signal(signal.SIGINT, before)
