@@ -381,8 +381,8 @@ def _cmd_demo(args) -> int:
     from ibl_dr.demo import run_demo
 
     r = run_demo(
-        args.out, scene_path=args.scene, frames=args.frames, spp=args.spp,
-        workers=args.workers, progress=not args.quiet,
+        args.out, scene_path=args.scene, frames=args.frames, spp=args.spp, start=args.start,
+        end=args.end, workers=args.workers, progress=not args.quiet,
     )  # fmt: skip
     rp = r["replay"]
     print(
@@ -617,8 +617,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--out", default="results/demo")
     sp.add_argument("--scene", default="scenes/courtyard")
-    sp.add_argument("--frames", type=int, help="frames in the sequence (default 36)")
-    sp.add_argument("--spp", type=int, help="samples per pixel of the frames (default 24)")
+    sp.add_argument("--frames", type=int, help="frames in the sequence (default 30)")
+    sp.add_argument("--spp", type=int, help="samples per pixel of the frames (default 32)")
+    sp.add_argument("--start", help="local clock time HH:MM the sequence starts (default 14:05; "
+                    "under a real captured sky 45 minutes before the capture)")  # fmt: skip
+    sp.add_argument("--end", help="local clock time HH:MM it ends (default 14:50; under a real "
+                    "captured sky the capture's time)")  # fmt: skip
     sp.add_argument("--workers", type=int, help="render the frames on N local Dask processes")
     sp.add_argument("--quiet", action="store_true", help="no progress bars")
     sp.set_defaults(func=_cmd_demo)

@@ -23,6 +23,25 @@ from pathlib import Path
 #: solar day 132) has the sun coming out of a thick cloud then (beam clearness 0.13 → 0.57,
 #: diffuse 5.2 → 3.4 × the clear sky's).
 DEFAULTS = dict(frames=30, start="14:05", end="14:50", day=132, spp=32)
+#: Under a real captured sky (``[capture.truth] sky = "hdri"``) the window is instead the
+#: minutes before the capture: the sky map turned with the sun then stays a real sky (its glow
+#: around a sun within a few degrees of where it was captured), not one whose sun has left it.
+HDRI_WINDOW_MIN = 45
+
+
+def sequence_window(scene, start=None, end=None) -> tuple[str, str]:
+    """``(start, end)`` local clock times (HH:MM) of the demo's sequence: the given ones, else
+    :data:`DEFAULTS`', or for a real-sky scene the :data:`HDRI_WINDOW_MIN` minutes that end at
+    its capture time."""
+    import datetime as dt
+    from zoneinfo import ZoneInfo
+
+    if start is None and end is None and scene.capture.truth.get("sky") == "hdri":
+        t1 = scene.capture.time.astimezone(ZoneInfo(scene.site.timezone))
+        t0 = t1 - dt.timedelta(minutes=HDRI_WINDOW_MIN)
+        if t0.date() == t1.date():
+            return t0.strftime("%H:%M"), t1.strftime("%H:%M")
+    return start or DEFAULTS["start"], end or DEFAULTS["end"]
 
 
 def _eval_indices(seq, n: int) -> list[int]:
@@ -63,6 +82,7 @@ def run_demo(out="results/demo", *, scene_path="scenes/courtyard", frames=None, 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     scene = load_scene(scene_path)
+    p["start"], p["end"] = sequence_window(scene, start, end)
     timings = {}
     t = time.perf_counter()
     off = ensure_offline(scene, Path("results") / "offline" / scene.name, profile="pipeline")

@@ -193,3 +193,17 @@ def test_frames_on_a_dask_cluster_equal_a_serial_run(tmp_path):
     t = a.truth[1]
     assert float(t["sun_scale"]) >= 0 and float(t["Pa_g"]) > 0
     assert not list(a.root.rglob("*.tmp"))
+
+
+def test_demo_window_under_a_real_sky_ends_at_the_capture():
+    from ibl_dr.demo import DEFAULTS, HDRI_WINDOW_MIN, sequence_window
+    from ibl_dr.scene import load_scene
+
+    plaza, courtyard = (
+        load_scene(ROOT / "scenes" / "plaza"),
+        load_scene(ROOT / "scenes" / "courtyard"),
+    )
+    assert plaza.capture.truth["sky"] == "hdri" and HDRI_WINDOW_MIN == 45
+    assert sequence_window(plaza) == ("16:24", "17:09")  # captured 17:09 CET
+    assert sequence_window(courtyard) == (DEFAULTS["start"], DEFAULTS["end"])
+    assert sequence_window(plaza, "10:00", "11:00") == ("10:00", "11:00")
