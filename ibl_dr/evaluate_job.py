@@ -23,12 +23,11 @@ additive form's figures beside it); and their differences:
 
 Writes ``evaluate.json`` (per-frame entries and a ``summary``) and per frame ``augmented.png``,
 ``reference.png``, ``delta_e.png`` and ``reference.exr`` into the output folder's subfolder
-``folder`` (the label as an ASCII name, :func:`folder_name`).
+``folder`` (the label as an ASCII name, :func:`ibl_dr.io.portable_name`).
 """
 
 from __future__ import annotations
 
-import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -98,12 +97,6 @@ FRAME_SPP = 128
 #: scales the frame's noise with the shading as the compositor does; the additive one (Debevec
 #: 1998) is reported beside it (``additive_reference``).
 FORM = "ratio"
-
-
-def folder_name(label: str) -> str:
-    """A state's label as a portable folder name: ASCII letters, digits, ``.-_`` only
-    (``"sun moved 15°"`` → ``"sun_moved_15deg"``)."""
-    return re.sub(r"[^A-Za-z0-9._-]", "_", label.replace("°", "deg"))
 
 
 def _region_mean(x: np.ndarray, m: np.ndarray) -> float | None:
@@ -191,13 +184,14 @@ def reference_task(state, *, scene_path: str, quick: bool, spp=None, passes=None
 
 def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, cache: Path,
                    reference=None):  # fmt: skip
-    """One frame's entry (module docstring); writes its images under ``out/<folder_name(label)>``.
+    """One frame's entry (module docstring); writes its images under
+    ``out/<portable_name(label)>``.
     ``reference``: the frame's :func:`reference_task` result, if made elsewhere."""
     from ibl_dr import differential as DF
     from ibl_dr.display import auto_exposure, to_display
     from ibl_dr.evaluate import delta_e2000, region_metrics, secondary_irradiance_truth
     from ibl_dr.frames import cached_frame, true_lighting
-    from ibl_dr.io import write_exr, write_png
+    from ibl_dr.io import portable_name, write_exr, write_png
 
     truth = true_lighting(state)
     B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=cache)
@@ -226,7 +220,7 @@ def evaluate_frame(aug, scene, label, when, state, out: Path, *, quick: bool, ca
     E_true, _ = secondary_irradiance_truth(scene, state, p, n, spp=512 if quick else 4096)
     E_probe = aug.volume.irradiance(p, n)
     lit_pts = np.all(E_true > 0, axis=1)  # vertices on the base face into the ground: no light
-    d = out / folder_name(label)
+    d = out / portable_name(label)
     d.mkdir(parents=True, exist_ok=True)
     write_png(d / "augmented.png", test8)
     write_png(d / "reference.png", ref8)

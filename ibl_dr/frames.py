@@ -137,11 +137,11 @@ def cached_frame(scene: Scene, label: str, state: SkyState, *, spp: int, cache) 
     import hashlib
     from pathlib import Path
 
-    from ibl_dr.io import read_exr, write_exr
+    from ibl_dr.io import portable_name, read_exr, write_exr
 
     key = repr((FRAME_METHOD, state.key(), spp, scene.camera.resolution))
     digest = hashlib.sha1(key.encode()).hexdigest()[:10]
-    f = Path(cache) / f"{scene.name}_{label.replace(' ', '_')}_{digest}.exr"
+    f = Path(cache) / f"{scene.name}_{portable_name(label)}_{digest}.exr"
     if f.is_file():
         return read_exr(f).astype(np.float64)
     f.parent.mkdir(parents=True, exist_ok=True)

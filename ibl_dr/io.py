@@ -62,6 +62,7 @@ import json
 import logging
 import math
 import os
+import re
 import secrets
 import struct
 from collections.abc import Iterator, Sequence
@@ -116,6 +117,12 @@ class MeshError(ValueError):
 # --------------------------------------------------------------------------------------------
 # Atomic writes
 # --------------------------------------------------------------------------------------------
+
+
+def portable_name(label: str) -> str:
+    """A label as a portable file or folder name: ASCII letters, digits, ``.-_`` only
+    (``"sun moved 15°"`` → ``"sun_moved_15deg"``)."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", label.replace("°", "deg"))
 
 
 def _create_temp(directory: Path, name: str) -> Path:

@@ -230,10 +230,11 @@ def test_references_on_a_dask_cluster_equal_a_serial_run():
 
 
 def test_state_folders_are_portable_names():
-    from ibl_dr.evaluate_job import STATES, folder_name
+    from ibl_dr.evaluate_job import STATES
+    from ibl_dr.io import portable_name
 
-    assert folder_name("sun moved 15°") == "sun_moved_15deg"
+    assert portable_name("sun moved 15°") == "sun_moved_15deg"
     for states in STATES.values():
-        names = [folder_name(ls.label) for ls in states]
+        names = [portable_name(ls.label) for ls in states]
         assert all(re.fullmatch(r"[A-Za-z0-9._-]+", n) for n in names)
         assert len(set(names)) == len(names)  # one folder per state of a scene
