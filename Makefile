@@ -5,6 +5,8 @@ SHELL := /bin/bash
 VENV := .venv
 BIN := $(VENV)/bin
 SCENE ?= scenes/courtyard
+# caches (frames, references, benchmark maps) stay in the checkout for the make targets
+export IBL_DR_CACHE ?= $(CURDIR)/.cache
 
 .PHONY: setup demo test unit lint format scenes clean
 

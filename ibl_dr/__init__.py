@@ -3,10 +3,10 @@ changing, after the real-time outdoor AR pipeline of Jensen, Andersen and Madsen
 Mitsuba 3 / Dr.Jit for inverse rendering and references and pyrender/OpenGL for real time.
 
 Importing the package prepares the environment before ``drjit`` or ``OpenGL`` load (libLLVM
-path, EGL when headless): see :mod:`ibl_dr.backend`.
+path, EGL when headless): see :mod:`ibl_dr.core.backend`.
 """
 
-from ibl_dr import backend as _backend
+from ibl_dr.core import backend as _backend
 
 _backend.bootstrap()
 

@@ -20,10 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
+from ibl_dr.evaluate.skies import clipped_sun_irradiance, hdri_sky_map, sky_state, sunsky_sun_colour
+from ibl_dr.mitsuba import build as MS
+from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import Site, sun_position
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.io import write_exr, write_png, write_text_atomic  # noqa: E402
+from ibl_dr.core.io import write_exr, write_png, write_text_atomic  # noqa: E402
 
 SHARED_MODELS = ROOT.parent / "shared" / "data" / "models"
 SHARED_HDRI = ROOT.parent / "shared" / "data" / "hdri"
@@ -285,10 +291,8 @@ PLAZA_MAP_SUN_AZIMUTH_DEG = 216.03
 
 def plaza_sun() -> tuple[list[float], dict, float]:
     """``(sun_irradiance, how, heading_deg)`` of the plaza's sky: the clipped sun's irradiance
-    from measured weather (:func:`ibl_dr.skies.clipped_sun_irradiance`) in the colour of a clear
+    from measured weather (:func:`ibl_dr.evaluate.skies.clipped_sun_irradiance`) in the colour of a clear
     beam at that elevation, and the map's heading that puts its sun at the model's azimuth."""
-    from ibl_dr.skies import clipped_sun_irradiance, hdri_sky_map, sunsky_sun_colour
-    from ibl_dr.sun import Site, sun_position
 
     site = Site(latitude_deg=57.048, longitude_deg=9.921, altitude_m=10.0,
                 timezone="Europe/Copenhagen")  # fmt: skip
@@ -439,12 +443,7 @@ def build_files(name: str) -> Path:
 
 def render_capture(folder: Path, *, spp: int, passes: int) -> dict:
     """Path-trace the equirect capture (float32 EXR) under the scene's true sky
-    (``[capture.truth]``: ``sunsky`` or a real HDR sky, :func:`ibl_dr.skies.sky_state`)."""
-    from ibl_dr import mitsuba_scene as MS
-    from ibl_dr import reference as R
-    from ibl_dr.scene import load_scene
-    from ibl_dr.skies import sky_state
-    from ibl_dr.sun import sun_position
+    (``[capture.truth]``: ``sunsky`` or a real HDR sky, :func:`ibl_dr.evaluate.skies.sky_state`)."""
 
     scene = load_scene(folder, require_capture=False)
     sp = sun_position(scene.site, scene.capture.time)

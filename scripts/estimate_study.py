@@ -5,13 +5,13 @@
 
 For each scene: frames at several sun positions and sun/sky scales (a cloud over the sun, an
 overcast sky), path-traced by Mitsuba under the state's sky (``sunsky``, CIE, or the plaza's
-real one; ``ibl_dr.skies``) with 1 % sensor noise (``ibl_dr.frames``); the true ``Pa``, ``Pd``
-of each state (docs/CONVENTIONS.md). Each frame is estimated ``--draws``
-times from 500 random samples by :class:`ibl_dr.perframe.FrameEstimator`, for the 3-term model
-(ours; footprint and per-pixel sampling) and the paper's 2-term model (uniform-dome and
+real one; ``ibl_dr.evaluate.skies``) with 1 % sensor noise (``ibl_dr.evaluate.frames``); the true
+``Pa``, ``Pd`` of each state (docs/CONVENTIONS.md). Each frame is estimated ``--draws``
+times from 500 random samples by :class:`ibl_dr.perframe.estimator.FrameEstimator`, for the 3-term
+model (ours; footprint and per-pixel sampling) and the paper's 2-term model (uniform-dome and
 sky-shape ``c``). Needs the full offline maps in ``results/offline/<scene>`` (made by
 ``ibl-dr offline`` or ``scripts/offline_results.py``; run here when missing). Frames are cached
-in ``.cache/frames``.
+in ``$IBL_DR_CACHE/frames``.
 
 Writes ``results/estimate.md`` and ``results/estimate_study.json``.
 """
@@ -25,13 +25,21 @@ from pathlib import Path
 
 import numpy as np
 
+from ibl_dr.cli.offline import ensure_offline
+from ibl_dr.evaluate.frames import cached_frame, true_lighting
+from ibl_dr.offline.sky import horizontal_sky_irradiance
+from ibl_dr.perframe.estimator import FrameEstimator
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import sun_position
+from ibl_dr.core.paths import cache_dir  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.evaluate_job import CIE_OVERCAST, CITY_OVERCAST  # noqa: E402
-from ibl_dr.evaluate_job import LightingState as S  # noqa: E402
-from ibl_dr.io import json_safe, write_json_atomic, write_text_atomic  # noqa: E402
-from ibl_dr.machine import one_line  # noqa: E402
+from ibl_dr.core.io import json_safe, write_json_atomic, write_text_atomic  # noqa: E402
+from ibl_dr.core.machine import one_line  # noqa: E402
+from ibl_dr.evaluate.states import CIE_OVERCAST, CITY_OVERCAST  # noqa: E402
+from ibl_dr.evaluate.states import LightingState as S  # noqa: E402
 
 #: The frames of each scene, on its capture day: the sunsky scenes under their own analytic sky
 #: and a CIE overcast sky (a shape their capture never showed); the plaza under the real sky of
@@ -102,13 +110,7 @@ def main(argv=None) -> int:
         write_text_atomic(ROOT / "results" / "estimate.md", md)
         return 0
 
-    from ibl_dr.frames import cached_frame, true_lighting
-    from ibl_dr.offline_job import ensure_offline
-    from ibl_dr.perframe import FrameEstimator
-    from ibl_dr.scene import load_scene
-    from ibl_dr.sun import sun_position
-
-    cache = ROOT / ".cache" / "frames"
+    cache = cache_dir("frames")
     cache.mkdir(parents=True, exist_ok=True)
     rows, t_start = [], time.perf_counter()
     for name in a.scenes:
@@ -208,7 +210,6 @@ def _completed_sky_error(fe, ls, sp, truth) -> np.ndarray | None:
     frame's own sky, per channel; ``None`` for another sky than the scene's or no sky shape.
     No frame can correct it (a scale error of ``c`` is absorbed by ``Pa``): the part of the
     estimate's error that comes from the sky no sample sees (docs/SKIES.md)."""
-    from ibl_dr.sky import horizontal_sky_irradiance
 
     if ls.sky is not None or fe.sky != "shape" or not sp.above_horizon or ls.sky_scale <= 0:
         return None
@@ -282,7 +283,7 @@ def _markdown(rows, a, seconds, machine) -> str:
         "",
         "Made by `python scripts/estimate_study.py`"
         + (f" ({seconds / 60:.0f} min" if seconds else " (")
-        + f"{'; ' if seconds else ''}frames cached in `.cache/frames`) on {machine}.",
+        + f"{'; ' if seconds else ''}frames cached in `$IBL_DR_CACHE/frames`) on {machine}.",
         f"Frames: Mitsuba path tracing under the state's sky ({a.spp} spp, 1 % sensor noise): "
         "`sunsky` for the embedded sunsky scenes, a CIE overcast sky (a shape their captures "
         "never showed), and for the plaza the real sky of its capture (park.exr) and a real "

@@ -19,9 +19,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.io import write_json_atomic, write_text_atomic  # noqa: E402
-from ibl_dr.machine import one_line  # noqa: E402
-from ibl_dr.offline_job import run_offline  # noqa: E402
+from ibl_dr.cli.offline import run_offline  # noqa: E402
+from ibl_dr.core.io import write_json_atomic, write_text_atomic  # noqa: E402
+from ibl_dr.core.machine import one_line  # noqa: E402
 
 
 def _pct(x) -> str:

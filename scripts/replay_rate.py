@@ -19,6 +19,9 @@ from pathlib import Path
 
 import pandas as pd
 
+from ibl_dr.sequence.folder import read_sequence
+from ibl_dr.sequence.replay import replay
+
 
 def _rss_mib() -> float:
     with open("/proc/self/status") as f:
@@ -29,8 +32,6 @@ def _rss_mib() -> float:
 
 
 def main() -> None:
-    from ibl_dr.replay import replay
-    from ibl_dr.sequence import read_sequence
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("sequence", help="a sequence folder (e.g. results/demo/sequence)")

@@ -40,10 +40,10 @@ if command -v "$PYTHON" >/dev/null 2>&1; then
   "$PYTHON" -c 'import ensurepip, venv' 2>/dev/null || need_pkgs+=(python3-venv)
 fi
 
-# 2. libLLVM >= 17 (Dr.Jit 1.5 aborts on 14-16). Same search as ibl_dr.backend.
+# 2. libLLVM >= 17 (Dr.Jit 1.5 aborts on 14-16). Same search as ibl_dr.core.backend.
 have_llvm() {
-  # ibl_dr.backend needs only the standard library, so this runs before any install.
-  "$PYTHON" -c 'import sys; sys.path.insert(0, "."); from ibl_dr.backend import find_libllvm
+  # ibl_dr.core.backend needs only the standard library, so this runs before any install.
+  "$PYTHON" -c 'import sys; sys.path.insert(0, "."); from ibl_dr.core.backend import find_libllvm
 sys.exit(0 if find_libllvm() else 1)'
 }
 if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && ! have_llvm; then need_pkgs+=(libllvm19); fi

@@ -5,11 +5,11 @@ reference's, per pixel of the shadow region.
     python scripts/shadow_ratio.py [--scenes courtyard parking] [--supersample 3] [--sun-samples 8]
 
 On real pixels the augmented frame is ``k·B`` (:mod:`ibl_dr.render.realtime`) and the reference
-in its ratio form is ``B·L_obj/L_noobj`` (:mod:`ibl_dr.differential`), so ``k_true = R/B`` is
-the factor an exact compositor would apply. For each lighting state of ``ibl-dr evaluate``
-(references from the study's cache, ``.cache/references``: run ``ibl-dr study`` first or wait
-for them to render), the shadow region (:func:`ibl_dr.evaluate_job._regions`) is split into the
-pixels in the objects' sun shadow and the rest (the ring where they hide only sky and bounce
+in its ratio form is ``B·L_obj/L_noobj`` (:mod:`ibl_dr.evaluate.differential`), so ``k_true = R/B``
+is the factor an exact compositor would apply. For each lighting state of ``ibl-dr evaluate``
+(references from the study's cache, ``$IBL_DR_CACHE/references``: run ``ibl-dr study`` first or wait
+for them to render), the shadow region (:func:`ibl_dr.evaluate.metrics.regions_of`) is split into
+the pixels in the objects' sun shadow and the rest (the ring where they hide only sky and bounce
 light); for each part: the pixel count, the mean ``k`` true and ours, their mean absolute
 difference and correlation, and the mean ΔE2000. Prints the Markdown table and writes it to
 ``results/shadow_ratio.md`` (``--out``).
@@ -23,20 +23,25 @@ from pathlib import Path
 
 import numpy as np
 
+from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.cli.study import _checked_scene
+from ibl_dr.core.display import auto_exposure, to_display
+from ibl_dr.core.io import write_text_atomic
+from ibl_dr.core.machine import one_line
+from ibl_dr.evaluate.frames import cached_frame
+from ibl_dr.evaluate.metrics import delta_e2000, regions_of
+from ibl_dr.evaluate.references import FRAME_SPP, cached_reference
+from ibl_dr.evaluate.states import STATES
+from ibl_dr.core.paths import cache_dir  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
 def scene_rows(name: str, supersample: int, sun_samples: int) -> list[str]:
-    from ibl_dr.augment import Augmenter
-    from ibl_dr.display import auto_exposure, to_display
-    from ibl_dr.evaluate import delta_e2000
-    from ibl_dr.evaluate_job import FRAME_SPP, STATES, _regions
-    from ibl_dr.frames import cached_frame
-    from ibl_dr.study import _checked_scene, cached_reference
 
     scene = _checked_scene(ROOT / "scenes" / name)
-    cache = ROOT / ".cache"
+    cache = cache_dir()
     rows = []
     with Augmenter(scene, ROOT / "results" / "offline" / name) as base:
         opts = {"supersample": supersample, "sun_samples": sun_samples}
@@ -48,7 +53,7 @@ def scene_rows(name: str, supersample: int, sun_samples: int) -> list[str]:
             a0 = base.frame(B, when)  # the regions from the default render, as the study does
             ref = cached_reference(scene, state, B, spp=512, max_passes=8,
                                    cache=cache / "references")  # fmt: skip
-            shade = _regions(ref, a0.layer, ref.R, B)["shadow"]
+            shade = regions_of(ref, a0.layer, ref.R, B)["shadow"]
             aug.frame(B, when)  # the per-sun maps
             aug.estimator.reset_draws()
             a = aug.frame(B, when)
@@ -72,8 +77,6 @@ def scene_rows(name: str, supersample: int, sun_samples: int) -> list[str]:
 
 
 def main(argv=None) -> int:
-    from ibl_dr.io import write_text_atomic
-    from ibl_dr.machine import one_line
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", default=["courtyard", "parking"])

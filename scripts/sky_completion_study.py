@@ -5,13 +5,13 @@
 
 The three real skies in ``scenes/plaza/sky`` and ``../shared/data/hdri`` (park.exr: a clear low
 sun; venice.exr: dusk behind thin cloud; city.exr: overcast), each with its sun taken out
-(``ibl_dr.skies.hdri_sky_map``), are seen through the sky masks of the three embedded scenes'
-captures (the env-map G-buffers of ``results/offline/<scene>``: what each capture point sees of
-the sky), at four headings each (36 cases). The hidden part is completed by the Hosek–Wilkie fit
-alone and by the fit corrected per elevation (``ibl_dr.sky.fit_sky`` / ``complete_sky``, what the
-offline step does); the completed sky's ``Pa`` is compared with the real sky's. The predicted
-error ``(1 − seen) · (e^{log_rms} − 1)`` (the estimate's hidden-sky sigma,
-``ibl_dr.perframe.FrameEstimator``) is checked against the error it should bound.
+(``ibl_dr.evaluate.skies.hdri_sky_map``), are seen through the sky masks of the three embedded
+scenes' captures (the env-map G-buffers of ``results/offline/<scene>``: what each capture point sees
+of the sky), at four headings each (36 cases). The hidden part is completed by the Hosek–Wilkie fit
+alone and by the fit corrected per elevation (``ibl_dr.offline.sky.fit_sky`` / ``complete_sky``,
+what the offline step does); the completed sky's ``Pa`` is compared with the real sky's. The
+predicted error ``(1 − seen) · (e^{log_rms} − 1)`` (the estimate's hidden-sky sigma,
+``ibl_dr.perframe.estimator.FrameEstimator``) is checked against the error it should bound.
 
 Writes ``results/sky_completion.md`` and ``results/sky_completion.json``.
 """
@@ -24,11 +24,17 @@ from pathlib import Path
 
 import numpy as np
 
+from ibl_dr.core.envmap import rotate_azimuth
+from ibl_dr.core.io import read_exr
+from ibl_dr.evaluate.skies import hdri_sky_map
+from ibl_dr.offline.sky import SkyFit, complete_sky, fit_sky, horizontal_sky_irradiance
+from ibl_dr.scene.sun import direction_from_angles
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.io import write_json_atomic, write_text_atomic  # noqa: E402
-from ibl_dr.machine import one_line  # noqa: E402
+from ibl_dr.core.io import write_json_atomic, write_text_atomic  # noqa: E402
+from ibl_dr.core.machine import one_line  # noqa: E402
 
 SKIES = {
     "park": ROOT / "scenes" / "plaza" / "sky" / "park.exr",
@@ -40,7 +46,6 @@ HEADINGS = (0.0, 90.0, 180.0, 270.0)
 
 
 def _mask(scene: str) -> np.ndarray:
-    from ibl_dr.io import read_exr
 
     f = ROOT / "results" / "offline" / scene / "envmap_surface_id.exr"
     if not f.is_file():
@@ -50,10 +55,6 @@ def _mask(scene: str) -> np.ndarray:
 
 
 def main() -> int:
-    from ibl_dr.envmap import rotate_azimuth
-    from ibl_dr.skies import hdri_sky_map
-    from ibl_dr.sky import SkyFit, complete_sky, fit_sky, horizontal_sky_irradiance
-    from ibl_dr.sun import direction_from_angles
 
     t0 = time.perf_counter()
     rows = []

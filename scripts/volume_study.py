@@ -8,9 +8,9 @@ fed by the relit albedo env map (offline maps in ``results/offline/<scene>``) un
 ``Pa``, ``Pd`` of the ``sunsky`` state; their irradiance at the virtual object's vertices (those
 at or above the probe region's floor, for the vertex normals) is compared with Mitsuba's
 ground truth of the same light — sky plus sun and sky reflected by the real scene, direct sun
-excluded (:func:`ibl_dr.evaluate.secondary_irradiance_truth`) — over probe spacings, direction
-counts ``M``, the 2-/3-term relighting and the sky model. The ground truth's own Monte Carlo
-noise is reported beside each error (``gt_noise``: the mean relative standard error × √(2/π),
+excluded (:func:`ibl_dr.evaluate.metrics.secondary_irradiance_truth`) — over probe spacings,
+direction counts ``M``, the 2-/3-term relighting and the sky model. The ground truth's own Monte
+Carlo noise is reported beside each error (``gt_noise``: the mean relative standard error × √(2/π),
 the mean |error| pure noise would give).
 
 Writes ``results/volume.md``, ``results/volume_study.json`` and ``results/volume_spacing.png``.
@@ -26,11 +26,21 @@ from pathlib import Path
 
 import numpy as np
 
+from ibl_dr.cli.offline import ensure_offline
+from ibl_dr.evaluate.frames import true_lighting
+from ibl_dr.evaluate.metrics import secondary_irradiance_truth
+from ibl_dr.evaluate.skies import sky_state
+from ibl_dr.lighting import relight as RL
+from ibl_dr.lighting import volume as V
+from ibl_dr.offline import transport as O
+from ibl_dr.scene.spec import load_scene, virtual_mesh
+from ibl_dr.scene.sun import sun_position
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.io import write_figure, write_json_atomic, write_text_atomic  # noqa: E402
-from ibl_dr.machine import one_line  # noqa: E402
+from ibl_dr.core.io import write_figure, write_json_atomic, write_text_atomic  # noqa: E402
+from ibl_dr.core.machine import one_line  # noqa: E402
 
 LATER = {"courtyard": "2026-06-21T17:00:00", "parking": "2026-10-15T14:00:00",
          "plaza": "2026-04-10T18:54:00"}  # fmt: skip
@@ -47,7 +57,6 @@ def _local_iso(when, tz: str) -> str:
 
 
 def _vertices(scene, n: int):
-    from ibl_dr.scene import virtual_mesh
 
     pts, nrm = [], []
     for obj in scene.virtual_objects:
@@ -66,16 +75,6 @@ def main(argv=None) -> int:
     ap.add_argument("--vertices", type=int, default=1000)
     ap.add_argument("--spp", type=int, default=16384)
     a = ap.parse_args(argv)
-
-    from ibl_dr import offline as O
-    from ibl_dr import relight as RL
-    from ibl_dr import volume as V
-    from ibl_dr.evaluate import secondary_irradiance_truth
-    from ibl_dr.frames import true_lighting
-    from ibl_dr.offline_job import ensure_offline
-    from ibl_dr.scene import load_scene
-    from ibl_dr.skies import sky_state
-    from ibl_dr.sun import sun_position
 
     rows, t_start = [], time.perf_counter()
     for name in a.scenes:

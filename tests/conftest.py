@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
+from ibl_dr.cli.offline import run_offline
+
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
 settings.register_profile("dev", deadline=None)
 settings.load_profile("ci" if os.environ.get("CI") else "dev")
@@ -21,7 +23,6 @@ def offline_quick_parking(tmp_path_factory) -> Path:
     """The offline maps of ``scenes/parking`` (``profile="quick"``), made once per test session
     (≈ 20–60 s; needs Mitsuba and GL: mark the tests that use it ``mitsuba`` and ``gl``).
     Returns the folder; treat it as read-only."""
-    from ibl_dr.offline_job import run_offline
 
     out = tmp_path_factory.mktemp("offline_quick_parking")
     run_offline(ROOT / "scenes" / "parking", out, profile="quick", progress=False)

@@ -5,8 +5,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ibl_dr.io import write_exr
-from ibl_dr.scene import load_scene
+from ibl_dr.core.io import write_exr
+from ibl_dr.mitsuba import build as MS
+from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.offline import transport as O
+from ibl_dr.offline.sky import sunsky_sky_map
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import sun_position
 
 OPEN_GROUND = """\
 name = "open"
@@ -73,11 +78,6 @@ class Yard:
 
 
 def yard_capture(tmp_path: Path, *, spp: int, passes: int = 1) -> Yard:
-    from ibl_dr import mitsuba_scene as MS
-    from ibl_dr import offline as O
-    from ibl_dr import reference as R
-    from ibl_dr.sky import sunsky_sky_map
-    from ibl_dr.sun import sun_position
 
     scene = open_ground(tmp_path, YARD, shape=(64, 128))
     H, W = 64, 128

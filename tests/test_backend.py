@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from ibl_dr import backend as B
+from ibl_dr.core import backend as B
+from ibl_dr.core.machine import describe, one_line, simd_level
 
 
 def _touch(p: Path) -> Path:
@@ -111,7 +112,7 @@ def test_import_sets_environment_before_drjit():
 @pytest.mark.mitsuba
 def test_mitsuba_gateway_picks_llvm_without_gpu_and_renders():
     r = _run(
-        "from ibl_dr import backend; mi = backend.mitsuba(); "
+        "from ibl_dr.core import backend; mi = backend.mitsuba(); "
         "import drjit as dr; print(backend.active_variant(), "
         "dr.has_backend(dr.JitBackend.CUDA)); "
         "s = mi.load_dict({'type': 'scene', 'e': {'type': 'constant'}, "
@@ -128,7 +129,7 @@ def test_mitsuba_gateway_picks_llvm_without_gpu_and_renders():
 @pytest.mark.mitsuba
 def test_variant_override_reaches_mitsuba():
     r = _run(
-        "from ibl_dr import backend; backend.mitsuba(); print(backend.active_variant())",
+        "from ibl_dr.core import backend; backend.mitsuba(); print(backend.active_variant())",
         IBL_DR_VARIANT="scalar_rgb",
     )
     assert r.returncode == 0, r.stderr
@@ -140,12 +141,11 @@ def test_cuda_variant_on_a_gpu():
     r = _run("import drjit as dr; print(dr.has_backend(dr.JitBackend.CUDA))")
     if r.stdout.strip() != "True":
         pytest.skip("no CUDA device usable here")
-    r = _run("from ibl_dr import backend; backend.mitsuba(); print(backend.active_variant())")
+    r = _run("from ibl_dr.core import backend; backend.mitsuba(); print(backend.active_variant())")
     assert r.stdout.strip() == "cuda_ad_rgb", r.stderr
 
 
 def test_machine_names_its_widest_vector_instruction_set():
-    from ibl_dr.machine import describe, one_line, simd_level
 
     assert simd_level(["sse4_2", "avx", "avx2", "avx512f", "avx512vl"]) == "AVX-512"
     assert simd_level(["sse4_2", "avx", "avx2", "fma"]) == "AVX2"

@@ -16,8 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.cli import main
-from ibl_dr.io import write_exr
+from ibl_dr.cli.main import main
+from ibl_dr.core.io import read_exr, write_exr
+from ibl_dr.offline import transport as O
+from ibl_dr.scene.spec import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 HDRI = ROOT / "tests" / "data" / "hdri"
@@ -41,7 +43,6 @@ class Case:
 def _sequence(tmp: Path, times, *, camera=None) -> Path:
     """A parking sequence folder with one row per time in ``times`` (its frame files are not
     read: the folder is refused first)."""
-    from ibl_dr.scene import load_scene
 
     c = load_scene(ROOT / "scenes" / "parking").camera
     d = tmp / "seq"
@@ -85,9 +86,6 @@ def _offline_argv(scene: Path, t: Path, *extra: str) -> list[str]:
 def _capture_copy(tmp: Path, change) -> Path:
     """The parking scene with its capture replaced by ``change(L, g)`` (``L`` ``(H, W, 3)``
     float64, ``g`` its env-map g-buffer)."""
-    from ibl_dr import offline as O
-    from ibl_dr.io import read_exr
-    from ibl_dr.scene import load_scene
 
     d = _scene_copy(tmp)
     scene = load_scene(d)
@@ -112,8 +110,6 @@ def _black_and_too_bright(L, g):
 def _capture_nan_exr(tmp: Path) -> Path:
     import OpenEXR
 
-    from ibl_dr.io import read_exr
-
     d = _scene_copy(tmp)
     a = read_exr(d / "capture.exr").astype(np.float32)
     a[10, 20, 0] = np.nan
@@ -124,9 +120,6 @@ def _capture_nan_exr(tmp: Path) -> Path:
 def _albedo_0_and_1(out: str, t: Path) -> bool:
     """The documented result: finite maps, ρ in [0, 1]; ρ = 0 inside the black wall, ρ = 1
     (clamped, and counted) on the building; the naive division's unreliable texels counted."""
-    from ibl_dr import offline as O
-    from ibl_dr.io import read_exr
-    from ibl_dr.scene import load_scene
 
     inv = json.loads(out)["albedo"]["inverse_gi"]
     rho = read_exr(t / "off" / "albedo_inverse_gi.exr", negative="keep")
@@ -150,7 +143,6 @@ def _model_frame(tmp: Path, off: Path, *, sun: bool, shadows: bool, name: str) -
     """A parking frame made from the offline camera maps at the capture's ``Pa``, ``Pd``:
     ``ρ/π·(c·Pa + Pd·(s·max(n·l, 0) + b))``; ``sun=False``: the sky alone (every pixel in
     shadow); ``shadows=False``: ``s = 1`` everywhere (no shadow where the model casts one)."""
-    from ibl_dr.io import read_exr
 
     rep = json.loads((off / "offline.json").read_text())
     Pa, Pd = np.array(rep["sky"]["Pa"]), np.array(rep["sun"]["Pd"])
@@ -794,7 +786,6 @@ def _bytes(tmp: Path, name: str, data: bytes) -> Path:
 def _assert_finite_outputs(stdout: str, written: set[Path]) -> None:
     """No NaN/inf in what a command printed as JSON or wrote as EXR/JSON (the maps' NaN-free
     encoding: sky texels are 0 in the files)."""
-    from ibl_dr.io import read_exr
 
     def strict(x):
         raise AssertionError(f"non-finite JSON value {x}")

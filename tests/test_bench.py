@@ -3,7 +3,7 @@ themselves are benchmarks, not tests)."""
 
 import json
 
-from ibl_dr import bench
+from ibl_dr.cli import bench
 
 
 def test_figures_have_the_json_schema_and_a_markdown_table():

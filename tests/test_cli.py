@@ -8,16 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.io import read_exr, write_exr
-from ibl_dr.preview import read_capture
-from ibl_dr.scene import SceneError, load_scene
+from ibl_dr.core.io import read_exr, write_exr
+from ibl_dr.offline.capture import read_capture
+from ibl_dr.scene.spec import SceneError, load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "ibl_dr.cli", *args],
+        [sys.executable, "-m", "ibl_dr.cli.main", *args],
         capture_output=True,
         text=True,
         timeout=600,

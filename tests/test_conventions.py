@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from ibl_dr import conventions as C
-from ibl_dr import envmap as E
+from ibl_dr.core import conventions as C
+from ibl_dr.core import envmap as E
+from ibl_dr.mitsuba import wrappers as R
 
 SIZES = [(2, 4), (16, 32), (128, 256), (256, 512)]
 
@@ -96,7 +97,6 @@ def test_sh_basis_is_orthonormal_graphics_sign():
 
 
 def _mitsuba():
-    from ibl_dr import reference as R
 
     return R, R.mi()
 

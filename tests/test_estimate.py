@@ -1,5 +1,5 @@
-"""Tests for ibl_dr.estimate: Pa, Pd from pixel samples (Jensen, Andersen & Madsen 2006, and the
-3-term model with the sun's bounce light).
+"""Tests for ibl_dr.perframe.estimate: Pa, Pd from pixel samples (Jensen, Andersen & Madsen 2006,
+and the 3-term model with the sun's bounce light).
 
 Samples are rendered here by the model's own equation,
 ``I = ρ/π · (c·Pa + Pd·(s·max(n·l, 0) + b))`` (``b = 0`` for the paper's 2-term model), so the
@@ -18,9 +18,11 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.stats import binom
 
-from ibl_dr.estimate import (
+from ibl_dr.perframe.estimate import (
+    PACK_ROWS,
     Estimate,
     TemporalFilter,
+    cluster_jackknife,
     estimate,
     sample_pixels,
     sun_visible_rule,
@@ -622,11 +624,11 @@ def test_regressor_variances_are_validated():
 
 
 def test_compiled_kernels_equal_the_numpy_reference():
-    """The numba kernels (ibl_dr.kernels) against the numpy functions they mirror, on
+    """The numba kernels (ibl_dr.core.kernels) against the numpy functions they mirror, on
     random sample sets with outliers, overcast and all-shadow cases, with and without the
     regressor-noise correction: the same inliers, iterations and notes, and Pa, Pd equal to
     rounding (the sums run in a different order)."""
-    import ibl_dr.estimate as E
+    import ibl_dr.perframe.estimate as E
 
     rng = np.random.default_rng(7)
     worst = 0.0
@@ -667,8 +669,8 @@ def test_compiled_kernels_equal_the_numpy_reference():
 
 
 def _pack(d) -> np.ndarray:
-    """The estimate's channel-first column pack (ibl_dr.estimate.PACK_ROWS) of a sample set."""
-    from ibl_dr.estimate import PACK_ROWS
+    """The estimate's channel-first column pack (ibl_dr.perframe.estimate.PACK_ROWS) of a
+    sample set."""
 
     n = len(d["s"])
     X = np.zeros((PACK_ROWS, n))
@@ -678,9 +680,9 @@ def _pack(d) -> np.ndarray:
 
 
 def test_cluster_sums_compiled_equal_the_numpy_reference():
-    """ibl_dr.kernels.cluster_sums against its numpy reference, 2- and 3-term, with outliers,
+    """ibl_dr.core.kernels.cluster_sums against its numpy reference, 2- and 3-term, with outliers,
     zero predictions and a zero albedo (z = inf: out of the sums in both)."""
-    import ibl_dr.estimate as E
+    import ibl_dr.perframe.estimate as E
 
     rng = np.random.default_rng(11)
     for trial in range(40):
@@ -708,7 +710,6 @@ def test_cluster_jackknife_is_the_noise_when_the_model_holds():
     the fit's own sigma (the ratio of their mean squares over 60 seeds is 1 within the
     jackknife's spread with 20 clusters, ±0.3 per seed: ±0.04 in the mean of 360), and the
     model error it reports beyond the noise is small against the noise."""
-    from ibl_dr.estimate import cluster_jackknife
 
     ratios, model = [], []
     for seed in range(60):
@@ -728,7 +729,6 @@ def test_cluster_jackknife_covers_a_model_error_shared_by_surfaces():
     the fit's own sigma misses the resulting bias (< 50 % inside 2σ), the noise plus the
     model's spread between the surfaces covers it at 2σ in at least 90 % of the 600
     channel-estimates (the goal of docs/SKIES.md)."""
-    from ibl_dr.estimate import cluster_jackknife
 
     inside_noise, inside, n = 0, 0, 0
     for seed in range(200):
@@ -749,7 +749,6 @@ def test_cluster_jackknife_covers_a_model_error_shared_by_surfaces():
 def test_cluster_jackknife_needs_two_clusters_and_leaves_out_a_cluster_holding_a_parameter():
     """One cluster: no spread (inf). A cluster holding every shadowed sample (most of Pa's
     precision): its replicate is left out for Pa, not for Pd."""
-    from ibl_dr.estimate import cluster_jackknife
 
     d, _ = samples(seed=5, noise=0.01)
     e = estimate(**d)

@@ -10,6 +10,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ibl_dr.cli.main import main
+from ibl_dr.core.io import portable_name
+from ibl_dr.evaluate import differential as DF
+from ibl_dr.evaluate.frames import SkyState, render_frame
+from ibl_dr.evaluate.metrics import delta_e2000, region_metrics
+from ibl_dr.evaluate.references import reference_task
+from ibl_dr.evaluate.skies import sky_state
+from ibl_dr.evaluate.states import STATES
+from ibl_dr.lighting import volume as V
+from ibl_dr.mitsuba import build as MS
+from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.offline import transport as O
+from ibl_dr.render.mitsuba_check import reference_layer
+from ibl_dr.render.realtime import Lighting
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import sun_position
+from ibl_dr.sequence.folder import run_tasks
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -32,15 +50,6 @@ def test_differential_composite_is_the_background_where_the_object_has_no_influe
     """Same sampler seed with and without the object: a pixel none of whose paths meets it gets
     identical samples, so the composite is exactly the background there (and outside the
     influence box); where the object shades sunlit ground the composite is darker."""
-    from ibl_dr import differential as DF
-    from ibl_dr import offline as O
-    from ibl_dr import volume as V
-    from ibl_dr.frames import render_frame
-    from ibl_dr.render.mitsuba_check import reference_layer
-    from ibl_dr.render.realtime import Lighting
-    from ibl_dr.scene import load_scene
-    from ibl_dr.skies import sky_state
-    from ibl_dr.sun import sun_position
 
     scene = _small(load_scene(ROOT / "scenes" / "courtyard"))
     l = sun_position(scene.site, "2026-06-21T17:30:00").direction
@@ -68,7 +77,6 @@ def test_differential_composite_is_the_background_where_the_object_has_no_influe
 
 
 def _pair(L_obj, L_noobj, mask):
-    from ibl_dr import differential as DF
 
     h, w = mask.shape
     return DF.ReferencePair(L_obj, L_noobj, DF.Box(0, 0, w, h), mask, ~mask, 1, 0.0)
@@ -79,7 +87,6 @@ def test_ratio_and_additive_forms_agree_without_noise_and_differ_in_the_frames_n
     frame with relative noise ``n`` gives ``L_obj·(1 + n)`` in the ratio form (the noise
     scaled with the shading, as the compositor scales it) and ``L_obj + n·L_noobj`` in the
     additive form (the noise whole under the shadow)."""
-    from ibl_dr import differential as DF
 
     rng = np.random.default_rng(1)
     mask = np.zeros((6, 7), bool)
@@ -108,8 +115,6 @@ def test_ratio_and_additive_forms_agree_without_noise_and_differ_in_the_frames_n
 
 
 def test_lights_share_the_samples_in_powers_of_four():
-    from ibl_dr import differential as DF
-    from ibl_dr.frames import SkyState
 
     l = (0.3, 0.8, 0.52)
     two = DF._lights(SkyState(l), 512)
@@ -127,12 +132,6 @@ def test_sun_and_sky_rendered_apart_sum_to_the_sunsky_render():
     """The light is linear in the emitter: the sun alone plus the sky alone (the references'
     sampler) equals Mitsuba's ``sunsky`` with both and independent samples, to the noise of the
     frame's mean (4σ from the per-pixel spread)."""
-    from ibl_dr import differential as DF
-    from ibl_dr import mitsuba_scene as MS
-    from ibl_dr import reference as R
-    from ibl_dr.scene import load_scene
-    from ibl_dr.skies import sky_state
-    from ibl_dr.sun import sun_position
 
     scene = _small(load_scene(ROOT / "scenes" / "courtyard"))
     state = sky_state(scene, sun_position(scene.site, "2026-06-21T10:00:00").direction)
@@ -148,12 +147,11 @@ def test_sun_and_sky_rendered_apart_sum_to_the_sunsky_render():
     se = np.sqrt(imgs.var(0, ddof=1).mean() / 8 / Y.size)  # of the mean over the frame
     split = pair.L_noobj.mean(-1)
     # the split's own noise is below the independent render's at equal spp (docstring of
-    # ibl_dr.differential.SAMPLER): σ of the difference ≤ √2·se
+    # ibl_dr.evaluate.differential.SAMPLER): σ of the difference ≤ √2·se
     assert abs(split.mean() - Y.mean()) < 4 * np.sqrt(2) * se
 
 
 def test_delta_e2000_and_region_metrics():
-    from ibl_dr.evaluate import delta_e2000, region_metrics
 
     a = np.full((4, 5, 3), 128, np.uint8)
     assert np.all(delta_e2000(a, a) == 0)
@@ -176,7 +174,6 @@ def test_delta_e2000_and_region_metrics():
 def test_evaluate_quick_runs_end_to_end(offline_quick_parking, tmp_path):
     """``ibl-dr evaluate --quick`` on the parking scene: the summary keys of the issue, finite
     figures, the images written."""
-    from ibl_dr.cli import main
 
     out = tmp_path / "ev"
     argv = ["evaluate", str(ROOT / "scenes" / "parking"), "--quick", "--out", str(out)]
@@ -207,11 +204,6 @@ def test_evaluate_quick_runs_end_to_end(offline_quick_parking, tmp_path):
 def test_references_on_a_dask_cluster_equal_a_serial_run():
     """The references ``ibl-dr evaluate --workers N`` path-traces as tasks equal the serial
     ones, bit for bit (masks, both renders, their halves)."""
-    from ibl_dr.evaluate_job import reference_task
-    from ibl_dr.scene import load_scene
-    from ibl_dr.sequence import run_tasks
-    from ibl_dr.skies import sky_state
-    from ibl_dr.sun import sun_position
 
     scene = load_scene(ROOT / "scenes" / "parking")
     l = sun_position(scene.site, "2026-10-15T13:00:00").direction
@@ -230,8 +222,6 @@ def test_references_on_a_dask_cluster_equal_a_serial_run():
 
 
 def test_state_folders_are_portable_names():
-    from ibl_dr.evaluate_job import STATES
-    from ibl_dr.io import portable_name
 
     assert portable_name("sun moved 15°") == "sun_moved_15deg"
     for states in STATES.values():

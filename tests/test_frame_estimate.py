@@ -16,9 +16,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ibl_dr.cli import main
-from ibl_dr.frame_io import Frame, read_frame
-from ibl_dr.io import write_exr
+from ibl_dr.cli.main import main
+from ibl_dr.core.io import write_exr
+from ibl_dr.evaluate.frames import SkyState, add_sensor_noise, render_frame, true_lighting
+from ibl_dr.evaluate.skies import sky_state
+from ibl_dr.evaluate.states import CIE_OVERCAST
+from ibl_dr.offline.folder import OFFLINE_FILES, check_offline_dir
+from ibl_dr.offline.transport import footprint_distance_range, texel_of_points
+from ibl_dr.perframe.estimator import FrameEstimator
+from ibl_dr.perframe.frame_io import Frame, read_frame
+from ibl_dr.perframe.samples import FootprintGroups
+from ibl_dr.scene.spec import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 PARKING = ROOT / "scenes" / "parking"
@@ -113,8 +121,6 @@ def test_read_frame_errors_name_the_file(tmp_path):
 
 
 def test_check_offline_dir_names_what_is_missing_or_foreign(tmp_path):
-    from ibl_dr.perframe import OFFLINE_FILES, check_offline_dir
-    from ibl_dr.scene import load_scene
 
     scene = load_scene(PARKING)
     with pytest.raises(FileNotFoundError, match=r"no such folder.*ibl-dr offline .* --out"):
@@ -176,7 +182,6 @@ def _paint(fe, value):
 def exact(offline_quick_parking, tmp_path_factory):
     """A default ``FrameEstimator`` (what the CLI builds), its basis at the capture time and a
     frame made from the 3-term model there (array and EXR)."""
-    from ibl_dr.perframe import FrameEstimator
 
     fe = FrameEstimator(PARKING, offline_quick_parking)
     when = fe.scene.capture.time
@@ -220,7 +225,6 @@ def test_frame_estimator_recovers_model_lighting_exactly(exact):
 @pytest.mark.mitsuba
 @pytest.mark.gl
 def test_two_term_uniform_sky_and_the_basis_cache(offline_quick_parking):
-    from ibl_dr.perframe import FrameEstimator
 
     fe = FrameEstimator(
         PARKING, offline_quick_parking, model="2term", sky="uniform", n_candidates=600, spp=16
@@ -246,9 +250,6 @@ def test_capture_without_its_resolution_takes_the_size_offline_read(
 ):
     import shutil
 
-    from ibl_dr.perframe import FrameEstimator
-    from ibl_dr.scene import load_scene
-
     dst = tmp_path / "parking"
     shutil.copytree(PARKING, dst)
     toml = dst / "scene.toml"
@@ -267,7 +268,6 @@ def test_capture_without_its_resolution_takes_the_size_offline_read(
 @pytest.mark.mitsuba
 @pytest.mark.gl
 def test_sun_below_the_horizon_solves_pa_only(offline_quick_parking):
-    from ibl_dr.perframe import FrameEstimator
 
     fe = FrameEstimator(PARKING, offline_quick_parking, n_candidates=600)
     r0, c0 = fe.rows, fe.cols
@@ -298,7 +298,7 @@ def test_cli_estimate_json_and_text(exact, capsys):
         [
             sys.executable,
             "-m",
-            "ibl_dr.cli",
+            "ibl_dr.cli.main",
             "estimate",
             "scenes/parking",
             str(exr),
@@ -333,7 +333,6 @@ def test_cli_estimate_json_and_text(exact, capsys):
 @pytest.mark.mitsuba
 @pytest.mark.gl
 def test_footprint_groups_share_one_texel_and_one_surface(exact):
-    from ibl_dr.offline import footprint_distance_range, texel_of_points
 
     fe = exact[0]
     g = fe.groups
@@ -364,7 +363,6 @@ def test_estimate_on_mitsuba_frames(exact, when, sun_scale, sky_scale):
     Pa and Pd within the 2 % goal plus 3σ of this estimate's own noise (``*_sigma_noise``: the
     full sigmas add the model's error, which a 16-spp frame cannot tell from its noise with
     four surfaces; quick-profile maps; `results/estimate.md` has the full-quality figures)."""
-    from ibl_dr.frames import SkyState, add_sensor_noise, render_frame, true_lighting
 
     fe = exact[0]
     sun = fe.sun_at(when)
@@ -383,7 +381,6 @@ def test_estimate_on_mitsuba_frames(exact, when, sun_scale, sky_scale):
 @pytest.mark.mitsuba
 @pytest.mark.gl
 def test_overcast_mitsuba_frame_reports_no_sun(exact):
-    from ibl_dr.frames import SkyState, add_sensor_noise, render_frame, true_lighting
 
     fe = exact[0]
     when = "2026-10-15T13:00:00"
@@ -398,7 +395,6 @@ def test_overcast_mitsuba_frame_reports_no_sun(exact):
 
 def test_footprint_mean_compiled_equals_numpy():
     """FootprintGroups.mean: the compiled path (RGB float64 frames) equals the numpy path."""
-    from ibl_dr.samples import FootprintGroups
 
     rng = np.random.default_rng(3)
     H, W, G, k = 48, 64, 40, 12
@@ -427,9 +423,6 @@ def test_overcast_frame_of_another_sky_shape_selects_the_overcast_sky(exact):
     captured sky's shape would read a phantom sun and Pa 30 % low (results/estimate.md); the
     estimate finds the overcast sky fitting better, says so, and gets Pa within the 3 % goal
     plus 2σ; sun not visible."""
-    from ibl_dr.evaluate_job import CIE_OVERCAST
-    from ibl_dr.frames import add_sensor_noise, render_frame, true_lighting
-    from ibl_dr.skies import sky_state
 
     fe = exact[0]
     when = "2026-10-15T13:00:00"
@@ -454,8 +447,6 @@ def test_sigmas_cover_the_error_under_skies_the_capture_never_saw(exact):
     these frames. Over the 4 frames × 3 draws × 6 channels the truth lies within 2σ in at least
     75 % (the goal is 90 %; with ~24 frame-channels of shared errors, 75 % is its binomial 5 %
     lower bound), where the noise part of the sigma alone holds under half."""
-    from ibl_dr.frames import SkyState, add_sensor_noise, render_frame, true_lighting
-    from ibl_dr.skies import sky_state
 
     fe = exact[0]
     inside, inside_noise = [], []

@@ -6,8 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.frames import SkyState, add_sensor_noise
-from ibl_dr.scene import load_scene
+from ibl_dr.evaluate.frames import SkyState, add_sensor_noise, true_lighting
+from ibl_dr.offline.albedo import AlbedoEnv
+from ibl_dr.offline.sky import SkyShapeSource, sunsky_sky_map
+from ibl_dr.offline.transport import camera_gbuffer
+from ibl_dr.perframe.samples import CameraMaps, candidate_pixels, sample_basis
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import direction_from_angles
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -22,8 +27,6 @@ def test_sensor_noise_is_multiplicative_and_unclipped():
 
 @pytest.mark.mitsuba
 def test_true_lighting_scales_and_overcast():
-    from ibl_dr.frames import true_lighting
-    from ibl_dr.sun import direction_from_angles
 
     st = SkyState(tuple(direction_from_angles(40.0, 200.0)))
     t = true_lighting(st, height=64)
@@ -40,11 +43,6 @@ def test_true_lighting_scales_and_overcast():
 def test_sample_basis_on_a_small_camera(tmp_path):
     """Candidates are diffuse pixels; s ∈ [0, 1]; on the open ground of the parking scene far
     from the casters the sun is visible and n·l = l_y."""
-    from ibl_dr.albedo import AlbedoEnv
-    from ibl_dr.offline import camera_gbuffer
-    from ibl_dr.samples import CameraMaps, candidate_pixels, sample_basis
-    from ibl_dr.sky import SkyShapeSource, sunsky_sky_map
-    from ibl_dr.sun import direction_from_angles
 
     l0 = direction_from_angles(25.0, 140.0)
     scene = load_scene(ROOT / "scenes" / "parking")

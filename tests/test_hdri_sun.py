@@ -1,4 +1,4 @@
-"""Tests for ibl_dr.hdri_sun: finding, measuring and removing the sun in equirect HDRIs.
+"""Tests for ibl_dr.offline.capture_sun: finding, measuring and removing the sun in equirect HDRIs.
 
 Real captures (tests/data/hdri, the embedded scenes) and synthetic maps: a smooth sky plus a
 limb-darkened disc of known radiance and radius, averaged over each texel's footprint, so its
@@ -18,12 +18,12 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
-from ibl_dr.conventions import pixel_directions, pixel_solid_angles, row_theta_bounds
-from ibl_dr.envmap import irradiance
-from ibl_dr.hdri_sun import detect_sun, detect_sun_file, remove_sun, sun_command
-from ibl_dr.io import read_exr
-from ibl_dr.scene import load_scene
-from ibl_dr.sun import direction_from_angles, sun_position
+from ibl_dr.core.conventions import pixel_directions, pixel_solid_angles, row_theta_bounds
+from ibl_dr.core.envmap import irradiance
+from ibl_dr.core.io import read_exr
+from ibl_dr.offline.capture_sun import detect_sun, detect_sun_file, remove_sun, sun_command
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import direction_from_angles, sun_position
 
 ROOT = Path(__file__).resolve().parents[1]
 HDRI = ROOT / "tests" / "data" / "hdri"
@@ -104,7 +104,7 @@ def real():
 
 def brightest_region_centroid(L: np.ndarray, window_deg: float) -> np.ndarray:
     """Luminance-weighted mean direction of the texels ≥ 50 % of the map's maximum luminance
-    within ``window_deg`` of that maximum (independent of ibl_dr.hdri_sun)."""
+    within ``window_deg`` of that maximum (independent of ibl_dr.offline.capture_sun)."""
     H, W, _ = L.shape
     Y = L @ LUMA
     i, j = np.unravel_index(np.argmax(Y), Y.shape)

@@ -1,4 +1,5 @@
-"""Tests for ibl_dr.io: atomic writes, EXR read/write and pixel policy, mesh loading/cleaning."""
+"""Tests for ibl_dr.core.io: atomic writes, EXR read/write and pixel policy, mesh
+loading/cleaning."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import OpenEXR
 import pytest
 import trimesh
 
-from ibl_dr import io
+from ibl_dr.core import io
 
 ROOT = Path(__file__).resolve().parents[1]
 PARK = ROOT / "tests" / "data" / "hdri" / "park.exr"
@@ -200,7 +201,7 @@ def test_nonfinite_raise_gives_count_and_positions(tmp_path: Path) -> None:
 
 def test_nonfinite_repair_zeroes_and_logs(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     path, img = _nonfinite_file(tmp_path)
-    with caplog.at_level(logging.WARNING, logger="ibl_dr.io"):
+    with caplog.at_level(logging.WARNING, logger="ibl_dr.core.io"):
         out, report = io.read_exr_with_report(path, nonfinite="repair")
     assert (report.n_nan, report.n_inf, report.n_negative) == (1, 2, 0)
     assert report.repaired
@@ -249,7 +250,7 @@ def test_real_hdri_negative_pixels_detected_and_repaired(caplog: pytest.LogCaptu
     assert f"{expected} negative values" in str(err.value)
     assert str(PARK) in str(err.value)
 
-    with caplog.at_level(logging.WARNING, logger="ibl_dr.io"):
+    with caplog.at_level(logging.WARNING, logger="ibl_dr.core.io"):
         fixed, report = io.read_exr_with_report(PARK, negative="repair")
     assert report.n_negative == expected and report.repaired
     assert report.min == float(kept.min()) < 0
@@ -513,7 +514,7 @@ def test_mesh_report_and_clean_mesh(caplog: pytest.LogCaptureFixture) -> None:
     assert not report.watertight
     assert report.bounds == ((0.0, 0.0, 0.0), (5.0, 5.0, 5.0))
 
-    with caplog.at_level(logging.INFO, logger="ibl_dr.io"):
+    with caplog.at_level(logging.INFO, logger="ibl_dr.core.io"):
         cleaned, removed = io.clean_mesh(mesh)
     assert removed == {"degenerate_faces": 2, "duplicate_faces": 1, "unreferenced_vertices": 2}
     assert len(mesh.faces) == 7  # input untouched
@@ -542,7 +543,7 @@ def test_all_degenerate_mesh_is_mesh_error(tmp_path: Path) -> None:
 
 def test_io_does_not_import_renderers() -> None:
     code = (
-        "import sys, ibl_dr.io; "
+        "import sys, ibl_dr.core.io; "
         "print(sorted(m for m in ('mitsuba', 'drjit', 'OpenGL', 'pyrender') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -5,8 +5,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.conventions import look_at
-from ibl_dr.scene import Camera, load_scene
+from ibl_dr.core.conventions import look_at, pixel_directions
+from ibl_dr.mitsuba import build as MS
+from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.offline.capture import read_capture
+from ibl_dr.offline.transport import camera_gbuffer, camera_rays, envmap_gbuffer
+from ibl_dr.scene.spec import Camera, load_scene
+from ibl_dr.scene.sun import sun_position
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.mitsuba
@@ -20,9 +25,6 @@ def courtyard():
 def _mitsuba_pixel_rays(camera: Camera, pixels):
     import drjit as dr
 
-    from ibl_dr import mitsuba_scene as MS
-    from ibl_dr import reference as R
-
     mi = R.mi()
     sensor = mi.load_dict(MS.perspective_sensor_dict(camera))
     w, h = camera.resolution
@@ -34,7 +36,6 @@ def _mitsuba_pixel_rays(camera: Camera, pixels):
 
 @pytest.mark.parametrize("principal", [None, (40.0, 20.0)])
 def test_camera_rays_match_mitsuba_perspective_sensor(principal):
-    from ibl_dr.offline import camera_rays
 
     w, h = 96, 64
     fy = h / (2 * np.tan(np.radians(50) / 2))
@@ -61,7 +62,6 @@ def test_camera_rays_match_mitsuba_perspective_sensor(principal):
 
 
 def test_envmap_gbuffer_sees_the_ground_below_and_sky_above(courtyard):
-    from ibl_dr.offline import envmap_gbuffer
 
     g = envmap_gbuffer(courtyard, height=64, width=128)
     ground = courtyard.surfaces[0].name
@@ -73,7 +73,6 @@ def test_envmap_gbuffer_sees_the_ground_below_and_sky_above(courtyard):
     # Straight up: open sky over the courtyard.
     assert np.all(g.sky[0]) and np.all(g.surface_id[0] == -1) and np.all(np.isinf(g.distance[0]))
     # Positions lie at distance along the texel directions.
-    from ibl_dr.conventions import pixel_directions
 
     d = pixel_directions(64, 128)
     hit = ~g.sky
@@ -82,7 +81,6 @@ def test_envmap_gbuffer_sees_the_ground_below_and_sky_above(courtyard):
 
 
 def test_camera_gbuffer_normals_face_the_camera(courtyard):
-    from ibl_dr.offline import camera_gbuffer, camera_rays
 
     g = camera_gbuffer(courtyard)
     w, h = courtyard.camera.resolution
@@ -94,7 +92,6 @@ def test_camera_gbuffer_normals_face_the_camera(courtyard):
 
 
 def test_sunsky_below_horizon_is_refused():
-    from ibl_dr import mitsuba_scene as MS
 
     with pytest.raises(ValueError, match="below the horizon"):
         MS.sunsky_dict([0.3, -0.1, 0.9])
@@ -103,9 +100,6 @@ def test_sunsky_below_horizon_is_refused():
 def test_capture_sun_is_where_the_sun_model_puts_it(courtyard):
     """The embedded capture (path-traced by scripts/build_scenes.py) has its brightest texel
     within one texel of the solar position for the capture time."""
-    from ibl_dr.conventions import pixel_directions
-    from ibl_dr.preview import read_capture
-    from ibl_dr.sun import sun_position
 
     L, _ = read_capture(courtyard)
     H, W, _ = L.shape
@@ -119,7 +113,6 @@ def test_capture_sun_is_where_the_sun_model_puts_it(courtyard):
 def test_render_takes_any_non_negative_seed():
     """Mitsuba's seeds are 32-bit: ``reference.render`` derives each pass's modulo 2³², so a
     large seed (e.g. one composed by a caller) works and means what its residue means."""
-    from ibl_dr import reference as R
 
     mi = R.mi()
     scene = mi.load_dict(

@@ -1,6 +1,6 @@
 """The light the virtual objects exchange with the real surfaces around them
-(:mod:`ibl_dr.occlusion`): the stratified hemisphere rays, the radiance-weighted occlusion ``a``
-against the cases it must reduce to, and the sun's disc for soft shadows."""
+(:mod:`ibl_dr.lighting.occlusion`): the stratified hemisphere rays, the radiance-weighted occlusion
+``a`` against the cases it must reduce to, and the sun's disc for soft shadows."""
 
 from __future__ import annotations
 
@@ -10,13 +10,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.core.envmap import SH_Y00
+from ibl_dr.lighting.occlusion import (
+    object_self_occlusion,
+    object_sky_occlusion,
+    stratified_cosine_rays,
+)
+from ibl_dr.render.realtime import SUN_RADIUS_DEG, sun_disc_directions
+from ibl_dr.scene.spec import load_scene
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_stratified_cosine_rays_are_cosine_distributed_about_each_normal():
     """Unit directions in each normal's hemisphere with the cosine density's moments:
     ``E[n·d] = 2/3`` and ``E[d] = 2/3·n`` (to the lattice's error, ≪ 1/√M)."""
-    from ibl_dr.occlusion import stratified_cosine_rays
 
     rng = np.random.default_rng(3)
     n = rng.normal(size=(40, 3))
@@ -34,7 +43,6 @@ def test_stratified_cosine_rays_are_cosine_distributed_about_each_normal():
 
 
 def test_sun_disc_directions_cover_the_disc_about_l():
-    from ibl_dr.render.realtime import SUN_RADIUS_DEG, sun_disc_directions
 
     l = np.array([0.3, 0.8, -0.2])
     l /= np.linalg.norm(l)
@@ -62,9 +70,6 @@ def test_light_exchange_reduces_to_the_uniform_occlusion_and_to_nothing(offline_
     a black object gives ``a = ao`` (the uniform model's occlusion, same rays); an object that
     sends back ``ρ·E_o/π`` = the radiance it hides gives ``a = 0`` (the ground sees no
     change), half of it ``a = ao/2``."""
-    from ibl_dr.augment import Augmenter
-    from ibl_dr.occlusion import object_sky_occlusion
-    from ibl_dr.scene import load_scene
 
     scene = load_scene(ROOT / "scenes" / "parking")
     with Augmenter(scene, offline_quick_parking, plan=False) as aug:
@@ -93,10 +98,6 @@ def test_objects_self_exchange_reduces_to_visibility_under_uniform_light():
     black objects) ``A = V·E0`` to float rounding; with their albedo ``ρ`` they give some
     back, ``V·E0 ≤ A ≤ E0``, more the more of them a vertex sees."""
     import dataclasses
-
-    from ibl_dr.envmap import SH_Y00
-    from ibl_dr.occlusion import object_self_occlusion
-    from ibl_dr.scene import load_scene
 
     scene = load_scene(ROOT / "scenes" / "parking")
     so = object_self_occlusion(scene, rays=32)

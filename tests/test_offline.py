@@ -10,9 +10,13 @@ import numpy as np
 import pytest
 from helpers import open_ground, yard_capture
 
-from ibl_dr.albedo import naive_albedo, smooth_irradiance
-from ibl_dr.io import read_exr
-from ibl_dr.offline_job import pd_from_shadows
+from ibl_dr.cli.offline import pd_from_shadows, run_offline
+from ibl_dr.core.io import read_exr
+from ibl_dr.offline import transport as O
+from ibl_dr.offline.albedo import inverse_gi, naive_albedo, smooth_irradiance
+from ibl_dr.offline.sky import complete_sky, fit_sky, sunsky_sky_map
+from ibl_dr.offline.transport import SunMapCache
+from ibl_dr.scene.sun import direction_from_angles
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,7 +91,6 @@ def test_pd_from_shadows_recovers_pd_exactly():
 
 @pytest.mark.mitsuba
 def test_open_ground_sky_weight_is_one_and_bounce_zero(tmp_path):
-    from ibl_dr import offline as O
 
     scene = open_ground(tmp_path)
     g = O.envmap_gbuffer(scene, height=32, width=64)
@@ -112,7 +115,6 @@ def test_open_ground_sky_weight_is_one_and_bounce_zero(tmp_path):
 
 @pytest.mark.mitsuba
 def test_sky_fit_recovers_turbidity_and_scale():
-    from ibl_dr.sky import complete_sky, fit_sky, sunsky_sky_map
 
     H, W = 64, 128
     l = np.array([0.4, 0.6, -0.69])
@@ -134,8 +136,6 @@ def test_sky_fit_recovers_turbidity_and_scale():
 def test_inverse_gi_recovers_albedo_of_a_synthetic_capture(tmp_path):
     """A yard with a wall, rendered by Mitsuba under sunsky at 64×128: inverse GI, given the
     true sky and sun, recovers the constant albedos to within the capture's noise."""
-    from ibl_dr import offline as O
-    from ibl_dr.albedo import inverse_gi
 
     y = yard_capture(tmp_path, spp=1024, passes=2)
     scene, L, g, L_sky, sun = y.scene, y.L, y.g, y.L_sky, y.sun
@@ -175,7 +175,7 @@ def test_sun_command_on_real_hdris():
             [
                 sys.executable,
                 "-m",
-                "ibl_dr.cli",
+                "ibl_dr.cli.main",
                 "sun",
                 str(ROOT / "tests" / "data" / "hdri" / f"{name}.exr"),
                 "--json",
@@ -196,7 +196,6 @@ def test_sun_command_on_real_hdris():
 @pytest.mark.gl
 @pytest.mark.slow
 def test_offline_job_quick_writes_finite_maps_and_caches(tmp_path):
-    from ibl_dr.offline_job import run_offline
 
     out = tmp_path / "off"
     rep = run_offline(ROOT / "scenes" / "parking", out, profile="quick", progress=False)
@@ -217,8 +216,6 @@ def test_offline_job_quick_writes_finite_maps_and_caches(tmp_path):
 
 
 def test_sun_map_cache_recomputes_only_when_the_sun_moved():
-    from ibl_dr.offline import SunMapCache
-    from ibl_dr.sun import direction_from_angles
 
     calls = []
     cache = SunMapCache(lambda l: calls.append(l) or len(calls), threshold_deg=0.5)
@@ -232,7 +229,6 @@ def test_sun_map_cache_recomputes_only_when_the_sun_moved():
 
 @pytest.mark.mitsuba
 def test_capture_position_inside_geometry_is_an_error(tmp_path):
-    from ibl_dr import offline as O
 
     extra = """
 [[surfaces]]
@@ -249,7 +245,6 @@ primitive = { type = "box", center_m = [0.0, 1.5, 0.0], size_m = [3.0, 3.0, 3.0]
 def test_camera_eye_inside_geometry_is_an_error(tmp_path, bottom):
     """A closed box, and one open at the bottom (whose floor, the ground, is seen from the
     front): both enclose the eye."""
-    from ibl_dr import offline as O
 
     box = 'type = "box", center_m = [2.0, 1.5, 2.0], size_m = [2.0, 3.0, 2.0]'
     extra = f"""

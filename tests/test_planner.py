@@ -8,13 +8,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.augment.planner import EffectPlanner
+from ibl_dr.core.io import read_exr
+from ibl_dr.lighting import volume as V
+from ibl_dr.offline import transport as O
+from ibl_dr.render.realtime import Lighting, RealtimeRenderer
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import sun_position
+
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.gl, pytest.mark.mitsuba]
 
 
 def _layout(scene):
-    from ibl_dr import offline as O
-    from ibl_dr import volume as V
 
     g = O.envmap_gbuffer(scene, height=64, width=128)
     _, far = O.footprint_distance_range(scene, height=64, width=128)
@@ -25,8 +32,6 @@ def _result(scene, when, *, sun_visible=True):
     """A frame result for the planner: the solar position of ``when`` and a sunny estimate."""
     from types import SimpleNamespace
 
-    from ibl_dr.sun import sun_position
-
     est = SimpleNamespace(
         sun_visible=sun_visible, reason="ok", Pa=np.array([0.15, 0.24, 0.42]),
         Pd=np.array([1.48, 1.23, 0.93]),
@@ -35,7 +40,6 @@ def _result(scene, when, *, sun_visible=True):
 
 
 def _render_both(scene, lay, l, **flags):
-    from ibl_dr.render.realtime import Lighting, RealtimeRenderer
 
     coeffs = np.zeros((lay.n_probes, 9, 3))
     coeffs[:, 0] = 1.0
@@ -46,8 +50,6 @@ def _render_both(scene, lay, l, **flags):
 
 
 def test_no_real_caster_near_the_object_drops_real_shadows_and_changes_nothing():
-    from ibl_dr.planner import EffectPlanner
-    from ibl_dr.scene import load_scene
 
     scene = load_scene(ROOT / "scenes" / "parking")
     when = "2026-10-15T15:30:00"
@@ -69,8 +71,6 @@ def test_no_real_caster_near_the_object_drops_real_shadows_and_changes_nothing()
 
 
 def test_hidden_sun_and_night_drop_the_sun_term():
-    from ibl_dr.planner import EffectPlanner
-    from ibl_dr.scene import load_scene
 
     scene = load_scene(ROOT / "scenes" / "courtyard")
     lay = _layout(scene)
@@ -87,9 +87,6 @@ def test_hidden_sun_and_night_drop_the_sun_term():
 def test_overcast_frame_gives_a_plan_without_the_sun(offline_quick_parking):
     """End to end: an overcast frame made by the model itself; the estimate reports the sun
     hidden and the augmenter's plan drops the sun term and both shadow sets."""
-    from ibl_dr.augment import Augmenter
-    from ibl_dr.io import read_exr
-    from ibl_dr.scene import load_scene
 
     off = offline_quick_parking
     rho = read_exr(off / "camera_albedo.exr").astype(np.float64)

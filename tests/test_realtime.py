@@ -16,6 +16,37 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ibl_dr.cli.main import main
+from ibl_dr.core.envmap import sh9_irradiance
+from ibl_dr.core.geometry import TriangleMesh, box
+from ibl_dr.core.io import read_exr, write_exr
+from ibl_dr.lighting import volume as V
+from ibl_dr.lighting.occlusion import (
+    multi_bounce,
+    object_self_occlusion,
+    object_self_visibility,
+    object_sky_occlusion,
+)
+from ibl_dr.lighting.volume import interpolate
+from ibl_dr.mitsuba import build as MS
+from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.offline import transport as O
+from ibl_dr.offline.transport import camera_rays, non_edge_mask
+from ibl_dr.render.mitsuba_check import iou, reference_layer
+from ibl_dr.render.realtime import (
+    _REAL_FLAG,
+    FILL_THRESHOLD_DEG,
+    SUN_RADIUS_DEG,
+    Lighting,
+    RealtimeRenderer,
+    _resolve,
+    composite,
+    sun_disc_directions,
+)
+from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
+from ibl_dr.scene.spec import Pose, load_scene, virtual_mesh
+from ibl_dr.scene.sun import direction_from_angles, sun_position
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: (scene, local time): a real caster's shadow edge crosses the virtual object, and the object's
@@ -40,8 +71,6 @@ def _winding_number(mesh, points: np.ndarray) -> np.ndarray:
 
 
 def test_box_volume_is_closed_and_outward():
-    from ibl_dr.geometry import box
-    from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
 
     c = prepare_caster("box", box((0, 1, 0), (2, 2, 1), bottom=False))
     assert c.closed and "closed holes" in c.repaired
@@ -52,8 +81,6 @@ def test_box_volume_is_closed_and_outward():
 
 
 def test_bunny_volume_contains_its_shadow_and_suzanne_is_flagged():
-    from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
-    from ibl_dr.scene import load_scene, virtual_mesh
 
     bunny = load_scene(ROOT / "scenes" / "courtyard").virtual_objects[0]
     c = prepare_caster("bunny", virtual_mesh(bunny))
@@ -91,9 +118,6 @@ def _smooth_coeffs(layout, seed: int = 0) -> np.ndarray:
 @pytest.fixture(scope="module")
 def setups():
     """Per scene: (scene, layout, smooth probe coefficients, camera sky weight c)."""
-    from ibl_dr import offline as O
-    from ibl_dr import volume as V
-    from ibl_dr.scene import load_scene
 
     out = {}
     for name, _ in CASES:
@@ -110,8 +134,6 @@ def setups():
 
 
 def _lighting(scene, when, coeffs, **kw):
-    from ibl_dr.render.realtime import Lighting
-    from ibl_dr.sun import sun_position
 
     l = sun_position(scene.site, when).direction
     return Lighting(
@@ -120,7 +142,6 @@ def _lighting(scene, when, coeffs, **kw):
 
 
 def _interior(labels):
-    from ibl_dr.offline import non_edge_mask
 
     ok = non_edge_mask(labels)
     ok[:, [0, -1]] = ok[[0, -1], :] = False
@@ -132,8 +153,6 @@ def _interior(labels):
 @pytest.mark.parametrize("name,when", CASES)
 @pytest.mark.parametrize("lookup", ["pixel", "vertex"])
 def test_render_matches_mitsuba(setups, name, when, lookup):
-    from ibl_dr.render.mitsuba_check import iou, reference_layer
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups[name]
     lit = _lighting(scene, when, coeffs)
@@ -164,8 +183,6 @@ def test_render_matches_mitsuba(setups, name, when, lookup):
 def test_paper_and_normal_darkening_differ_as_the_model_says(setups):
     """The paper's ratio is one constant ``Pa/(Pa + Pd)``; the normal-aware one varies with
     ``c`` and ``n·l`` and is larger where the surface meets the sun at a slant."""
-    from ibl_dr.render.mitsuba_check import reference_layer
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
@@ -186,7 +203,6 @@ def test_paper_and_normal_darkening_differ_as_the_model_says(setups):
 
 @pytest.mark.gl
 def test_sun_below_horizon_and_hidden_sun_skip_direct_and_shadows(setups):
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, _ = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
@@ -205,12 +221,6 @@ def test_gpu_probe_lookup_equals_the_cpu_interpolation(setups):
     """Per-pixel GPU irradiance (sun off, albedo π → the layer is E) vs
     ``IrradianceVolume.irradiance`` at the same points; also outside the region: clamped with a
     warning, not black."""
-    from ibl_dr import mitsuba_scene as MS
-    from ibl_dr import reference as R
-    from ibl_dr.envmap import sh9_irradiance
-    from ibl_dr.offline import camera_rays
-    from ibl_dr.render.realtime import RealtimeRenderer
-    from ibl_dr.volume import interpolate
 
     scene, lay, coeffs, _ = setups["parking"]
     v = scene.virtual_objects[0]
@@ -233,8 +243,6 @@ def test_gpu_probe_lookup_equals_the_cpu_interpolation(setups):
 
 @pytest.mark.gl
 def test_object_outside_the_probe_region_is_clamped_and_logged(setups, caplog):
-    from ibl_dr.render.realtime import RealtimeRenderer
-    from ibl_dr.scene import Pose
 
     scene, lay, coeffs, _ = setups["courtyard"]
     v = scene.virtual_objects[0]
@@ -251,7 +259,6 @@ def test_object_outside_the_probe_region_is_clamped_and_logged(setups, caplog):
 
 
 def test_composite_and_its_shape_check():
-    from ibl_dr.render.realtime import composite
 
     layer = np.zeros((2, 3, 4), np.float32)
     layer[..., :3] = 0.5
@@ -267,7 +274,6 @@ def test_composite_and_its_shape_check():
 def test_supersampled_resolve_composites_as_the_mean_of_its_samples():
     """``P + K·B`` of the resolved pixels equals the mean of the samples' own composites over
     the same background — also where an object edge and a shadow edge share a pixel."""
-    from ibl_dr.render.realtime import _resolve, composite
 
     rng = np.random.default_rng(3)
     s, h, w = 3, 5, 7
@@ -292,9 +298,6 @@ def test_supersampled_render_antialiases_the_edges_and_keeps_the_rest(setups):
     """2×2 samples: coverage and shadow factors become fractional only on the silhouettes and
     shadow edges of the 1-sample render; fully shadowed real pixels keep its darkening."""
     from scipy import ndimage
-
-    from ibl_dr.render.mitsuba_check import iou
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
@@ -326,8 +329,6 @@ def test_render_command_writes_the_augmented_frame(offline_quick_parking, tmp_pa
     """``ibl-dr render`` end to end on a frame made by the model itself (overcast: sky light
     only) — the sun is reported hidden, no shadows are drawn, the outputs are finite; a frame of
     the wrong size is a clear error."""
-    from ibl_dr.cli import main
-    from ibl_dr.io import read_exr, write_exr
 
     off = offline_quick_parking
     rho = read_exr(off / "camera_albedo.exr").astype(np.float64)
@@ -366,7 +367,6 @@ def test_render_command_writes_the_augmented_frame(offline_quick_parking, tmp_pa
 
 @pytest.mark.gl
 def test_optional_specular_adds_a_highlight_on_sunlit_pixels_only(setups):
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, _ = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
@@ -389,8 +389,6 @@ def test_optional_specular_adds_a_highlight_on_sunlit_pixels_only(setups):
 
 
 def test_caster_with_degenerate_and_duplicate_faces_is_cleaned_and_closed():
-    from ibl_dr.geometry import TriangleMesh, box
-    from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
 
     m = box((0, 1, 0), (1, 2, 1))
     v = np.concatenate([m.vertices, m.vertices[:1]])  # a duplicate vertex
@@ -406,7 +404,6 @@ def test_caster_with_degenerate_and_duplicate_faces_is_cleaned_and_closed():
 
 @pytest.mark.gl
 def test_zero_size_camera_is_refused(setups):
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, _, _ = setups["courtyard"]
     cam = dataclasses.replace(scene.camera, resolution=(0, 480))
@@ -421,8 +418,6 @@ def test_sky_occlusion_darkens_the_ground_beside_the_object_even_without_sun(set
     renderer removes that fraction of the ambient — with the sun hidden the ground beside the
     statue gets ``k = 1 − ao`` exactly; with the sun out, sunlit ground beside it loses only the
     ambient part (``k`` closer to 1)."""
-    from ibl_dr.occlusion import object_sky_occlusion
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups["courtyard"]
     ao = object_sky_occlusion(scene, rays=64)
@@ -448,7 +443,6 @@ def test_darkening_keeps_the_sun_bounce_a_blocked_sun_leaves(setups):
     """With the camera-space bounce basis ``b`` set, the factor in the object's sun shadow is
     ``(c·Pa + b·Pd)/(c·Pa + b·Pd + Pd·n·l)``: checked against the factor without it,
     ``k₀ = c·Pa/(c·Pa + Pd·n·l)``, which gives ``Pd·n·l = c·Pa·(1/k₀ − 1)`` per pixel."""
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
@@ -474,7 +468,6 @@ def test_darkening_keeps_the_sun_bounce_a_blocked_sun_leaves(setups):
 
 
 def test_multi_bounce_fill_is_bounded_by_the_visibility_and_one():
-    from ibl_dr.occlusion import multi_bounce
 
     V = np.linspace(0.0, 1.0, 101)
     for rho in (0.0, 0.3, 0.6, 0.9):
@@ -490,9 +483,6 @@ def test_multi_bounce_fill_is_bounded_by_the_visibility_and_one():
 @pytest.mark.mitsuba
 def test_self_visibility_is_one_on_a_convex_object_and_below_it_in_creases(tmp_path):
     import trimesh
-
-    from ibl_dr.occlusion import object_self_visibility
-    from ibl_dr.scene import load_scene
 
     scene = load_scene(ROOT / "scenes" / "courtyard")
     bunny = object_self_visibility(scene, rays=64)[0]
@@ -511,9 +501,6 @@ def test_sun_fill_is_bounded_by_the_occluded_fraction_and_the_ground_term_only_r
     surfaces black): 0 where no ray hits the object, ≤ ``ρ·(1 − V)``, > 0 somewhere under a high
     sun. With the real albedos the ground the object shades comes off: never more fill, less
     somewhere (the ground under the statue, sunlit without it)."""
-    from ibl_dr.occlusion import object_self_occlusion
-    from ibl_dr.scene import load_scene
-    from ibl_dr.sun import direction_from_angles
 
     scene = load_scene(ROOT / "scenes" / "courtyard")
     black = {s.name: (0.0, 0.0, 0.0) for s in scene.surfaces}
@@ -538,7 +525,6 @@ def test_sun_fill_adds_rho_pd_fill_over_pi_in_sun_only(setups):
     """A constant fill ``f`` adds ``ρ/π·Pd·f`` to every object pixel with the sun out, shadowed
     or not (the sun's light by way of nearby surfaces), and nothing with the sun hidden; an
     ambient offset ``ΔE`` adds ``ρ/π·ΔE`` either way."""
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
@@ -567,8 +553,6 @@ def test_sun_fill_adds_rho_pd_fill_over_pi_in_sun_only(setups):
 @pytest.mark.gl
 def test_sun_fill_is_recomputed_only_past_its_threshold(setups):
     """The fill is smooth in ``l``: a sun 0.1° away reuses it, one 1° away recomputes it."""
-    from ibl_dr.render.realtime import FILL_THRESHOLD_DEG, RealtimeRenderer
-    from ibl_dr.sun import direction_from_angles
 
     scene, lay, coeffs, c = setups["courtyard"]
     calls = []
@@ -587,7 +571,6 @@ def test_sun_fill_is_recomputed_only_past_its_threshold(setups):
 
 @pytest.mark.gl
 def test_self_visibility_scales_the_ambient_per_vertex(setups):
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups["courtyard"]
     lit = dataclasses.replace(_lighting(scene, CASES[0][1], coeffs), sun=False)
@@ -609,8 +592,6 @@ def test_soft_shadows_keep_the_umbra_and_grade_the_edges(setups):
     nearly every pixel, the hard shadow's to float rounding; at the edges some pixels take
     values between the hard shadow's two; one sample is the hard shadow exactly."""
     from scipy.ndimage import binary_erosion
-
-    from ibl_dr.render.realtime import RealtimeRenderer
 
     scene, lay, coeffs, c = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
@@ -640,13 +621,6 @@ def test_soft_shadows_are_the_mean_light_of_their_sun_samples(setups):
     0)`` (``r_i``: outside the real shadow volumes of ``l_i``) — in a real caster's penumbra
     too, where the objects take only the share of the sun the real scene leaves. Tolerance:
     the soft pass's direct term uses the disc's centre, ``|n·l_i − n·l| ≤ sin(sun radius)``."""
-    from ibl_dr import offline as O
-    from ibl_dr.render.realtime import (
-        _REAL_FLAG,
-        SUN_RADIUS_DEG,
-        RealtimeRenderer,
-        sun_disc_directions,
-    )
 
     scene, lay, coeffs, c = setups["courtyard"]
     lit = _lighting(scene, CASES[0][1], coeffs)
@@ -686,8 +660,6 @@ def test_soft_shares_are_rebuilt_when_the_sun_moves_and_keep_the_occlusion(setup
     parking's suzanne casts through the shadow map, one for all samples: its shadow's edges
     too.)"""
     from scipy.ndimage import binary_dilation
-
-    from ibl_dr.render.realtime import _REAL_FLAG, RealtimeRenderer
 
     name, when = CASES[case]
     scene, lay, coeffs, c = setups[name]

@@ -17,8 +17,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.offline import non_edge_mask
-from ibl_dr.scene import load_scene
+from ibl_dr.core.conventions import pixel_directions
+from ibl_dr.core.gl import (
+    GL,
+    MIN_GL_VERSION,
+    FloatFramebuffer,
+    GLContext,
+    ShaderError,
+    ShaderProgram,
+    _gl_version,
+)
+from ibl_dr.offline.normals import two_pass_normal_envmap
+from ibl_dr.offline.transport import envmap_gbuffer, non_edge_mask
+from ibl_dr.scene.spec import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ["courtyard", "parking"]
@@ -27,7 +38,6 @@ H, W = 256, 512  # the captures' resolution (scene.toml: resolution = [512, 256]
 
 @pytest.fixture(scope="module")
 def ctx():
-    from ibl_dr.render.gl import GLContext
 
     with GLContext() as c:
         yield c
@@ -62,7 +72,6 @@ def test_non_edge_mask_definition():
 
 @pytest.mark.gl
 def test_float_framebuffer_reads_back_unquantised_floats(ctx):
-    from ibl_dr.render.gl import GL, FloatFramebuffer
 
     with FloatFramebuffer(7, 5) as fb:
         fb.clear((123.5, -2.25, 1e-7, 0.5), depth=0.25, stencil=7)
@@ -87,7 +96,6 @@ def test_float_framebuffer_reads_back_unquantised_floats(ctx):
 
 @pytest.mark.gl
 def test_shader_errors_are_readable(ctx):
-    from ibl_dr.render.gl import ShaderError, ShaderProgram
 
     vs = (
         "#version 330 core\nlayout(location = 0) in vec3 p;\n"
@@ -109,7 +117,7 @@ def test_shader_errors_are_readable(ctx):
 @pytest.mark.gl
 def test_bogus_gl_platform_gives_a_clear_error():
     r = _run(
-        "from ibl_dr.render.gl import GLContext\nGLContext()", PYOPENGL_PLATFORM="no_such_platform"
+        "from ibl_dr.core.gl import GLContext\nGLContext()", PYOPENGL_PLATFORM="no_such_platform"
     )
     assert r.returncode != 0
     assert "BackendError" in r.stderr and "no_such_platform" in r.stderr, r.stderr
@@ -127,13 +135,13 @@ def test_missing_libegl_gives_a_clear_error():
         "        raise OSError('simulated: libEGL.so.1 not found')\n"
         "    return orig(t, name, mode)\n"
         "cl._loadLibraryPosix = fake\n"
-        "from ibl_dr.render.gl import GLContext\n"
+        "from ibl_dr.core.gl import GLContext\n"
         "GLContext()\n"
     )
     r = _run(code, PYOPENGL_PLATFORM="egl")
     assert r.returncode != 0
     last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("ibl_dr.backend.BackendError"), r.stderr
+    assert last.startswith("ibl_dr.core.backend.BackendError"), r.stderr
     # PyOpenGL's own wording changes between releases (3.1: "Unable to load EGL library",
     # 4.0: "found no EGL library"); ours names the platform, the cause and the fix
     assert "via egl" in last and "EGL library" in last, last
@@ -142,7 +150,6 @@ def test_missing_libegl_gives_a_clear_error():
 
 @pytest.mark.gl
 def test_contexts_do_not_terminate_each_other(ctx):
-    from ibl_dr.render.gl import GL, MIN_GL_VERSION, FloatFramebuffer, GLContext, _gl_version
 
     fb = FloatFramebuffer(2, 2)
     with GLContext() as other:
@@ -161,8 +168,6 @@ def test_contexts_do_not_terminate_each_other(ctx):
 @pytest.mark.mitsuba
 @pytest.mark.parametrize("name", SCENES)
 def test_two_pass_normals_match_ray_cast_gbuffer(ctx, name):
-    from ibl_dr.offline import envmap_gbuffer
-    from ibl_dr.render.normals import two_pass_normal_envmap
 
     scene = load_scene(ROOT / "scenes" / name)
     g = envmap_gbuffer(scene, height=H, width=W)
@@ -188,7 +193,6 @@ def test_two_pass_normals_match_ray_cast_gbuffer(ctx, name):
     assert err.mean() <= 1.0, f"mean angular error {err.mean():.3f}° > 1°"
     assert np.percentile(err, 99) <= 0.5
     # Facing the viewer: n · (direction from the capture point) < 0 on every surface texel.
-    from ibl_dr.conventions import pixel_directions
 
     facing = np.sum(nm.normal * pixel_directions(H, W), axis=-1)
     assert np.all(facing[~nm.sky] <= 1e-6)

@@ -16,6 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ibl_dr.core.io import write_exr
+from ibl_dr.sequence.folder import generate, read_sequence
+from ibl_dr.sequence.replay import CSV_COLUMNS, _StopOnSigint, replay
+
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.gl, pytest.mark.mitsuba]
 
@@ -23,7 +27,6 @@ pytestmark = [pytest.mark.gl, pytest.mark.mitsuba]
 @pytest.fixture(scope="module")
 def parking_sequence(tmp_path_factory) -> Path:
     """Three frames of the parking scene two minutes apart (4 spp: cheap, noisy)."""
-    from ibl_dr.sequence import generate
 
     out = tmp_path_factory.mktemp("seq") / "parking"
     generate(ROOT / "scenes" / "parking", out, frames=3, start="12:00", end="12:04", spp=4,
@@ -35,8 +38,6 @@ def _long_copy(src: Path, dst: Path, n: int, *, dt_s: float = 1.0) -> Path:
     """A sequence of ``n`` frames that reuses ``src``'s frame files in turn, ``dt_s`` apart
     (the sun barely moves: each frame costs what a live frame costs)."""
     import pandas as pd
-
-    from ibl_dr.sequence import read_sequence
 
     seq = read_sequence(src)
     dst.mkdir(parents=True)
@@ -52,7 +53,6 @@ def _long_copy(src: Path, dst: Path, n: int, *, dt_s: float = 1.0) -> Path:
 
 
 def _rows(path: Path) -> list[dict]:
-    from ibl_dr.replay import CSV_COLUMNS
 
     with open(path, newline="") as f:
         rd = csv.DictReader(f)
@@ -74,9 +74,6 @@ def test_replay_writes_every_output_and_skips_bad_frames(
     parking_sequence, offline_quick_parking, tmp_path
 ):
     import pandas as pd
-
-    from ibl_dr.io import write_exr
-    from ibl_dr.replay import replay
 
     seq = tmp_path / "seq"
     shutil.copytree(parking_sequence, seq)
@@ -118,7 +115,6 @@ def test_replay_writes_every_output_and_skips_bad_frames(
 def test_realtime_pacing_drops_frames_it_cannot_keep_up_with(
     parking_sequence, offline_quick_parking, tmp_path
 ):
-    from ibl_dr.replay import replay
 
     seq = _long_copy(parking_sequence, tmp_path / "seq", 12, dt_s=0.5)
     kw = dict(offline=offline_quick_parking, progress=False, video=False, realtime=True)
@@ -142,7 +138,7 @@ def _default_sigint() -> None:
 def _start_replay(seq, out, offline, n_rows: int, *, session: bool):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     scene = str(ROOT / "scenes" / "parking")
-    cmd = [sys.executable, "-m", "ibl_dr.cli", "replay", scene, str(seq), "--out", str(out),
+    cmd = [sys.executable, "-m", "ibl_dr.cli.main", "replay", scene, str(seq), "--out", str(out),
            "--offline", str(offline), "--quiet", "--every", "5"]  # fmt: skip
     log = open(out.parent / "replay.log", "wb")
     # Ctrl-C as a user at a terminal sends it: a shell's background job (``make test &``)
@@ -196,8 +192,6 @@ def test_kill_9_leaves_valid_files(parking_sequence, offline_quick_parking, tmp_
 def test_memory_stays_flat_over_a_long_sequence(parking_sequence, offline_quick_parking, tmp_path):
     import tracemalloc
 
-    from ibl_dr.replay import replay
-
     seq = _long_copy(parking_sequence, tmp_path / "seq", 240)
     traced = {}
 
@@ -216,7 +210,6 @@ def test_memory_stays_flat_over_a_long_sequence(parking_sequence, offline_quick_
 
 
 def test_first_ctrl_c_asks_to_stop_the_second_interrupts_an_ignored_one_stays_ignored():
-    from ibl_dr.replay import _StopOnSigint
 
     before = signal.getsignal(signal.SIGINT)
     try:

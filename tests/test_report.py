@@ -11,15 +11,17 @@ import subprocess
 import numpy as np
 import pytest
 
+from ibl_dr.core.io import write_png
+from ibl_dr.sequence.replay import _RowWriter
+from ibl_dr.sequence.report import write_report
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
 def _replay_dir(root):
-    """A replay folder as :func:`ibl_dr.replay.replay` leaves it (10 frames, two evaluated)."""
+    """A replay folder as :func:`ibl_dr.sequence.replay.replay` leaves it (10 frames, two
+    evaluated)."""
     import pandas as pd
-
-    from ibl_dr.io import write_png
-    from ibl_dr.replay import _RowWriter
 
     d = root / "replay"
     (d / "frames").mkdir(parents=True)
@@ -62,7 +64,6 @@ def _replay_dir(root):
 
 
 def _write(tmp_path):
-    from ibl_dr.report import write_report
 
     d, summary = _replay_dir(tmp_path)
     f = write_report(tmp_path, replay_dir=d, summary=summary,

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.io import write_exr
-from ibl_dr.scene import SceneError, load_scene, surface_mesh, virtual_mesh
+from ibl_dr.core.io import write_exr
+from ibl_dr.scene.spec import SceneError, _mesh_from_file, load_scene, surface_mesh, virtual_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ["courtyard", "parking"]
@@ -151,8 +151,6 @@ def test_mesh_with_a_degenerate_face_loads_without_nan_or_numpy_warning(tmp_path
     import warnings
 
     import trimesh
-
-    from ibl_dr.scene import _mesh_from_file
 
     ico = trimesh.creation.icosphere(1)
     v = np.vstack([ico.vertices, [[2.0, 2.0, 2.0], [3.0, 3.0, 3.0]]])

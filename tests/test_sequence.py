@@ -10,6 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ibl_dr.cli.demo import DEFAULTS, HDRI_WINDOW_MIN, sequence_window
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.weather import _solar_time, clearness, passing_cloud_day, scales_at
+from ibl_dr.sequence.folder import TRUTH_COLUMNS, generate, read_sequence, srgb8
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -17,7 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_clearness_of_the_shipped_tmy_file():
-    from ibl_dr.weather import clearness, passing_cloud_day
 
     c = clearness("703165TY.csv")
     assert len(c.times) == 8760 and str(c.times.tz) == "UTC"
@@ -33,7 +37,6 @@ def test_clearness_of_the_shipped_tmy_file():
     assert 121 <= d <= 243
     # one calendar year: the file takes each month from another year (1991, 1996 — a leap
     # year —, 1999 …); read as they are, a day of the year would hold two calendar days
-    from ibl_dr.weather import _solar_time
 
     doy, hours = _solar_time(c.times, c.longitude_deg)
     for day in range(2, 365):
@@ -43,7 +46,6 @@ def test_clearness_of_the_shipped_tmy_file():
 
 
 def test_scales_follow_solar_time_and_interpolate():
-    from ibl_dr.weather import _solar_time, clearness, scales_at
 
     c = clearness()
     doy, hours = _solar_time(c.times, c.longitude_deg)
@@ -70,7 +72,6 @@ def test_scales_follow_solar_time_and_interpolate():
 
 def _folder(tmp_path, rows, *, meta=None, scene=None):
     """A sequence folder with ``rows`` ``(file, time_utc)`` (files not written)."""
-    from ibl_dr.scene import load_scene
 
     scene = scene or load_scene(ROOT / "scenes" / "parking")
     c = scene.camera
@@ -87,8 +88,6 @@ def _folder(tmp_path, rows, *, meta=None, scene=None):
 
 
 def test_a_well_formed_folder_reads_back(tmp_path):
-    from ibl_dr.sequence import read_sequence
-
     d, scene = _folder(tmp_path, [("a.exr", "2026-06-21T10:00:00Z"),
                                   ("b.exr", "2026-06-21T12:00:01+02:00")])  # fmt: skip
     seq = read_sequence(d, scene=scene)
@@ -116,7 +115,6 @@ def test_a_well_formed_folder_reads_back(tmp_path):
     ],
 )  # fmt: skip
 def test_bad_folders_name_the_file_and_line(tmp_path, rows, meta, match):
-    from ibl_dr.sequence import read_sequence
 
     d, scene = _folder(tmp_path, rows, meta=meta)
     with pytest.raises(ValueError, match=match):
@@ -124,7 +122,6 @@ def test_bad_folders_name_the_file_and_line(tmp_path, rows, meta, match):
 
 
 def test_duplicate_indices_and_a_bad_truth_file_are_refused(tmp_path):
-    from ibl_dr.sequence import TRUTH_COLUMNS, read_sequence
 
     d, _ = _folder(tmp_path, [("a.exr", "2026-06-21T10:00:00Z"), ("b.exr", "2026-06-21T10:01:00Z")])
     (d / "frames.csv").write_text(
@@ -148,7 +145,6 @@ def test_duplicate_indices_and_a_bad_truth_file_are_refused(tmp_path):
 
 
 def test_missing_files_are_named(tmp_path):
-    from ibl_dr.sequence import read_sequence
 
     with pytest.raises(FileNotFoundError, match=r"sequence\.json: missing"):
         read_sequence(tmp_path)
@@ -160,8 +156,6 @@ def test_missing_files_are_named(tmp_path):
 
 def test_srgb_camera_response_round_trips_within_a_code_value():
     import colour
-
-    from ibl_dr.sequence import srgb8
 
     L = np.geomspace(1e-3, 3.0, 300).reshape(10, 10, 3)
     v = srgb8(L, exposure=0.5)
@@ -180,7 +174,6 @@ def test_srgb_camera_response_round_trips_within_a_code_value():
 @pytest.mark.mitsuba
 @pytest.mark.slow
 def test_frames_on_a_dask_cluster_equal_a_serial_run(tmp_path):
-    from ibl_dr.sequence import generate
 
     kw = dict(frames=2, start="12:00", end="12:01", spp=2, progress=False)
     scene = ROOT / "scenes" / "parking"
@@ -196,8 +189,6 @@ def test_frames_on_a_dask_cluster_equal_a_serial_run(tmp_path):
 
 
 def test_demo_window_under_a_real_sky_ends_at_the_capture():
-    from ibl_dr.demo import DEFAULTS, HDRI_WINDOW_MIN, sequence_window
-    from ibl_dr.scene import load_scene
 
     plaza, courtyard = (
         load_scene(ROOT / "scenes" / "plaza"),

@@ -1,6 +1,6 @@
-"""Sky sources of the test world (ibl_dr.skies): the CIE sky's defining ratios, a real HDR sky's
-frame, truths and sun disc against Mitsuba, the clipped sun's documented model, and the sky
-carried from the capture's sun (ibl_dr.sky.SkyShapeSource)."""
+"""Sky sources of the test world (ibl_dr.evaluate.skies): the CIE sky's defining ratios, a real HDR
+sky's frame, truths and sun disc against Mitsuba, the clipped sun's documented model, and the sky
+carried from the capture's sun (ibl_dr.offline.sky.SkyShapeSource)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr import skies as S
-from ibl_dr.conventions import pixel_directions
-from ibl_dr.envmap import irradiance, rotate_azimuth
-from ibl_dr.sun import direction_from_angles
+from ibl_dr.core.conventions import pixel_directions
+from ibl_dr.core.envmap import irradiance, rotate_azimuth
+from ibl_dr.evaluate import skies as S
+from ibl_dr.lighting import relight as RL
+from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.offline.cie import cie_relative_luminance, cie_sky_map
+from ibl_dr.offline.sky import (
+    SkyShapeSource,
+    complete_sky,
+    fit_sky,
+    horizontal_sky_irradiance,
+    sunsky_sky_map,
+)
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import direction_from_angles, sun_position
+from ibl_dr.scene.weather import direct_to_diffuse
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAZA = ROOT / "scenes" / "plaza"
@@ -29,32 +41,31 @@ def test_cie_overcast_is_three_times_brighter_at_the_zenith_than_at_the_horizon(
     l = direction_from_angles(30.0, 200.0)
     horizon = np.array([[np.cos(np.radians(0.01)), np.sin(np.radians(0.01)), 0.0]])
     zenith = np.array([[0.0, 1.0, 0.0]])
-    r = S.cie_relative_luminance(horizon, l, 1)[0] / S.cie_relative_luminance(zenith, l, 1)[0]
+    r = cie_relative_luminance(horizon, l, 1)[0] / cie_relative_luminance(zenith, l, 1)[0]
     assert r == pytest.approx(1 / (1 + 4 * np.exp(-0.7)), rel=1e-3)
     d = pixel_directions(32, 64)
     up = d[..., 1] > 0
-    rel1 = S.cie_relative_luminance(d, l, 1)
+    rel1 = cie_relative_luminance(d, l, 1)
     ring = rel1[10]  # one row: every azimuth equal
     np.testing.assert_allclose(ring, ring[0], rtol=1e-12)
-    np.testing.assert_allclose(S.cie_relative_luminance(d, l, 5)[up], 1.0, rtol=1e-12)
-    assert np.all(S.cie_relative_luminance(d, l, 12)[~up] == 0)
+    np.testing.assert_allclose(cie_relative_luminance(d, l, 5)[up], 1.0, rtol=1e-12)
+    assert np.all(cie_relative_luminance(d, l, 12)[~up] == 0)
 
 
 def test_cie_clear_sky_peaks_at_the_sun_and_is_symmetric_about_its_vertical_plane():
     l = direction_from_angles(35.0, 90.0)  # sun in the east: mirror plane z = 0
     d = pixel_directions(64, 128)
-    rel = S.cie_relative_luminance(d, l, 12)
+    rel = cie_relative_luminance(d, l, 12)
     i, j = np.unravel_index(np.argmax(rel), rel.shape)
     assert np.degrees(np.arccos(d[i, j] @ l)) < 4.0
     mirrored = d * np.array([1.0, 1.0, -1.0])
-    np.testing.assert_allclose(rel, S.cie_relative_luminance(mirrored, l, 12), rtol=1e-9)
+    np.testing.assert_allclose(rel, cie_relative_luminance(mirrored, l, 12), rtol=1e-9)
 
 
 def test_cie_sky_map_has_the_asked_horizontal_irradiance():
-    from ibl_dr.sky import horizontal_sky_irradiance
 
     Pa = (0.3, 0.4, 0.6)
-    L = S.cie_sky_map(7, direction_from_angles(20.0, 240.0), Pa, height=64)
+    L = cie_sky_map(7, direction_from_angles(20.0, 240.0), Pa, height=64)
     np.testing.assert_allclose(horizontal_sky_irradiance(L), Pa, rtol=1e-12)
     with pytest.raises(ValueError, match="1…15"):
         S.CieSky(16, (0.0, 1.0, 0.0), Pa)
@@ -98,8 +109,6 @@ def test_hdri_sky_in_mitsuba_is_the_rotated_map_and_its_truths_hold():
     gives ``Pd`` at normal incidence and ``Pd·(n·l)`` on a tilted surface."""
     import drjit as dr
 
-    from ibl_dr import reference as R
-
     mi = R.mi()
     m = S.hdri_sky_map(PARK)
     H, W, _ = m.sky.shape
@@ -128,8 +137,6 @@ def test_hdri_sky_in_mitsuba_is_the_rotated_map_and_its_truths_hold():
 
 
 def test_sky_state_of_a_scene_turns_the_map_with_the_sun_and_names_missing_keys():
-    from ibl_dr.scene import load_scene
-    from ibl_dr.sun import sun_position
 
     scene = load_scene(PLAZA)
     l0 = sun_position(scene.site, scene.capture.time)
@@ -161,12 +168,9 @@ def test_sky_state_of_a_scene_turns_the_map_with_the_sun_and_names_missing_keys(
 
 @pytest.mark.mitsuba
 def test_the_plazas_clipped_sun_is_the_documented_model():
-    """scene.toml's ``sun_irradiance`` is :func:`ibl_dr.skies.clipped_sun_irradiance` of the
-    map's sky and the capture's sun (not a number typed in): its luminance is the measured
+    """scene.toml's ``sun_irradiance`` is :func:`ibl_dr.evaluate.skies.clipped_sun_irradiance` of
+    the map's sky and the capture's sun (not a number typed in): its luminance is the measured
     clear-hour DNI/DHI times the sky's."""
-    from ibl_dr.scene import load_scene
-    from ibl_dr.sun import sun_position
-    from ibl_dr.weather import direct_to_diffuse
 
     scene = load_scene(PLAZA)
     sp = sun_position(scene.site, scene.capture.time)
@@ -188,7 +192,6 @@ def test_sky_source_is_the_measurement_at_its_sun_and_the_model_when_the_fit_is_
     """At the capture's sun every method but ``model`` returns the measurement; for a capture of
     the model's own sky (exact fit) ``ratio`` and ``ratio-fixed`` return the model at any sun;
     ``ratio`` turns what the model cannot explain with the sun's azimuth."""
-    from ibl_dr.sky import SkyShapeSource, horizontal_sky_irradiance, sunsky_sky_map
 
     l0 = direction_from_angles(25.0, 200.0)
     l1 = direction_from_angles(30.0, 230.0)
@@ -224,7 +227,6 @@ def test_completion_corrects_the_fit_per_elevation_where_the_sky_was_hidden():
     azimuths: the plain fit misses the hidden sky by the factor, the per-elevation completion
     gets it back to the model's own precision there, and ``complete_sky`` keeps the seen
     texels as they were."""
-    from ibl_dr.sky import complete_sky, fit_sky, horizontal_sky_irradiance, sunsky_sky_map
 
     H, W = 64, 128
     l = direction_from_angles(20.0, 200.0)
@@ -253,9 +255,6 @@ def test_overcast_relight_basis_swaps_the_sky_and_keeps_the_sun(offline_quick_pa
     (docs/SKIES.md §3): its sky texels the overcast sky (horizontal irradiance 1), its sun terms
     the captured basis's, its ``a`` on surfaces ρ/π·c with ``c`` in (0, 1.5] (a sky weight
     normalised to 1 on open ground), and made once for a basis."""
-    from ibl_dr import relight as RL
-    from ibl_dr.scene import load_scene
-    from ibl_dr.sky import horizontal_sky_irradiance
 
     maps = RL.load_envmaps(offline_quick_parking)
     rl = RL.SunRelighter(load_scene(PLAZA.parent / "parking"), maps, c_rays=8)

@@ -16,6 +16,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ibl_dr.core.conventions import pixel_solid_angles
+from ibl_dr.core.envmap import irradiance, sh9_irradiance, sh9_project
+from ibl_dr.core.io import read_exr
+from ibl_dr.offline.albedo import inverse_gi, naive_albedo
+from ibl_dr.offline.sky import horizontal_sky_irradiance, sunsky_sky_map
+from ibl_dr.render.mitsuba_check import darkening_factor
+from ibl_dr.scene.sun import direction_from_angles
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -36,7 +44,6 @@ def test_sh_and_irradiance_of_a_sun_beside_a_dark_sky_are_finite(h, sky, sun, ro
     whose largest value is 65504), at the poles too, stored in float16/32/64: the SH projection
     and both irradiances are finite, the quadrature irradiance is ≥ 0, and a float16 map
     projects exactly as its float64 values."""
-    from ibl_dr.envmap import irradiance, sh9_irradiance, sh9_project
 
     if dtype is np.float16:
         sun = min(sun, 6e4)
@@ -51,14 +58,12 @@ def test_sh_and_irradiance_of_a_sun_beside_a_dark_sky_are_finite(h, sky, sun, ro
     E = irradiance(L, n)
     assert np.all(np.isfinite(E_sh)) and np.all(np.isfinite(E)) and np.all(E >= 0)
     # the quadrature is bounded by the total power on the sphere
-    from ibl_dr.conventions import pixel_solid_angles
 
     total = (L.astype(np.float64) * pixel_solid_angles(h, 2 * h)[..., None]).sum(axis=(0, 1))
     assert np.all(E <= total * (1 + 1e-12))
 
 
 def test_non_finite_radiance_is_refused_by_name():
-    from ibl_dr.envmap import sh9_project
 
     L = np.ones((8, 16, 3), np.float16)
     L[0, 0, 0] = np.float16(np.inf)  # 1e5 overflows float16 to inf
@@ -77,7 +82,6 @@ def test_non_finite_radiance_is_refused_by_name():
 def test_darkening_is_continuous_as_the_sun_grazes(Pa, Pd, c, eps):
     """Shadow darkening ``A / (A + Pd·n·l)`` (both modes) tends to 1 as n·l → 0 from either
     side, with slope ≤ Pd/A: no jump at the terminator."""
-    from ibl_dr.render.mitsuba_check import darkening_factor
 
     for mode in ("normal",):
         f = darkening_factor(np.full(3, Pa), np.full(3, Pd), np.full((2, 3), c),
@@ -97,8 +101,6 @@ def test_sky_near_the_zenith_and_at_the_horizon_is_smooth():
     approaches the zenith (the pole of the equirect map) and the horizon: no jump between
     89.9° and 90°, or between 0.1° and 0.01°, and none as it reaches the horizon; a sun
     exactly at the horizon is refused by name (the sky model has no sun there)."""
-    from ibl_dr.sky import horizontal_sky_irradiance, sunsky_sky_map
-    from ibl_dr.sun import direction_from_angles
 
     def Pa(el):
         l = direction_from_angles(el, 135.0)
@@ -135,7 +137,6 @@ def test_naive_albedo_never_divides_by_about_zero_without_saying_so(den_scale, P
     """Sky weights and sun terms from 0 up (down to 1e−300 of their range): ρ is finite exactly
     where ``reliable`` says so — the denominator clears the floor, 0.02·Pa — and NaN (never
     inf, never a huge finite value) elsewhere."""
-    from ibl_dr.albedo import naive_albedo
 
     rng = np.random.default_rng(seed)
     H, W = 4, 8
@@ -165,7 +166,6 @@ def test_inverse_gi_does_not_diverge(yard, capture):
     """Inverse GI on a capture that its model cannot explain — black (zero radiance), clipped at
     its median (a saturated sensor), 5× too bright (ρ > 1 asked for) — stays finite and in
     [0, 1], says what it clamped, and settles: its steps shrink instead of growing."""
-    from ibl_dr.albedo import inverse_gi
 
     L, g = yard.L, yard.g
     srf = ~g.sky
@@ -210,7 +210,7 @@ def test_inverse_gi_does_not_diverge(yard, capture):
 _WRITER = textwrap.dedent(
     """
     import sys, numpy as np
-    from ibl_dr.io import write_exr, write_json_atomic
+    from ibl_dr.core.io import write_exr, write_json_atomic
     exr, js = sys.argv[1], sys.argv[2]
     a = [np.full((1024, 1024, 3), v, np.float32) for v in (1.0, 2.0)]
     k = 0
@@ -228,8 +228,6 @@ def test_kill_9_mid_write_leaves_the_old_file_or_the_new_one(tmp_path):
     moments: each target is always whole — one of the two EXRs, a parseable JSON — never
     torn or missing (temporary files may be left beside them, never under the target's name)."""
     import json
-
-    from ibl_dr.io import read_exr
 
     exr, js = tmp_path / "map.exr", tmp_path / "report.json"
     rng = np.random.default_rng(0)

@@ -10,11 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.cli import study
+from ibl_dr.cli.study import configurations, markdown, pareto_front, summarise
+from ibl_dr.core.envmap import sh9_irradiance
+from ibl_dr.core.io import read_exr
+from ibl_dr.lighting.relight import load_envmaps
+from ibl_dr.scene.spec import load_scene
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_pareto_front_keeps_only_points_nothing_beats():
-    from ibl_dr.study import pareto_front
 
     pts = [(10.0, 2.0), (5.0, 3.0), (20.0, 2.5), (30.0, 1.0), (5.0, 4.0), (40.0, 1.0)]
     front = pareto_front(pts)
@@ -45,7 +52,6 @@ def _rows():
 
 
 def test_summary_averages_regions_and_marks_the_front():
-    from ibl_dr.study import markdown, summarise
 
     s = {e["config"]: e for e in summarise(_rows())}
     # the shadow mean skips frames with no shadow region instead of counting them as 0
@@ -61,7 +67,6 @@ def test_summary_averages_regions_and_marks_the_front():
 
 
 def test_run_study_writes_csv_markdown_plot_and_json(tmp_path, monkeypatch):
-    from ibl_dr import study
 
     monkeypatch.setattr(
         study, "study_scene", lambda s, **kw: [r for r in _rows() if r["scene"] == s]
@@ -80,9 +85,6 @@ def test_run_study_writes_csv_markdown_plot_and_json(tmp_path, monkeypatch):
 
 
 def test_configurations_vary_one_option_each():
-    from ibl_dr.augment import Augmenter
-    from ibl_dr.scene import load_scene
-    from ibl_dr.study import configurations
 
     scene = load_scene(ROOT / "scenes" / "courtyard")
     full, quick = configurations(scene), configurations(scene, quick=True)
@@ -107,7 +109,6 @@ def test_configurations_vary_one_option_each():
 @pytest.mark.mitsuba
 @pytest.mark.gl
 def test_coarser_env_maps_keep_the_radiometry(offline_quick_parking):
-    from ibl_dr.relight import load_envmaps
 
     m = load_envmaps(offline_quick_parking)
     h = m.downsampled(2)
@@ -126,10 +127,6 @@ def test_coarser_env_maps_keep_the_radiometry(offline_quick_parking):
 @pytest.mark.mitsuba
 @pytest.mark.gl
 def test_ambient_models_and_shared_parts(offline_quick_parking):
-    from ibl_dr.augment import Augmenter
-    from ibl_dr.envmap import sh9_irradiance
-    from ibl_dr.io import read_exr
-    from ibl_dr.scene import load_scene
 
     off = offline_quick_parking
     scene = load_scene(ROOT / "scenes" / "parking")

@@ -1,4 +1,4 @@
-"""Tests for ibl_dr.sun: solar position (NREL SPA via pvlib), world-frame directions, and the
+"""Tests for ibl_dr.scene.sun: solar position (NREL SPA via pvlib), world-frame directions, and the
 frames of Mitsuba's ``sunsky`` emitter (measured against Mitsuba, marked ``mitsuba``)."""
 
 from __future__ import annotations
@@ -10,8 +10,9 @@ import pandas as pd
 import pytest
 
 import ibl_dr  # noqa: F401  (sets DRJIT_LIBLLVM_PATH before drjit is imported)
-from ibl_dr import sun
-from ibl_dr.sun import (
+from ibl_dr.core import backend
+from ibl_dr.scene import sun
+from ibl_dr.scene.sun import (
     SUNSKY_TIME_MODE_TO_WORLD,
     SUNSKY_TO_WORLD,
     TIME_MODE_LOCAL_TO_WORLD,
@@ -276,7 +277,6 @@ def test_sunsky_time_params_uses_local_clock_and_utc_offset():
 
 @pytest.fixture(scope="module")
 def mi():
-    from ibl_dr import backend
 
     try:
         m = backend.mitsuba()

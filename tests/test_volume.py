@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 from helpers import open_ground
 
-from ibl_dr import envmap
-from ibl_dr import relight as RL
-from ibl_dr import volume as V
-from ibl_dr.conventions import pixel_directions
+from ibl_dr.core import envmap
+from ibl_dr.core.conventions import pixel_directions
+from ibl_dr.lighting import relight as RL
+from ibl_dr.lighting import volume as V
+from ibl_dr.offline import transport as O
+from ibl_dr.scene.spec import load_scene
 
 C0, C1, C3 = 0.5 / np.sqrt(np.pi), np.sqrt(3 / (4 * np.pi)), 0.25 * np.sqrt(5 / np.pi)
 
@@ -128,7 +130,6 @@ def test_relight_basis_rejects_bad_shapes():
 
 
 def _ground_basis(scene, l, *, rho=0.3):
-    from ibl_dr import offline as O
 
     g = O.envmap_gbuffer(scene, height=32, width=64)
     ms = O.real_scene(scene)
@@ -193,7 +194,6 @@ def test_linear_basis_equals_regather_and_neighbourhood_update(tmp_path):
     scene = open_ground(tmp_path, WALL)
     l = np.array([-0.4, 0.7, 0.3])
     l /= np.linalg.norm(l)
-    from ibl_dr import offline as O
 
     g = O.envmap_gbuffer(scene, height=32, width=64)
     ms = O.real_scene(scene)
@@ -271,7 +271,6 @@ def test_sun_relighter_regenerates_only_when_the_sun_moved(offline_quick_parking
     """The relight basis of the capture's sun comes from the offline maps; a sun 0.3° away
     reuses it; one 5° away rebuilds it (footprint shadows, bounce, shaped-sky c) — finite, in
     range, and a probe volume accepts it."""
-    from ibl_dr.scene import load_scene
 
     scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "parking")
     maps = RL.load_envmaps(offline_quick_parking)

@@ -5,9 +5,9 @@ against the real model and the virtual objects; at each first hit Mitsuba shadow
 the sun against the real model and against the virtual objects separately. The same model as
 :mod:`ibl_dr.render.realtime`: on a virtual object ``ρ/π·(E(x, n) + s·Pd·max(n·l, 0))`` with
 ``E`` the probes' irradiance at the hit point and shading normal (per-pixel lookup by the CPU
-path, :func:`ibl_dr.volume.interpolate` and :func:`ibl_dr.envmap.sh9_irradiance`), ``s`` = no
-shadow ray blocked; on a real surface the darkening factor ``k`` where the point faces the
-sun, a virtual object blocks it and the real model does not. No interreflection, no Monte
+path, :func:`ibl_dr.lighting.volume.interpolate` and :func:`ibl_dr.core.envmap.sh9_irradiance`),
+``s`` = no shadow ray blocked; on a real surface the darkening factor ``k`` where the point faces
+the sun, a virtual object blocks it and the real model does not. No interreflection, no Monte
 Carlo: the reference is exact at the pixel centres, so the renderer's differences are its own
 (rasterisation, interpolation, shadow volumes or maps).
 """
@@ -18,7 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibl_dr import reference as R
+from ibl_dr.core.envmap import sh9_irradiance
+from ibl_dr.lighting.volume import interpolate
+from ibl_dr.mitsuba import build as MS
+from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.offline.transport import camera_rays
+from ibl_dr.scene.spec import virtual_mesh
 
 
 @dataclass(frozen=True)
@@ -38,8 +43,6 @@ class ReferenceLayer:
 
 
 def _virtual_only_scene(scene):
-    from ibl_dr import mitsuba_scene as MS
-    from ibl_dr.scene import virtual_mesh
 
     d = {"type": "scene"}
     for v in scene.virtual_objects:
@@ -65,13 +68,9 @@ def darkening_factor(Pa, Pd, c, n_dot_l, mode: str) -> np.ndarray:
 def reference_layer(scene, layout, lighting, *, darkening: str = "normal", sky_weight=None):
     """The :class:`ReferenceLayer` of ``scene``'s camera for ``lighting``
     (:class:`~ibl_dr.render.realtime.Lighting`, its ``coeffs`` on the probes of ``layout``,
-    a :class:`~ibl_dr.volume.ProbeLayout`; ``layout=None``: no ambient on the objects, for
+    a :class:`~ibl_dr.lighting.volume.ProbeLayout`; ``layout=None``: no ambient on the objects, for
     callers that need only the masks); ``sky_weight`` ``(H, W, 3)`` the camera G-buffer's
     ``c`` (1 when None)."""
-    from ibl_dr import mitsuba_scene as MS
-    from ibl_dr.envmap import sh9_irradiance
-    from ibl_dr.offline import camera_rays
-    from ibl_dr.volume import interpolate
 
     w, h = scene.camera.resolution
     full = MS.build(scene, include_virtual=True)

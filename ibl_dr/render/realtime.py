@@ -4,7 +4,7 @@ ambient, stencil shadow volumes in the paper's two sets, compositing.
 Reference: T. Jensen, M. S. Andersen and C. B. Madsen, "Real-time image based lighting for
 outdoor augmented reality under dynamically changing illumination conditions", GRAPP 2006.
 
-Per frame, into one :class:`~ibl_dr.render.gl.FloatFramebuffer` (RGBA32F + D24S8), the passes
+Per frame, into one :class:`~ibl_dr.core.gl.FloatFramebuffer` (RGBA32F + D24S8), the passes
 
 1. **Depth** of the real scene model (phantom geometry: depth only, so real objects occlude
    virtual ones) and of the virtual objects.
@@ -59,10 +59,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ibl_dr.conventions import SUN_RADIUS_DEG
-from ibl_dr.envmap import A_HAT
-from ibl_dr.render import gl as G
+from ibl_dr.core import gl as G
+from ibl_dr.core.conventions import SUN_RADIUS_DEG
+from ibl_dr.core.envmap import A_HAT
+from ibl_dr.core.kernels import resolve
 from ibl_dr.render.shadow_volume import Caster, prepare_caster, shadow_volume
+from ibl_dr.scene.spec import surface_mesh, virtual_mesh
 
 log = logging.getLogger(__name__)
 
@@ -340,9 +342,9 @@ void main() {
 
 
 def clip_from_camera(camera, *, near: float = 0.05) -> np.ndarray:
-    """OpenGL projection (4×4 float64) of a pinhole :class:`~ibl_dr.scene.Camera` with its
-    principal point, pixel centres as :func:`ibl_dr.offline.camera_rays` (row 0 at the top of
-    the image; GL window rows run bottom-up) and an **infinite** far plane (shadow volumes
+    """OpenGL projection (4×4 float64) of a pinhole :class:`~ibl_dr.scene.spec.Camera` with its
+    principal point, pixel centres as :func:`ibl_dr.offline.transport.camera_rays` (row 0 at the top
+    of the image; GL window rows run bottom-up) and an **infinite** far plane (shadow volumes
     reach infinity: ``w = 0`` vertices project inside the frustum)."""
     w, h = camera.resolution
     eps = 1e-6
@@ -387,11 +389,11 @@ def light_basis(l: np.ndarray) -> np.ndarray:
 class Lighting:
     """The lighting of one frame: ``Pa``, ``Pd`` ``(3,)`` (irradiance, the frame's unit), ``l``
     ``(3,)`` unit toward the sun, ``coeffs`` ``(P, 9, 3)`` the probes' SH9 radiance of the
-    secondary light (:class:`ibl_dr.volume.IrradianceVolume`), ``sun`` whether the direct term
-    and its shadows run (False: the sun is hidden or below the horizon); ``real_shadows``,
+    secondary light (:class:`ibl_dr.lighting.volume.IrradianceVolume`), ``sun`` whether the direct
+    term and its shadows run (False: the sun is hidden or below the horizon); ``real_shadows``,
     ``virtual_shadows``: the two sets of shadows (real casters on virtual objects; virtual
     objects on the real scene and on themselves), each skipped when False (the effect planner,
-    :mod:`ibl_dr.planner`, decides)."""
+    :mod:`ibl_dr.augment.planner`, decides)."""
 
     Pa: np.ndarray
     Pd: np.ndarray
@@ -455,7 +457,6 @@ class RenderResult:
 
 def _resolve(samples: np.ndarray, s: int) -> RenderResult:
     """A supersampled ``(s·H, s·W, 4)`` target averaged to camera pixels (module docstring)."""
-    from ibl_dr.kernels import resolve
 
     h, w = samples.shape[0] // s, samples.shape[1] // s
     P, K = np.empty((h, w, 3), np.float32), np.empty((h, w, 3), np.float32)
@@ -486,8 +487,8 @@ class _ProbeTextures:
     """The probe grid's SH9 coefficients as 7 RGBA32F 3D textures (27 coefficients premultiplied
     by ``Â_l`` and the basis constants, times the probe weight ``v``, and ``v`` itself):
     hardware trilinear filtering of ``v·L`` and ``v`` gives the renormalised interpolation of
-    :func:`ibl_dr.volume.trilinear_weights`. ``v = 1`` for valid probes; a flagged probe holds
-    its nearest valid probe's coefficients at ``v = 1e−6``, so it is never read beside a valid
+    :func:`ibl_dr.lighting.volume.trilinear_weights`. ``v = 1`` for valid probes; a flagged probe
+    holds its nearest valid probe's coefficients at ``v = 1e−6``, so it is never read beside a valid
     one and a point all of whose corners are flagged reads its neighbours."""
 
     def __init__(self, layout):
@@ -693,32 +694,32 @@ def _is_backdrop_plane(mesh, camera_pos: np.ndarray, region_pts: np.ndarray) -> 
 class RealtimeRenderer:
     """Renders the virtual objects of ``scene`` with the lighting of a frame (module docstring).
 
-    ``layout``: the :class:`ibl_dr.volume.ProbeLayout` whose coefficients
+    ``layout``: the :class:`ibl_dr.lighting.volume.ProbeLayout` whose coefficients
     :meth:`render` receives. ``lookup``: ``"vertex"`` (the paper) or ``"pixel"``.
     ``specular``: ``(ks, shininess)`` of an optional normalised Blinn-Phong lobe for the sun
     on every virtual object (``f = ρ/π + ks·(n + 8)/(8π)·(n·h)ⁿ``), None for diffuse only.
     ``sky_occlusion``: ``(H, W)`` or ``(H, W, 3)`` the share ``a`` of the ambient the objects
-    take from the real surfaces, ``E_amb → (1 − a)·E_amb`` (:func:`ibl_dr.occlusion.
-    object_sky_occlusion`, or :class:`~ibl_dr.occlusion.LightExchange` updated per frame by
+    take from the real surfaces, ``E_amb → (1 − a)·E_amb`` (:func:`ibl_dr.lighting.occlusion.
+    object_sky_occlusion`, or :class:`~ibl_dr.lighting.occlusion.LightExchange` updated per frame by
     :meth:`set_sky_occlusion`; normal-aware darkening only; its nonzero pixels are the window
     the occlusion passes draw in), None for the paper's sun shadows alone.
     ``self_visibility``: per virtual object ``(n_vertices, 3)`` factors on its ambient — the
     objects' own occlusion of their ambient light, which the probes (gathered against the real
-    scene) do not see (:func:`ibl_dr.occlusion.object_self_visibility`,
-    :func:`~ibl_dr.occlusion.multi_bounce`); None: 1 (the paper).
+    scene) do not see (:func:`ibl_dr.lighting.occlusion.object_self_visibility`,
+    :func:`~ibl_dr.lighting.occlusion.multi_bounce`); None: 1 (the paper).
     ``self_sun_fill``: ``l ↦`` per object ``(n_vertices, 3)``, the irradiance per unit ``Pd``
     the sun brings each vertex by way of nearby surfaces and the probes miss, ``Pd·fill``
     added to the ambient (the objects' own sunlit parts, less the real surfaces the objects
     shade)
-    (:meth:`ibl_dr.occlusion.SelfOcclusion.sun_fill`; called when the sun has moved more than
-    :data:`FILL_THRESHOLD_DEG`), or None.
+    (:meth:`ibl_dr.lighting.occlusion.SelfOcclusion.sun_fill`; called when the sun has moved more
+    than :data:`FILL_THRESHOLD_DEG`), or None.
     ``supersample``: samples per side of a pixel (module docstring). ``sun_samples``: sun
     directions spread over the sun's disc (:data:`SUN_RADIUS_DEG`) for the virtual objects'
     shadows on the real scene, each with its own shadow volumes, the darkening averaged over
     them (penumbrae; 1: the hard shadow of the sun's centre, the paper's).
     ``darkening``: ``"normal"`` (needs ``sky_weight``, the camera G-buffer's ``c``
     ``(H, W, 3)``; without it ``c = 1``) or ``"paper"``. ``shadow_map_size``: texels per side of
-    the fallback shadow maps. Needs an OpenGL context (:class:`~ibl_dr.render.gl.GLContext`;
+    the fallback shadow maps. Needs an OpenGL context (:class:`~ibl_dr.core.gl.GLContext`;
     one is made and owned when ``context`` is None)."""
 
     def __init__(
@@ -739,7 +740,6 @@ class RealtimeRenderer:
         self_sun_fill=None,
         sun_samples: int = 1,
     ):
-        from ibl_dr.scene import surface_mesh, virtual_mesh
 
         if int(sun_samples) < 1:
             raise ValueError(f"RealtimeRenderer: sun_samples must be ≥ 1, got {sun_samples!r}")
@@ -858,7 +858,7 @@ class RealtimeRenderer:
                     f"sky_weight must be ({self.height}, {self.width}, 3), got {sky_weight.shape}"
                 )
             c = np.asarray(sky_weight, np.float32)
-        # the objects' sky occlusion (ibl_dr.occlusion), normal-aware darkening only
+        # the objects' sky occlusion (ibl_dr.lighting.occlusion), normal-aware darkening only
         self.occlusion = sky_occlusion is not None and darkening == "normal"
         ao = np.zeros((self.height, self.width, 3), np.float32)
         if sky_occlusion is not None:
@@ -915,7 +915,7 @@ class RealtimeRenderer:
 
     def set_ambient_offset(self, offsets: list[np.ndarray]) -> None:
         """Per object ``(n_vertices, 3)`` irradiance added to its ambient (the frame's: e.g. the
-        light the real surfaces around it lose to the objects, :class:`ibl_dr.occlusion.
+        light the real surfaces around it lose to the objects, :class:`ibl_dr.lighting.occlusion.
         LightExchange`); uploaded now."""
         self.ctx.make_current()
         for k, (o, (_, m)) in enumerate(zip(offsets, self.virtual, strict=True)):

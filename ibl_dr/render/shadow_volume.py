@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibl_dr.geometry import TriangleMesh
+from ibl_dr.core.geometry import TriangleMesh
 
 log = logging.getLogger(__name__)
 

@@ -1,0 +1,485 @@
+"""One augmented frame from a camera frame: estimate → relight basis → probes → render → composite.
+
+The per-frame pipeline of Jensen et al. (GRAPP 2006) end to end for a single frame (replay
+keeps these objects alive across frames): :class:`ibl_dr.perframe.estimator.FrameEstimator` for
+``Pa``, ``Pd``; :class:`ibl_dr.lighting.relight.SunRelighter` for the frame's sun (cached per sun
+direction); :class:`ibl_dr.lighting.volume.IrradianceVolume` on its linear basis;
+:class:`ibl_dr.render.realtime.RealtimeRenderer`; :func:`ibl_dr.render.realtime.composite` over the
+frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ibl_dr.augment.planner import EffectPlanner
+from ibl_dr.core.envmap import SH_Y00, sh9_irradiance
+from ibl_dr.lighting import occlusion as OC
+from ibl_dr.lighting import relight as RL
+from ibl_dr.lighting import volume as V
+from ibl_dr.lighting.occlusion import multi_bounce, object_self_occlusion
+from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.mitsuba.build import sun_emitter_dict
+from ibl_dr.offline import transport as O
+from ibl_dr.offline.filters import EdgeAwareFilter
+from ibl_dr.perframe.estimator import FrameEstimator
+from ibl_dr.perframe.frame_io import Frame
+from ibl_dr.render.realtime import Lighting, RealtimeRenderer
+from ibl_dr.scene.spec import ProbeRegion, virtual_mesh
+from ibl_dr.scene.sun import SunPosition
+
+
+@dataclass
+class Augmented:
+    """``hdr`` ``(H, W, 3)`` float32 linear radiance (the frame's unit), ``layer`` the rendered
+    layer (:class:`~ibl_dr.render.realtime.RenderResult`), ``result`` the estimate
+    (:class:`~ibl_dr.perframe.estimator.FrameResult`), ``casters`` how each caster casts, ``ms`` per
+    stage, ``plan`` the effect planner's :class:`~ibl_dr.augment.planner.Plan` (None without one),
+    ``lighting`` the :class:`~ibl_dr.render.realtime.Lighting` rendered, ``raw_estimate`` the
+    frame's own estimate (before a temporal filter; ``result.estimate`` is what was used)."""
+
+    hdr: np.ndarray
+    layer: object
+    result: object
+    casters: list
+    ms: dict
+    plan: object = None
+    lighting: object = None
+    raw_estimate: object = None
+
+
+#: How the real surfaces near the objects lose (and get back) ambient light
+#: (:class:`Augmenter`'s ``occlusion``).
+OCCLUSIONS = ("radiance", "uniform", None)
+
+#: How the virtual objects lose (and get back) their own ambient light
+#: (:class:`Augmenter`'s ``self_occlusion``).
+SELF_OCCLUSIONS = ("radiance", "fit", None)
+
+#: How the renderer gets the ambient (secondary) light of the virtual objects: the irradiance
+#: volume (the paper's), one probe at the capture point for every point (distant IBL), or the
+#: constant sky irradiance ``Pa`` for every point and normal (the basic Phong + ambient).
+AMBIENTS = ("volume", "distant", "constant")
+
+
+class Augmenter:
+    """Holds the per-scene state (estimator, relighter, probe layout, effect planner, the
+    objects' sky occlusion, renderer) of ``scene`` with the offline maps in ``offline_dir``;
+    :meth:`frame` augments one frame. ``plan``: decide the effects per frame
+    (:mod:`ibl_dr.augment.planner`); ``occlusion``: the light the objects take from the real
+    surfaces around them and give back (:mod:`ibl_dr.lighting.occlusion`; beyond the paper) —
+    ``"radiance"`` (True, the default: the hidden radiance less the objects' own, per frame,
+    :class:`~ibl_dr.lighting.occlusion.LightExchange`), ``"uniform"`` (the hidden share of the
+    hemisphere, :func:`~ibl_dr.lighting.occlusion.object_sky_occlusion`) or None (False: the paper's
+    sun shadows alone).
+
+    ``sun_threshold_deg``: how far the sun moves before the per-sun maps (estimate basis,
+    relight basis, planner tests) are rebuilt; ``smooth_threshold_deg``: how far before their
+    smooth, path-traced terms (and the camera bounce) are (:class:`ibl_dr.perframe.estimator.
+    FrameEstimator`). ``ambient``: one of :data:`AMBIENTS`.
+    ``M``: gather directions per probe; ``probe_spacing`` ``(3,)`` m or None for the scene's
+    ``[probes]`` spacing (same region); ``env_scale``: relight and gather an env map
+    ``1/env_scale`` of the offline one (:meth:`ibl_dr.lighting.relight.EnvMaps.downsampled`);
+    ``supersample``: samples per side of a camera pixel in the render (antialiased silhouettes
+    and shadow edges, :class:`ibl_dr.render.realtime.RealtimeRenderer`); ``self_occlusion``:
+    the objects' own occlusion of their ambient, per vertex, with its multi-bounce fill and the
+    light of the objects' sunlit parts (:func:`ibl_dr.lighting.occlusion.object_self_occlusion`;
+    beyond the paper; on by default: ~1 s of ray casting once, ~0.1 s per 0.5° of sun motion,
+    nothing per frame); ``sun_samples``: directions over the sun's disc for the objects' shadows on
+    the real scene (penumbrae; :class:`~ibl_dr.render.realtime.RealtimeRenderer`).
+    :meth:`variant` makes an augmenter with other options that shares every part the change
+    leaves alone (the accuracy–time study, :mod:`ibl_dr.cli.study`)."""
+
+    def __init__(
+        self,
+        scene,
+        offline_dir,
+        *,
+        model: str = "3term",
+        lookup: str = "vertex",
+        darkening: str = "normal",
+        context=None,
+        plan: bool = True,
+        occlusion: str | bool | None = "radiance",
+        bounce_spp: int = 32,
+        ambient: str = "volume",
+        M: int = 512,
+        probe_spacing=None,
+        env_scale: int = 1,
+        sun_threshold_deg: float = 0.5,
+        smooth_threshold_deg: float = 2.0,
+        supersample: int = 1,
+        self_occlusion: str | bool | None = "radiance",
+        sun_samples: int = 1,
+        _share: Augmenter | None = None,
+    ):
+        occlusion = {True: "radiance", False: None}.get(occlusion, occlusion)
+        if occlusion not in OCCLUSIONS:
+            raise ValueError(
+                f"Augmenter: occlusion must be one of {OCCLUSIONS} (or a bool), got {occlusion!r}"
+            )
+        self_occlusion = {True: "radiance", False: None}.get(self_occlusion, self_occlusion)
+        if self_occlusion not in SELF_OCCLUSIONS:
+            raise ValueError(
+                f"Augmenter: self_occlusion must be one of {SELF_OCCLUSIONS} (or a bool), "
+                f"got {self_occlusion!r}"
+            )
+        if ambient not in AMBIENTS:
+            raise ValueError(f"Augmenter: ambient must be one of {AMBIENTS}, got {ambient!r}")
+        self.scene, self.offline_dir = scene, Path(offline_dir)
+        self.options = dict(
+            model=model, lookup=lookup, darkening=darkening, plan=plan, occlusion=occlusion,
+            bounce_spp=int(bounce_spp), ambient=ambient, M=int(M),
+            probe_spacing=None if probe_spacing is None else tuple(map(float, probe_spacing)),
+            env_scale=int(env_scale), sun_threshold_deg=float(sun_threshold_deg),
+            smooth_threshold_deg=float(smooth_threshold_deg), supersample=int(supersample),
+            self_occlusion=self_occlusion, sun_samples=int(sun_samples),
+        )  # fmt: skip
+        self.model, self.bounce_spp, self.ambient = model, int(bounce_spp), ambient
+        self._parts = {}
+        share = _share._parts if _share is not None else {}
+        o = self.options
+
+        def part(name, keys, make):
+            key = tuple(o[k] for k in keys)
+            if name in share and share[name][0] == key:
+                self._parts[name] = share[name]
+            else:
+                self._parts[name] = (key, make())
+            return self._parts[name][1]
+
+        T, S = "sun_threshold_deg", "smooth_threshold_deg"
+        self.estimator = part("estimator", ("model", T, S), self._make_estimator)
+        self.maps = part("maps", ("env_scale",), self._make_maps)
+        self.relighter = part("relighter", ("model", "env_scale", T, S), self._make_relighter)
+        self.layout = part("layout", ("env_scale", "M", "probe_spacing"), self._make_layout)
+        self.distant = None
+        if ambient == "distant":
+            self.distant = part("distant", ("env_scale", "M"), self._make_distant)
+        self.gcam = part("gcam", (), self._make_gcam)
+        occ = part("occlusion", ("occlusion", "env_scale"), self._make_occlusion)
+        self.exchange = occ if occlusion == "radiance" else None
+        vis = part("self_visibility", ("self_occlusion",), self._make_self_visibility)
+        self._self_F, self._self_so = vis[0], vis[2]
+        self._self_radiance = self_occlusion == "radiance"
+        self._ground = None
+        self._gfilter = part("gfilter", (), self._make_gfilter)
+        self.bounce = part("bounce", ("model", "bounce_spp", S), self._make_bounce)
+        self.volume = self._distant_volume = None
+        self._ctx = context if context is not None else (_share.context if _share else None)
+
+        self.renderer = RealtimeRenderer(
+            scene,
+            self.layout,
+            lookup=lookup,
+            darkening=darkening,
+            sky_weight=self.estimator.maps.c_uniform,
+            context=self._ctx,
+            sky_occlusion=occ.ao if self.exchange is not None else occ,
+            supersample=int(supersample),
+            self_visibility=vis[0],
+            self_sun_fill=vis[1],
+            sun_samples=int(sun_samples),
+        )
+        self._bounce_shown = None
+        self._exchange_vertices = None
+        self._exchange_terms = (None, None)  # (relight basis, its LightExchange.sun_terms)
+        self.planner = None
+        if plan:
+            self.planner = part(
+                "planner", ("env_scale", "M", "probe_spacing", T), self._make_planner
+            )
+
+    @property
+    def context(self):
+        r"""The OpenGL context the renderer draws in (shared with :meth:`variant`\ s)."""
+        return self.renderer.ctx
+
+    def prepare_other_skies(self, l) -> None:
+        """Make now what the estimate may switch to later (the CIE overcast sky's ``c`` at the
+        samples and its relight basis for the sun ``l``), so that a live replay's frame never
+        waits for them (:func:`ibl_dr.sequence.replay.replay`'s pre-roll)."""
+        self.estimator.overcast_sky_weight()
+        self.relighter.overcast(self.relighter.basis(l))
+
+    def variant(self, **changes) -> Augmenter:
+        """An augmenter with ``changes`` to the options (the constructor's keywords), sharing
+        this one's OpenGL context and every part the changes do not touch. Close it apart."""
+        unknown = set(changes) - set(self.options)
+        if unknown:
+            raise TypeError(f"Augmenter.variant: unknown options {sorted(unknown)}")
+        return Augmenter(self.scene, self.offline_dir, **{**self.options, **changes}, _share=self)
+
+    # parts (each built once and shared by variants whose options it depends on agree)
+    def _make_estimator(self):
+
+        o = self.options
+        return FrameEstimator(
+            self.scene, self.offline_dir, model=o["model"], threshold_deg=o["sun_threshold_deg"],
+            smooth_threshold_deg=o["smooth_threshold_deg"],
+        )  # fmt: skip
+
+    def _make_maps(self):
+
+        return RL.load_envmaps(self.offline_dir).downsampled(self.options["env_scale"])
+
+    def _make_relighter(self):
+
+        o = self.options
+        return RL.SunRelighter(
+            self.scene, self.maps, model=o["model"], threshold_deg=o["sun_threshold_deg"],
+            smooth_threshold_deg=o["smooth_threshold_deg"],
+        )  # fmt: skip
+
+    def _region(self):
+
+        r, spacing = self.scene.probes, self.options["probe_spacing"]
+        return r if spacing is None else ProbeRegion(r.min_m, r.max_m, spacing)
+
+    def _make_layout(self):
+        return V.probe_layout(
+            self.scene, self.maps.surface_id, self.relighter.far, region=self._region(),
+            M=self.options["M"], mscene=self.relighter.mscene,
+        )  # fmt: skip
+
+    def _make_distant(self):
+        """One probe at the capture point (distant IBL: its light for every point)."""
+
+        c = tuple(float(x) for x in self.scene.capture.position_m)
+        return V.probe_layout(
+            self.scene, self.maps.surface_id, self.relighter.far,
+            region=ProbeRegion(c, c, (1.0, 1.0, 1.0)), M=self.options["M"],
+            mscene=self.relighter.mscene,
+        )  # fmt: skip
+
+    def _make_gcam(self):
+
+        return O.camera_gbuffer(self.scene, mscene=self.relighter.mscene)
+
+    def _make_occlusion(self):
+
+        how = self.options["occlusion"]
+        if how == "uniform":
+            return OC.object_sky_occlusion(self.scene, camera_gbuffer=self.gcam)
+        if how == "radiance":
+            return OC.object_light_exchange(
+                self.scene, self.layout, self.maps.surface_id, self.relighter.far,
+                self.relighter.mscene, camera_gbuffer=self.gcam,
+            )  # fmt: skip
+        return None
+
+    def _make_self_visibility(self):
+        """(the renderer's ``self_visibility``, its ``self_sun_fill``, the
+        :class:`~ibl_dr.lighting.occlusion.SelfOcclusion`); the radiance exchange gives the renderer
+        no factor (it comes per frame as an offset, :meth:`_objects_ambient`)."""
+        how = self.options["self_occlusion"]
+        if how is None:
+            return None, None, None
+
+        so = object_self_occlusion(self.scene, surface_albedo=self.maps.surface_albedo)
+        objs = self.scene.virtual_objects
+        F = None
+        if how == "fit":
+            F = [multi_bounce(v, o.albedo) for v, o in zip(so.V, objs, strict=True)]
+        return F, so.sun_fill, so
+
+    def _make_gfilter(self):
+
+        return EdgeAwareFilter.for_gbuffer(self.gcam)
+
+    def _make_bounce(self):
+
+        return O.SunMapCache(
+            self._camera_bounce, threshold_deg=self.options["smooth_threshold_deg"]
+        )
+
+    def _make_planner(self):
+        return EffectPlanner(
+            self.scene, self.layout, mscene=self.relighter.mscene, camera_gbuffer=self.gcam,
+            threshold_deg=self.options["sun_threshold_deg"],
+        )  # fmt: skip
+
+    def frame(self, frame, when, *, temporal=None, dt_s: float = 0.0) -> Augmented:
+        """Augment ``frame`` (a :class:`~ibl_dr.perframe.frame_io.Frame` or ``(H, W, 3)`` array)
+        taken at ``when`` (ISO 8601, datetime or :class:`~ibl_dr.scene.sun.SunPosition`).
+        ``temporal``: a :class:`~ibl_dr.perframe.estimate.TemporalFilter` the frame's estimate is
+        folded into (``dt_s`` seconds after the previous frame) before it lights anything; the raw
+        estimate is kept in :attr:`Augmented.raw_estimate`."""
+
+        if not isinstance(frame, Frame):
+            frame = Frame.from_array(frame)
+
+        ms = {}
+        sun = when if isinstance(when, SunPosition) else self.estimator.sun_at(when)
+        t = time.perf_counter()
+        rebuilt = False  # the per-sun maps first, all timed as such (the estimator's too)
+        if sun.above_horizon:
+            _, rebuilt = self.estimator.basis(sun.direction)
+        l = sun.direction if sun.above_horizon else self.maps.l_capture
+        basis = self.relighter.basis(l)
+        t_maps = time.perf_counter() - t
+        t = time.perf_counter()
+        r = self.estimator.estimate(frame, sun)
+        r = dataclasses.replace(r, basis_recomputed=rebuilt)
+        raw = r.estimate
+        if temporal is not None:
+            r = dataclasses.replace(r, estimate=temporal.update(raw, dt_s))
+        e = r.estimate
+        ms["estimate"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter() - t_maps
+        if r.sky_source.get("selected", "measured") != "measured":
+            basis = self.relighter.overcast(basis)  # the sky the estimate found (sun hidden)
+        if self.volume is None:
+            self.volume = V.IrradianceVolume(self.layout, basis)
+        elif self.volume.basis is not basis:
+            self.volume.set_basis(basis)
+        if self.distant is not None:
+            if self._distant_volume is None:
+                self._distant_volume = V.IrradianceVolume(self.distant, basis)
+            elif self._distant_volume.basis is not basis:
+                self._distant_volume.set_basis(basis)
+        if self.model == "3term" and sun.above_horizon:
+            b = self.bounce.get(l)
+            if b is not self._bounce_shown:  # a new sun (this augmenter's renderer)
+                self.renderer.set_bounce(b)
+                self._bounce_shown = b
+        ms["sun_maps"] = 1e3 * (time.perf_counter() - t)
+        plan = None
+        if self.planner is not None:
+            t = time.perf_counter()
+            B = self.estimator.basis(l)[0] if sun.above_horizon else None
+            plan = self.planner.plan(r, l, basis=B, sun_maps_recomputed=r.basis_recomputed)
+            ms["plan"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        coeffs = self._ambient(e.Pa, e.Pd, None if plan is None else plan.probes)
+        ms["probes"] = 1e3 * (time.perf_counter() - t)
+        sun_on = e.sun_visible and sun.above_horizon
+        lit = Lighting(
+            Pa=e.Pa,
+            Pd=e.Pd,
+            l=l,
+            coeffs=coeffs,
+            sun=sun_on if plan is None else plan.sun,
+            real_shadows=True if plan is None else plan.real_shadows,
+            virtual_shadows=True if plan is None else plan.virtual_shadows,
+        )
+        if self.exchange is not None or self._self_radiance:
+            t = time.perf_counter()
+            Pd = np.asarray(e.Pd, np.float64) if lit.sun else np.zeros(3)
+            E_objects, offset = self._objects_ambient(coeffs, Pd, l)
+            if self.exchange is not None:
+                if self._ground is None and self._self_so is not None:
+                    self._ground = self.exchange.ground_link(self._self_so)
+                if self._exchange_terms[0] is not basis:  # per sun: shadow rays from the hits
+                    self._exchange_terms = (basis, self.exchange.sun_terms(basis, self.layout))
+                a = self.exchange.occlusion(
+                    e.Pa, Pd, basis, self.layout,
+                    [E[u] for E, u in zip(E_objects, self.exchange.used, strict=True)],
+                    [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
+                    terms=self._exchange_terms[1],
+                )  # fmt: skip
+                self.renderer.set_sky_occlusion(a, self.exchange.pixels)
+                if self._ground is not None:
+                    ground = self.exchange.ambient_offset(self._ground)
+                    offset = [o + g for o, g in zip(offset, ground, strict=True)]
+            self.renderer.set_ambient_offset(offset)
+            ms["occlusion"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        res = self.renderer.render(lit)
+        hdr = res.composite(frame.I)
+        ms["render"] = 1e3 * (time.perf_counter() - t)
+        return Augmented(
+            hdr=hdr,
+            layer=res,
+            result=r,
+            casters=self.renderer.caster_log,
+            ms=ms,
+            plan=plan,
+            lighting=lit,
+            raw_estimate=raw,
+        )
+
+    def _objects_ambient(self, coeffs, Pd, l) -> tuple[list, list]:
+        """Per object, the ambient irradiance ``(n_vertices, 3)`` of its vertices as the object
+        pass shades them (read by the light exchange,
+        :class:`ibl_dr.lighting.occlusion.LightExchange`), and the offset the renderer adds to its
+        probe irradiance for it. The probes' SH at the vertex and its normal, ``E0``; with
+        ``self_occlusion``: ``"fit"``: ``E0·F`` (its own occlusion factor), ``"radiance"``: the
+        objects' radiance exchange
+        (:meth:`ibl_dr.lighting.occlusion.SelfOcclusion.ambient_exchange`, then offset ``A − E0``);
+        plus ``Pd`` times the sun fill
+        (:meth:`ibl_dr.render.realtime.RealtimeRenderer.sun_fill`)."""
+
+        if self._exchange_vertices is None:
+            self._exchange_vertices = []
+            for obj in self.scene.virtual_objects:
+                m = virtual_mesh(obj)
+                n = np.asarray(m.normals, np.float64)
+                n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+                w = V.trilinear_weights(self.layout, np.asarray(m.vertices, np.float64))
+                self._exchange_vertices.append((w[0], w[1], n))
+        # kept current with the sun even while it is hidden (Pd = 0): the frame it comes out
+        # pays no shadow rays
+        on = self.renderer.self_sun_fill is not None
+        k = len(self._exchange_vertices)
+        fills = self.renderer.sun_fill(l) if on else [None] * k
+        sun = [np.zeros((len(n), 3)) if f is None else Pd * f for (_, _, n), f in
+               zip(self._exchange_vertices, fills, strict=True)]  # fmt: skip
+        L = [np.einsum("nj,njkc->nkc", w, coeffs[flat]) for flat, w, _ in self._exchange_vertices]
+        E0 = [sh9_irradiance(c, n) for c, (_, _, n) in zip(L, self._exchange_vertices, strict=True)]
+        if self._self_radiance:
+            A = self._self_so.ambient_exchange(E0, L, sun)
+            offset = [a - e for a, e in zip(A, E0, strict=True)]
+        else:
+            F = self._self_F or [None] * k
+            A = [e if f is None else e * f for e, f in zip(E0, F, strict=True)]
+            offset = [np.zeros_like(e) for e in E0]
+        return [a + f for a, f in zip(A, sun, strict=True)], offset
+
+    def _ambient(self, Pa, Pd, probes) -> np.ndarray:
+        """The probe coefficients ``(P, 9, 3)`` the renderer gets for the frame's ``Pa``,
+        ``Pd`` (:data:`AMBIENTS`); the volume itself is always updated (for its metrics)."""
+
+        self.volume.update(Pa, Pd, probes=probes)
+        if self.ambient == "volume":
+            return self.volume.coeffs
+        shape = self.volume.coeffs.shape
+        if self.ambient == "distant":
+            c = self._distant_volume.update(Pa, Pd)
+            return np.broadcast_to(c[0], shape)
+        # constant: E(n) = Pa for every normal: L00 Y00 Â0 = Pa, Â0 = π
+        c = np.zeros(shape)
+        c[:, 0, :] = np.asarray(Pa, np.float64) / (np.pi * SH_Y00)
+        return c
+
+    def _camera_bounce(self, l) -> np.ndarray:
+        """The camera-space sun-bounce basis ``(H, W, 3)`` for sun ``l`` (Mitsuba,
+        ``bounce_spp`` cosine rays per pixel off the albedo env map, edge-aware filtered), for
+        the renderer's darkening; cached per sun direction (:attr:`bounce`)."""
+
+        g = self.gcam
+        m = ~g.sky
+        ms, _bsdf = self.estimator.maps.albedo_env.scene(
+            self.scene, sun_emitter_dict(l, (1.0, 1.0, 1.0))
+        )
+        b, _ = R.hemisphere_irradiance(
+            ms, g.position[m].astype(np.float64), g.normal[m].astype(np.float64),
+            spp=self.bounce_spp,
+        )  # fmt: skip
+        full = np.zeros((*g.shape, 3))
+        full[m] = b
+        return self._gfilter(full)
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def __enter__(self) -> Augmenter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,70 @@
+"""Display transforms, applied only at output: exposure, tone map, sRGB encoding.
+
+Radiance stays linear everywhere else; nothing here is ever fed back into the pipeline.
+Exposure follows Reinhard et al. (2002), "Photographic tone reproduction for digital images":
+scale so the log-average luminance maps to ``key`` (0.18), then the global operator
+``x (1 + x / white²) / (1 + x)``; the sRGB transfer function is colour-science's
+(IEC 61966-2-1).
+"""
+
+from __future__ import annotations
+
+import colour
+import numpy as np
+
+from ibl_dr.core.io import write_figure
+
+#: Rec.709 luminance weights (linear RGB → Y).
+REC709_Y = np.array([0.2126, 0.7152, 0.0722])
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """Relative luminance ``(…)`` of linear Rec.709 RGB ``(…, 3)``."""
+    return np.asarray(rgb, dtype=np.float64) @ REC709_Y
+
+
+def auto_exposure(rgb: np.ndarray, *, key: float = 0.18, mask: np.ndarray | None = None) -> float:
+    """Scale factor mapping the log-average luminance (over ``mask``) to ``key``."""
+    Y = luminance(rgb)
+    if mask is not None:
+        Y = Y[mask]
+    Y = Y[np.isfinite(Y) & (Y > 0)]
+    if Y.size == 0:
+        return 1.0
+    return float(key / np.exp(np.mean(np.log(Y + 1e-12))))
+
+
+def to_display(rgb: np.ndarray, *, exposure: float | None = None, white: float = 4.0) -> np.ndarray:
+    """Linear radiance ``(H, W, 3)`` → 8-bit sRGB ``(H, W, 3)`` uint8 for viewing."""
+    a = np.asarray(rgb, dtype=np.float64)
+    a = np.where(np.isfinite(a), a, 0.0)
+    x = np.maximum(a, 0.0) * (auto_exposure(a) if exposure is None else exposure)
+    t = x * (1 + x / white**2) / (1 + x)
+    srgb = colour.cctf_encoding(np.clip(t, 0.0, 1.0), function="sRGB")
+    return np.round(srgb * 255).astype(np.uint8)
+
+
+def normals_to_display(n: np.ndarray) -> np.ndarray:
+    """Unit normals ``(H, W, 3)`` → uint8 image (``(n + 1)/2``; zero vectors black)."""
+    n = np.asarray(n, dtype=np.float64)
+    valid = np.linalg.norm(n, axis=-1, keepdims=True) > 0.5
+    return np.round(np.where(valid, (n + 1) / 2, 0) * 255).astype(np.uint8)
+
+
+def contact_sheet(path, panels: list[tuple[str, np.ndarray]], title: str, *, cols: int = 3):
+    """A PNG grid of labelled images (uint8 RGB, or 2-D float maps shown with viridis)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.2 * rows))
+    for ax in np.ravel(axes):
+        ax.axis("off")
+    for ax, (name, img) in zip(np.ravel(axes), panels, strict=False):
+        ax.imshow(img, cmap="viridis" if img.ndim == 2 else None, interpolation="nearest")
+        ax.set_title(name, fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    write_figure(path, fig)

@@ -1,0 +1,380 @@
+"""Compiled inner loops (numba) of the per-frame stages: the consensus hypotheses and score and
+the IRLS refinement of :mod:`ibl_dr.perframe.estimate`, the env-map relight of
+:mod:`ibl_dr.lighting.relight` and the resolve of a supersampled render
+(:mod:`ibl_dr.render.realtime`).
+
+Each estimate kernel does what the numpy function it names in :mod:`ibl_dr.perframe.estimate` does —
+those stay as the readable reference, and ``tests/test_estimate.py`` checks the two agree — in
+one pass over the samples per iteration instead of some thirty array operations. At 500 samples
+the numpy versions spend their time in per-call overhead (~1–2 µs an operation on this CPU),
+not in arithmetic (``docs/PERFRAME.md``, "Cost of a frame"). Sums run in sample order, so
+results equal the reference to rounding, not bit for bit.
+
+Compiled on first use and cached on disk (``cache=True``: ``__pycache__`` beside this file, or
+``$NUMBA_CACHE_DIR``); ``error_model="numpy"``: a division by zero gives inf/NaN as in numpy
+(the callers discard such candidates), not an exception.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, error_model="numpy")
+def gram_stats(a11, a12, a22):
+    """``(1 − ρ₁₂², κ)`` of one channel's weighted Gram entries
+    (:func:`ibl_dr.perframe.estimate._gram_stats` documents it)."""
+    if not (0 < a11 < math.inf and 0 < a22 < math.inf):
+        return 0.0, math.inf
+    r = min(a12 / math.sqrt(a11) / math.sqrt(a22), 1.0)
+    omr2 = (1.0 - r) * (1.0 + r)
+    if not omr2 > 0:
+        return 0.0, math.inf
+    return omr2, (1.0 + r) / math.sqrt(omr2)
+
+
+@njit(cache=True, error_model="numpy")
+def nnls2(sums, pd_free, cond_max, out):
+    """Closed-form 2-variable NNLS per channel into ``out`` ``(5, 3)`` (the method:
+    :func:`ibl_dr.perframe.estimate._nnls2`)."""
+    for k in range(3):
+        a11, a12, a22, b1, b2 = sums[0, k], sums[1, k], sums[2, k], sums[3, k], sums[4, k]
+        omr2, cond = gram_stats(a11, a12, a22)
+        free = pd_free[k]
+        well = free and cond <= cond_max
+        d1 = 1.0 / math.sqrt(a11) if 0 < a11 < math.inf else 0.0
+        d2 = 1.0 / math.sqrt(a22) if 0 < a22 < math.inf else 0.0
+        beta1, beta2 = b1 * d1, b2 * d2
+        pa = -1.0
+        pd = -1.0
+        if well:
+            r = a12 * d1 * d2
+            pa = (beta1 - r * beta2) / omr2 * d1
+            pd = (beta2 - r * beta1) / omr2 * d2
+        if not (pa >= 0 and pd >= 0):
+            if free and (well or d1 == 0) and beta2 * beta2 > beta1 * beta1:
+                pa, pd = 0.0, beta2 * d2
+            else:
+                pa, pd = beta1 * d1, 0.0
+        out[0, k] = pa if pa > 0 else 0.0
+        out[1, k] = pd if pd > 0 else 0.0
+        out[2, k] = 1.0 if well else 0.0
+        out[3, k] = cond
+        out[4, k] = omr2
+
+
+@njit(cache=True, error_model="numpy")
+def consensus_loss(zs, Cs, Gs, Pa_h, Pd_h, ok, floor, tol):
+    """MSAC loss ``(3, H)`` of the hypotheses on the scoring subset (``zs``, ``Cs``, ``Gs``
+    ``(3, m)``): the loss of :func:`ibl_dr.perframe.estimate._consensus` (``inf`` where not
+    ``ok``)."""
+    H = Pa_h.shape[1]
+    m = zs.shape[1]
+    t2 = tol * tol
+    loss = np.empty((3, H))
+    for k in range(3):
+        for h in range(H):
+            if not ok[k, h]:
+                loss[k, h] = math.inf
+                continue
+            pa, pd = Pa_h[k, h], Pd_h[k, h]
+            acc = 0.0
+            for i in range(m):
+                pred = Cs[k, i] * pa + Gs[k, i] * pd
+                r = (zs[k, i] - pred) / max(pred, floor)
+                acc += min(r * r, t2)
+            loss[k, h] = acc
+    return loss
+
+
+@njit(cache=True, error_model="numpy")
+def refine(z, C, G, Vc, Vg, corrected, Pa, Pd, pd_free, floor, robust, cutoff, noise_floor,
+           cond_max, iters, mad_to_sigma):  # fmt: skip
+    """IRLS of :func:`ibl_dr.perframe.estimate._refine`, the normal-equation sums formed on the fly
+    (``cc, cg, gg, cz, gz``); ``corrected``: subtract the regressor variances ``Vc``, ``Vg``
+    ``(3, n)`` from ``cc``, ``gg`` (errors in variables). Returns ``(Pa, Pd, inliers (3, n),
+    sums (5, 3), well (3,), cond (3,), omr2 (3,), res2 (3,), iterations, eiv_skipped)``."""
+    n = z.shape[1]
+    prev_pa = Pa.copy()
+    prev_pd = Pd.copy()
+    inl = np.zeros((3, n), np.bool_)
+    new = np.zeros((3, n), np.bool_)
+    pf = np.empty((3, n))
+    r = np.empty((3, n))
+    ar = np.empty(n)
+    fit = np.zeros((5, 3))
+    sums = np.zeros((5, 3))
+    have_inl = False
+    skipped = False
+    it = 0
+    while it < iters:
+        it += 1
+        skipped = False
+        for k in range(3):
+            pa, pd = prev_pa[k], prev_pd[k]
+            for i in range(n):
+                pred = C[k, i] * pa + G[k, i] * pd
+                p = max(pred, floor)
+                pf[k, i] = p
+                r[k, i] = (z[k, i] - pred) / p
+            if robust:
+                if not have_inl:
+                    for i in range(n):
+                        ar[i] = abs(r[k, i])
+                    scale = mad_to_sigma * np.partition(ar, n // 2)[n // 2]
+                else:
+                    cnt = 0
+                    acc = 0.0
+                    for i in range(n):
+                        if inl[k, i]:
+                            cnt += 1
+                            acc += r[k, i] * r[k, i]
+                    dof = max(cnt - (2 if fit[2, k] > 0 else 1), 1)
+                    scale = math.sqrt(acc / dof)
+                thr = cutoff * max(scale, noise_floor)
+                for i in range(n):
+                    new[k, i] = abs(r[k, i]) <= thr
+            else:
+                for i in range(n):
+                    new[k, i] = True
+            s_cc = s_cg = s_gg = s_cz = s_gz = 0.0
+            v_cc = v_gg = 0.0
+            for i in range(n):
+                if new[k, i]:
+                    w = 1.0 / (pf[k, i] * pf[k, i])
+                    c, g, zz = C[k, i], G[k, i], z[k, i]
+                    s_cc += w * (c * c)
+                    s_cg += w * (c * g)
+                    s_gg += w * (g * g)
+                    s_cz += w * (c * zz)
+                    s_gz += w * (g * zz)
+                    if corrected:
+                        v_cc += w * Vc[k, i]
+                        v_gg += w * Vg[k, i]
+            sums[0, k], sums[1, k], sums[2, k], sums[3, k], sums[4, k] = (
+                s_cc,
+                s_cg,
+                s_gg,
+                s_cz,
+                s_gz,
+            )
+            if corrected:  # errors-in-variables correction (ibl_dr.perframe.estimate._corrected)
+                a11, a22 = s_cc - v_cc, s_gg - v_gg
+                good = a11 > 0 and a22 >= 0
+                good = good and s_cg * s_cg < a11 * a22 * (1 - 1e-9) + (1.0 if a22 == 0 else 0.0)
+                if good:
+                    sums[0, k], sums[2, k] = a11, a22
+                else:
+                    skipped = True
+        nnls2(sums, pd_free, cond_max, fit)
+        if robust:
+            done = have_inl
+            if done:
+                for k in range(3):
+                    for i in range(n):
+                        if new[k, i] != inl[k, i]:
+                            done = False
+                            break
+                    if not done:
+                        break
+        else:
+            done = True
+            for k in range(3):
+                if not (abs(fit[0, k] - prev_pa[k]) <= 1e-9 * fit[0, k]):
+                    done = False
+                if not (abs(fit[1, k] - prev_pd[k]) <= 1e-9 * fit[1, k]):
+                    done = False
+        for k in range(3):
+            prev_pa[k] = fit[0, k]
+            prev_pd[k] = fit[1, k]
+        inl[:] = new
+        have_inl = True
+        if done:
+            break
+    res2 = np.zeros(3)
+    for k in range(3):
+        for i in range(n):
+            if inl[k, i]:
+                e = (z[k, i] - C[k, i] * fit[0, k] - G[k, i] * fit[1, k]) / pf[k, i]
+                res2[k] += e * e
+    return (fit[0].copy(), fit[1].copy(), inl, sums.copy(), fit[2] > 0, fit[3].copy(),
+            fit[4].copy(), res2, it, skipped)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def hypotheses(z, C, G, direct, pd_free_any, table, n_pairs, n_singles):
+    """Candidate ``(Pa, Pd, ok)`` ``(3, H)`` of :func:`ibl_dr.perframe.estimate._hypotheses`
+    (``table`` its fixed pseudo-random table)."""
+    n = z.shape[1]
+    H = n_pairs + n_singles
+    Pa = np.zeros((3, H))
+    Pd = np.zeros((3, H))
+    ok = np.zeros((3, H), np.bool_)
+    ks = np.empty(n_singles, np.int64)
+    for j in range(n_singles):
+        ks[j] = int(table[2, j] * n)
+    if not pd_free_any:
+        Pa1 = np.empty((3, n_singles))
+        ok1 = np.zeros((3, n_singles), np.bool_)
+        for c in range(3):
+            for j in range(n_singles):
+                v = z[c, ks[j]] / C[c, ks[j]]
+                Pa1[c, j] = v
+                ok1[c, j] = np.isfinite(v)
+        return Pa1, np.zeros((3, n_singles)), ok1
+    n_lit = 0
+    for i in range(n):
+        if direct[i] != 0:
+            n_lit += 1
+    n_low = max(n // 2, 1)
+    order = np.argsort(G[1] / C[1], kind="mergesort")
+    if 0 < n_lit <= n // 4:
+        hi_pool = np.empty(n_lit, np.int64)
+        m = 0
+        for i in range(n):
+            if direct[i] != 0:
+                hi_pool[m] = i
+                m += 1
+    else:
+        hi_pool = order[n - n // 4 :]
+    for j in range(n_pairs):
+        a = order[int(table[0, j] * n_low)]
+        b = hi_pool[int(table[1, j] * hi_pool.size)]
+        for c in range(3):
+            zi, ci, gi = z[c, a], C[c, a], G[c, a]
+            zj, cj, gj = z[c, b], C[c, b], G[c, b]
+            det = ci * gj - cj * gi
+            pa = (zi * gj - zj * gi) / det
+            pd = (ci * zj - cj * zi) / det
+            Pa[c, j], Pd[c, j] = pa, pd
+            good = pa >= 0 and pd >= 0 and np.isfinite(pa) and np.isfinite(pd)
+            ok[c, j] = good and abs(det) > 1e-9 * (ci * gj + cj * gi)
+    for j in range(n_singles):
+        for c in range(3):
+            pa = z[c, ks[j]] / C[c, ks[j]]
+            Pa[c, n_pairs + j] = pa
+            ok[c, n_pairs + j] = pa >= 0 and np.isfinite(pa)
+    return Pa, Pd, ok
+
+
+@njit(cache=True, error_model="numpy")
+def relight(a, d, PA, PD, out):
+    """``out[j] = a[j]·PA[j mod T] + d[j]·PD[j mod T]`` over the flat ``(3N,)`` texel channels
+    (:func:`ibl_dr.lighting.relight.relight`); ``PA``, ``PD`` ``(T,)``: ``Pa``, ``Pd`` tiled ``T/3``
+    times. ``a``, ``d`` float32, products and ``out`` float64.
+
+    The inner loop runs over one tile with a runtime trip count, so LLVM vectorises it (4 lanes)
+    instead of unrolling it into scalar code; the per-texel loop over ``(N, 6)`` it replaces was
+    store-bound at one scalar store a cycle (2.0–2.8× a copy at 512×256 against 1.3–1.7×
+    for this one, ``docs/PERFRAME.md``)."""
+    n = out.shape[0]
+    T = PA.shape[0]
+    nb = n // T
+    for b in range(nb):
+        o = b * T
+        for t in range(T):
+            out[o + t] = np.float64(a[o + t]) * PA[t] + np.float64(d[o + t]) * PD[t]
+    o = nb * T
+    for t in range(n - o):
+        out[o + t] = np.float64(a[o + t]) * PA[t] + np.float64(d[o + t]) * PD[t]
+
+
+@njit(cache=True, error_model="numpy")
+def footprint_mean(X, pixels, weights, groups, out):
+    """``out[j] = Σ_t weights[g, t]·X[pixels[g, t]]`` for ``g = groups[j]``: the per-footprint
+    mean radiance of :meth:`ibl_dr.perframe.samples.FootprintGroups.mean` (``X`` ``(H·W, 3)``,
+    padding at weight 0 skipped). Independent loads per group: ~3× faster than numpy's ``take`` on a
+    frame that is not in cache (a new camera frame never is)."""
+    for j in range(groups.shape[0]):
+        g = groups[j]
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for t in range(pixels.shape[1]):
+            wt = weights[g, t]
+            if wt != 0.0:
+                p = pixels[g, t]
+                s0 += wt * X[p, 0]
+                s1 += wt * X[p, 1]
+                s2 += wt * X[p, 2]
+        out[j, 0] = s0
+        out[j, 1] = s1
+        out[j, 2] = s2
+
+
+@njit(cache=True, error_model="numpy")
+def resolve(samples, s, P, K, layer):
+    """Average each camera pixel's ``s × s`` samples of a supersampled ``(s·H, s·W, 4)`` float32
+    render target (rgb, α): ``P = mean(rgb·α)``, ``K = mean(rgb·(1 − α))`` ``(H, W, 3)``, and
+    ``layer`` ``(H, W, 4)``: rgb ``P/A`` where ``A = mean(α) > ½``, else ``K/(1 − A)``; α ``A``
+    (:func:`ibl_dr.render.realtime._resolve`), in float64 sums. One pass over the samples:
+    numpy's strided means over the block axes took ~50× longer."""
+    h, w = layer.shape[0], layer.shape[1]
+    inv = 1.0 / (s * s)
+    for i in range(h):
+        for j in range(w):
+            p0 = p1 = p2 = k0 = k1 = k2 = a = 0.0
+            for di in range(s):
+                for dj in range(s):
+                    y, x = i * s + di, j * s + dj
+                    al = np.float64(samples[y, x, 3])
+                    r = np.float64(samples[y, x, 0])
+                    g = np.float64(samples[y, x, 1])
+                    b = np.float64(samples[y, x, 2])
+                    p0 += r * al
+                    p1 += g * al
+                    p2 += b * al
+                    k0 += r * (1.0 - al)
+                    k1 += g * (1.0 - al)
+                    k2 += b * (1.0 - al)
+                    a += al
+            P[i, j, 0] = p0 * inv
+            P[i, j, 1] = p1 * inv
+            P[i, j, 2] = p2 * inv
+            K[i, j, 0] = k0 * inv
+            K[i, j, 1] = k1 * inv
+            K[i, j, 2] = k2 * inv
+            a *= inv
+            layer[i, j, 3] = a
+            if a > 0.5:
+                layer[i, j, 0] = p0 * inv / a
+                layer[i, j, 1] = p1 * inv / a
+                layer[i, j, 2] = p2 * inv / a
+            else:
+                layer[i, j, 0] = k0 * inv / (1.0 - a)
+                layer[i, j, 1] = k1 * inv / (1.0 - a)
+                layer[i, j, 2] = k2 * inv / (1.0 - a)
+
+
+@njit(cache=True, error_model="numpy")
+def cluster_sums(X, I, Pa, Pd, tau, three, lab, out):
+    """``out`` ``(5, 3, G)``: per cluster ``lab[i]`` and channel, the weighted sums
+    ``Σ w c², Σ w c g, Σ w g², Σ w c z, Σ w g z`` of
+    :func:`ibl_dr.perframe.estimate.cluster_jackknife` (``z = π I/ρ``, ``g = s·max(n·l, 0) [+ b]``,
+    ``w = 1/ẑ²`` for ``|z/ẑ − 1| ≤ τ``, else 0; ``X`` the packed columns ``(17, n)``, ``I`` ``(n,
+    3)``). One pass over the samples instead of a one-hot matrix product
+    (:func:`ibl_dr.perframe.estimate._cluster_sums_numpy`)."""
+    out[:] = 0.0
+    for i in range(I.shape[0]):
+        sun = X[6, i] * max(X[7, i], 0.0)
+        q = lab[i]
+        for k in range(3):
+            c = X[3 + k, i]
+            g = sun + X[8 + k, i] if three else sun
+            zh = c * Pa[k] + g * Pd[k]
+            if not zh > 0:
+                continue
+            z = math.pi * I[i, k] / X[k, i]
+            if not abs(z / zh - 1.0) <= tau[k]:
+                continue
+            w = 1.0 / (zh * zh)
+            wc = w * c
+            wg = w * g
+            out[0, k, q] += wc * c
+            out[1, k, q] += wc * g
+            out[2, k, q] += wg * g
+            out[3, k, q] += wc * z
+            out[4, k, q] += wg * z

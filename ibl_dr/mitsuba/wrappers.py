@@ -1,0 +1,387 @@
+"""Mitsuba 3 / Dr.Jit wrappers: emitters from arrays, an equirect sensor, ray-cast G-buffers and
+ground-truth irradiance.
+
+Mitsuba dictionaries are built only here (and in :mod:`ibl_dr.mitsuba.build`); everything
+returned is numpy. All radiance is linear Rec.709 RGB in W·m⁻²·sr⁻¹ (``*_rgb`` variants).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ibl_dr.core import backend
+from ibl_dr.core.conventions import (
+    SUN_RADIUS_DEG,
+    check_equirect_shape,
+    pixel_directions,
+    row_theta_bounds,
+)
+
+EQUIRECT_SENSOR = "ibl_dr_equirect"
+
+
+def mi():
+    """The Mitsuba module with the process's variant set
+    (:func:`ibl_dr.core.backend.mitsuba`)."""
+    return backend.mitsuba()
+
+
+def _dr():
+    backend.mitsuba()
+    import drjit as dr
+
+    return dr
+
+
+def to_numpy(x) -> np.ndarray:
+    """A Dr.Jit array / Mitsuba vector as numpy, channels last: ``(N, k)`` or ``(N,)``."""
+    a = np.array(x)
+    if a.ndim == 2 and a.shape[0] in (2, 3, 4) and a.shape[1] != a.shape[0]:
+        a = a.T
+    return a
+
+
+def vector3f(a: np.ndarray):
+    """numpy ``(N, 3)`` → ``mi.Vector3f``."""
+    m = mi()
+    a = np.ascontiguousarray(a, dtype=np.float32)
+    return m.Vector3f(a[:, 0], a[:, 1], a[:, 2])
+
+
+def point3f(a: np.ndarray):
+    """numpy ``(N, 3)`` → ``mi.Point3f``."""
+    m = mi()
+    a = np.ascontiguousarray(a, dtype=np.float32)
+    return m.Point3f(a[:, 0], a[:, 1], a[:, 2])
+
+
+def bitmap(img: np.ndarray):
+    """``(H, W, 3)`` float array → ``mi.Bitmap`` (float32, linear, no sRGB conversion)."""
+    m = mi()
+    a = np.ascontiguousarray(img, dtype=np.float32)
+    return m.Bitmap(a)
+
+
+def envmap_emitter_dict(L: np.ndarray, *, scale: float = 1.0) -> dict:
+    """Mitsuba ``envmap`` emitter for radiance map ``L`` ``(H, W, 3)`` in our world frame
+    (identity ``to_world``: the two mappings are the same, see ``docs/CONVENTIONS.md``)."""
+    check_equirect_shape(L.shape[0], L.shape[1], name="L")
+    return {"type": "envmap", "bitmap": bitmap(L), "scale": float(scale)}
+
+
+# --------------------------------------------------------------------------- equirect sensor
+
+
+def _register_equirect_sensor() -> None:
+    m = mi()
+    dr = _dr()
+    if getattr(m, "_ibl_dr_equirect_registered", None) == backend.active_variant():
+        return
+
+    class EquirectSensor(m.Sensor):
+        """Equirect (lat-long) camera at a point, in the texel layout of Mitsuba's envmap.
+
+        Film pixel (i, j) integrates directions uniformly by solid angle over its cell:
+        ``u ∈ [j/W, (j+1)/W]`` and the latitude band of row i (``row_theta_bounds``)."""
+
+        def __init__(self, props):
+            super().__init__(props)
+            to_world = props.get("to_world", m.ScalarTransform4f())
+            self._origin = m.ScalarPoint3f(np.array(to_world.matrix)[:3, 3].ravel())
+            res = self.film().size()
+            self._H, self._W = int(res[1]), int(res[0])
+            lo, hi = row_theta_bounds(self._H)
+            self._cos_lo = m.Float(np.cos(lo).astype(np.float32))
+            self._cos_hi = m.Float(np.cos(hi).astype(np.float32))
+
+        def _direction(self, s):
+            y = s.y * self._H
+            row = m.UInt32(dr.clip(dr.floor(y), 0, self._H - 1))
+            t = y - m.Float(row)
+            c_lo = dr.gather(m.Float, self._cos_lo, row)
+            c_hi = dr.gather(m.Float, self._cos_hi, row)
+            cos_t = dr.lerp(c_lo, c_hi, t)
+            sin_t = dr.safe_sqrt(1 - cos_t * cos_t)
+            phi = s.x * 2 * dr.pi
+            sp, cp = dr.sincos(phi)
+            return m.Vector3f(sin_t * sp, cos_t, -sin_t * cp)
+
+        def sample_ray(self, time, sample1, sample2, sample3, active=True):
+            wavelengths, w = self.sample_wavelengths(dr.zeros(m.SurfaceInteraction3f), sample1)
+            ray = m.Ray3f(
+                o=self._origin, d=self._direction(sample2), time=time, wavelengths=wavelengths
+            )
+            return ray, w
+
+        def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
+            ray, w = self.sample_ray(time, sample1, sample2, sample3, active)
+            rd = m.RayDifferential3f(ray)
+            rd.has_differentials = False
+            return rd, w
+
+        def bbox(self):
+            return m.ScalarBoundingBox3f(self._origin)
+
+        def to_string(self):
+            return f"EquirectSensor[{self._W}x{self._H} at {list(self._origin)}]"
+
+    m.register_sensor(EQUIRECT_SENSOR, lambda props: EquirectSensor(props))
+    m._ibl_dr_equirect_registered = backend.active_variant()
+
+
+def equirect_sensor_dict(position, height: int, width: int, *, spp: int = 64) -> dict:
+    """Sensor dict for an equirect view from ``position`` (m, world), ``(height, width)`` pixels,
+    box reconstruction filter (each sample lands in the pixel whose cell it was drawn in)."""
+    check_equirect_shape(height, width, name="equirect sensor")
+    _register_equirect_sensor()
+    m = mi()
+    return {
+        "type": EQUIRECT_SENSOR,
+        "to_world": m.ScalarTransform4f().translate([float(c) for c in position]),
+        "film": {
+            "type": "hdrfilm",
+            "width": int(width),
+            "height": int(height),
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+            "sample_border": False,
+        },
+        "sampler": {"type": "independent", "sample_count": int(spp)},
+    }
+
+
+def render(
+    scene, *, sensor=0, spp: int | None = None, seed: int = 0, passes: int = 1
+) -> np.ndarray:
+    """``mi.render`` → ``(H, W, 3)`` float32 numpy, averaging ``passes`` independent passes of
+    ``spp`` samples (bounded memory for many samples). ``seed``: any non-negative integer;
+    each pass's Mitsuba seed is derived from it modulo 2³² (Mitsuba's seeds are 32-bit)."""
+    if seed < 0:
+        raise ValueError(f"render: seed must be ≥ 0, got {seed}")
+    m = mi()
+    dr = _dr()
+    acc = None
+    for k in range(passes):
+        img = m.render(scene, sensor=sensor, spp=spp or 0, seed=(seed * 7919 + k) % 2**32)
+        a = np.array(img, dtype=np.float64)[..., :3]
+        acc = a if acc is None else acc + a
+    dr.sync_thread()
+    return (acc / passes).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- geometry queries
+
+
+@dataclass(frozen=True)
+class RayHits:
+    """Result of casting rays. ``valid`` ``(N,)`` bool (False: the ray escaped to the sky);
+    ``position`` ``(N, 3)`` m; ``normal`` ``(N, 3)`` unit shading normal facing the ray origin;
+    ``distance`` ``(N,)`` m (inf where not valid); ``shape_index`` ``(N,)`` int (−1: sky);
+    ``back`` ``(N,)`` bool: the ray hit the back of a surface (its geometric, outward normal
+    along the ray) — most rays do from inside a closed model."""
+
+    valid: np.ndarray
+    position: np.ndarray
+    normal: np.ndarray
+    distance: np.ndarray
+    shape_index: np.ndarray
+    back: np.ndarray
+
+
+def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+    """``scene.ray_intersect`` for numpy rays ``(N, 3)``; shape indices follow
+    ``scene.shapes()`` order."""
+    m = mi()
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
+    ray = m.Ray3f(point3f(o), vector3f(directions))
+    si = scene.ray_intersect(ray)
+    valid = np.array(si.is_valid(), dtype=bool)
+    p = to_numpy(si.p).astype(np.float64)
+    n = to_numpy(si.sh_frame.n).astype(np.float64)
+    n_geo = to_numpy(si.n).astype(np.float64)  # geometric normal, not flipped
+    back = valid & (np.sum(n_geo * directions, axis=1) > 0)
+    # Face the normal toward the viewer (two-sided surfaces in a closed model).
+    flip = np.sum(n * directions, axis=1) > 0
+    n[flip] *= -1
+    t = np.array(si.t, dtype=np.float64)
+    idx = np.full(valid.shape[0], -1, dtype=np.int64)
+    for k, shape in enumerate(scene.shapes()):
+        idx[np.array(si.shape == m.ShapePtr(shape), dtype=bool)] = k
+    idx[~valid] = -1
+    p[~valid] = np.nan
+    n[~valid] = 0.0
+    t[~valid] = np.inf
+    return RayHits(valid=valid, position=p, normal=n, distance=t, shape_index=idx, back=back)
+
+
+def equirect_rays(position, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Origins and directions ``(H·W, 3)`` of the texel rays of an equirect map at ``position``."""
+    d = pixel_directions(height, width).reshape(-1, 3)
+    o = np.broadcast_to(np.asarray(position, dtype=np.float64), d.shape)
+    return o, d
+
+
+# --------------------------------------------------------------------------- irradiance
+
+
+def emitter_irradiance(
+    scene,
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    n_samples: int = 1024,
+    seed: int = 0,
+    test_visibility: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Direct irradiance ``E`` (W·m⁻², ``(N, 3)``) from the scene's emitters at points with normals,
+    by Mitsuba's own emitter sampling (``scene.sample_emitter_direction``), and its standard error.
+
+    This samples the sun and the sky (unlike the ``irradiancemeter``, which misses the sun)."""
+    m = mi()
+    dr = _dr()
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    N = pts.shape[0]
+    total = N * n_samples
+    sampler = m.load_dict({"type": "independent"})
+    sampler.seed(seed, total)
+    idx = np.repeat(np.arange(N), n_samples)
+    it = dr.zeros(m.Interaction3f, total)
+    it.p = point3f(pts[idx] + 1e-4 * nrm[idx])
+    it.n = vector3f(nrm[idx])
+    ds, w = scene.sample_emitter_direction(it, sampler.next_2d(), test_visibility)
+    cos = dr.maximum(dr.dot(ds.d, it.n), 0.0)
+    val = to_numpy(w * cos).astype(np.float64).reshape(N, n_samples, 3)
+    E = val.mean(axis=1)
+    se = val.std(axis=1) / np.sqrt(n_samples)
+    return E, se
+
+
+def shape_ids(scene) -> list[str]:
+    """``id()`` of every shape in ``scene.shapes()`` order (the order of ``RayHits.shape_index``;
+    Mitsuba does not keep the scene dict's order)."""
+    return [s.id() for s in scene.shapes()]
+
+
+# --------------------------------------------------------------------------- hemisphere queries
+
+#: Rays per Dr.Jit launch in the hemisphere estimators (bounds memory; ~100 B of state a ray).
+MAX_RAYS_PER_LAUNCH = 1 << 22
+
+
+def _chunks(n_points: int, spp: int):
+    step = max(1, MAX_RAYS_PER_LAUNCH // max(spp, 1))
+    for s in range(0, n_points, step):
+        yield s, min(n_points, s + step)
+
+
+def cosine_rays(points, normals, spp: int, seed: int, eps: float = 1e-4):
+    """Cosine-weighted hemisphere rays about ``normals`` from ``points`` (each repeated ``spp``
+    times); returns ``(ray, sampler)``."""
+    m = mi()
+    n = len(points)
+    sampler = m.load_dict({"type": "independent"})
+    sampler.seed(seed, n * spp)
+    idx = np.repeat(np.arange(n), spp)
+    nrm = vector3f(normals[idx])
+    frame = m.Frame3f(nrm)
+    d = frame.to_world(m.warp.square_to_cosine_hemisphere(sampler.next_2d()))
+    o = point3f(points[idx] + eps * normals[idx])
+    return m.Ray3f(o, d), sampler
+
+
+def hemisphere_irradiance(
+    scene,
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    spp: int = 256,
+    seed: int = 0,
+    max_depth: int = 8,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Irradiance ``E = π·mean L(ω)`` over cosine-weighted directions (W·m⁻², ``(N, 3)``) and its
+    standard error, by Mitsuba's ``path`` integrator along each ray (emitters seen directly
+    included; delta lights such as the sun only through their bounces, since a sampled ray never
+    hits them). ``max_depth`` counts the hemisphere ray's vertex as 1.
+    """
+    m = mi()
+    dr = _dr()
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    integrator = m.load_dict({"type": "path", "max_depth": int(max_depth)})
+    E = np.zeros((len(pts), 3))
+    se = np.zeros((len(pts), 3))
+    for a, b in _chunks(len(pts), spp):
+        ray, sampler = cosine_rays(pts[a:b], nrm[a:b], spp, seed * 1_000_003 + a)
+        L, _, _ = integrator.sample(scene, sampler, ray)
+        v = np.pi * to_numpy(L).astype(np.float64).reshape(b - a, spp, 3)
+        dr.sync_thread()
+        E[a:b] = v.mean(axis=1)
+        se[a:b] = v.std(axis=1) / np.sqrt(spp)
+    return E, se
+
+
+def hemisphere_escape(
+    scene, points: np.ndarray, normals: np.ndarray, *, spp: int = 256, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cosine-weighted escaping rays: ``(directions (N, spp, 3), escaped (N, spp) bool, ray)``
+    for sky-visibility estimators. Memory grows with N·spp; chunk the points for large N."""
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    ray, _ = cosine_rays(pts, nrm, spp, seed)
+    escaped = ~np.array(scene.ray_test(ray), dtype=bool)
+    d = to_numpy(ray.d).astype(np.float64)
+    return d.reshape(len(pts), spp, 3), escaped.reshape(len(pts), spp)
+
+
+def sun_visibility(
+    scene,
+    points: np.ndarray,
+    normals: np.ndarray,
+    l: np.ndarray,
+    *,
+    disc_rays: int = 1,
+    sun_radius_deg: float = SUN_RADIUS_DEG,
+    seed: int = 0,
+) -> np.ndarray:
+    """Sun visibility ``s`` ``(N,)`` in [0, 1] by shadow rays toward ``l`` (unit, to the sun).
+
+    ``disc_rays = 1``: one ray to the disc centre (binary, the paper's); more: uniform samples over
+    the solar disc of angular radius ``sun_radius_deg`` (fractional penumbrae). Points whose
+    normal faces away from the sun are *not* zeroed here (``max(n·l, 0)`` does that)."""
+    m = mi()
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+    n, k = len(pts), max(1, int(disc_rays))
+    idx = np.repeat(np.arange(n), k)
+    if k == 1:
+        d = np.broadcast_to(l, (n, 3))
+    else:
+        rng = np.random.default_rng(seed)
+        cos_max = np.cos(np.radians(sun_radius_deg))
+        z = 1 - rng.random(n * k) * (1 - cos_max)
+        phi = 2 * np.pi * rng.random(n * k)
+        r = np.sqrt(np.maximum(0, 1 - z * z))
+        local = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+        t = np.cross(l, [0.0, 1.0, 0.0] if abs(l[1]) < 0.9 else [1.0, 0.0, 0.0])
+        t /= np.linalg.norm(t)
+        b = np.cross(l, t)
+        d = local[:, :1] * t + local[:, 1:2] * b + local[:, 2:3] * l
+    o = pts[idx] + 1e-4 * nrm[idx]
+    ray = m.Ray3f(point3f(o), vector3f(np.asarray(d)))
+    blocked = np.array(scene.ray_test(ray), dtype=bool).reshape(n, k)
+    return 1.0 - blocked.mean(axis=1)
+
+
+def directional_emitter_dict(l: np.ndarray, irradiance: float = 1.0) -> dict:
+    """Mitsuba ``directional`` emitter: light *from* direction ``l`` (unit, to the light) with the
+    given irradiance at normal incidence (per RGB channel)."""
+    l = np.asarray(l, dtype=np.float64)
+    return {
+        "type": "directional",
+        "direction": [float(-x) for x in l / np.linalg.norm(l)],
+        "irradiance": {"type": "rgb", "value": [float(irradiance)] * 3},
+    }

@@ -1,0 +1,642 @@
+"""Scene folders: ``scene.toml`` loading and validation into frozen dataclasses.
+
+A scene is a folder holding ``scene.toml`` and the files it names (paths relative to the
+folder). Every key, its unit and default is documented in ``docs/SCENES.md``; this module is the
+implementation. Lengths are metres (keys end in ``_m``), angles degrees (``_deg``), albedo is
+linear RGB in [0, 1]. Every error is a :class:`SceneError` naming the file and the key path
+(``scene.toml: surfaces[2].size_m: ...``); unknown keys are errors (with a suggestion), so a
+misspelt or unit-less key never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import difflib
+import logging
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ibl_dr.core.conventions import check_rigid, look_at
+from ibl_dr.core.geometry import TriangleMesh, box, cylinder, pose_matrix, quad
+from ibl_dr.core.io import load_mesh
+from ibl_dr.scene.sun import Site, parse_time
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+PRIMITIVES = ("box", "quad", "cylinder")
+
+
+class SceneError(ValueError):
+    """A scene file is missing, malformed or inconsistent; the message names file and key."""
+
+
+# --------------------------------------------------------------------------- dataclasses
+
+
+@dataclass(frozen=True)
+class Albedo:
+    """Diffuse albedo: a constant linear RGB ``value`` or a ``texture`` (8-bit PNG holding
+    *linear* values /255, or EXR) repeating every ``texture_size_m`` metres."""
+
+    value: tuple[float, float, float] | None = None
+    texture: Path | None = None
+    texture_size_m: tuple[float, float] = (1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Primitive:
+    kind: str
+    params: dict
+
+    def mesh(self, tex_size_m=(1.0, 1.0)) -> TriangleMesh:
+        p = self.params
+        if self.kind == "box":
+            return box(
+                p["center_m"],
+                p["size_m"],
+                yaw_deg=p["yaw_deg"],
+                tex_size_m=tex_size_m,
+                bottom=p["bottom"],
+            )
+        if self.kind == "quad":
+            return quad(
+                p["center_m"],
+                p["size_m"],
+                normal=p["normal"],
+                yaw_deg=p["yaw_deg"],
+                tex_size_m=tex_size_m,
+            )
+        return cylinder(
+            p["base_center_m"],
+            p["radius_m"],
+            p["height_m"],
+            segments=p["segments"],
+            caps=p["caps"],
+            tex_size_m=tex_size_m,
+        )
+
+
+@dataclass(frozen=True)
+class Pose:
+    translation_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    scale: float = 1.0
+
+    def matrix(self) -> np.ndarray:
+        """4×4 ``world_from_object``."""
+        return pose_matrix(self.translation_m, self.rotation_deg, self.scale)
+
+
+@dataclass(frozen=True)
+class Surface:
+    """One part of the real-scene model. ``diffuse``: usable for illumination estimation.
+    ``albedo_truth`` is read only by evaluation and by scripts that synthesise captures."""
+
+    name: str
+    primitive: Primitive | None
+    mesh_file: Path | None
+    pose: Pose
+    diffuse: bool
+    albedo_truth: Albedo | None
+    albedo_prior: tuple[float, float, float] | None
+    caster: bool
+
+
+@dataclass(frozen=True)
+class VirtualObject:
+    name: str
+    mesh_file: Path
+    pose: Pose
+    anchor: str
+    albedo: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Capture:
+    """The HDR environment map captured at ``position_m`` at ``time`` (UTC)."""
+
+    file: Path
+    position_m: tuple[float, float, float]
+    time: Any
+    resolution: tuple[int, int] | None
+    truth: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera: ``resolution = (width, height)`` px, focal lengths / principal point in
+    px, ``world_from_camera`` 4×4 (OpenGL camera axes: looks down −Z, +Y up)."""
+
+    resolution: tuple[int, int]
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    world_from_camera: np.ndarray
+
+    @property
+    def vfov_deg(self) -> float:
+        return float(np.degrees(2 * np.arctan(self.resolution[1] / (2 * self.fy))))
+
+
+@dataclass(frozen=True)
+class ProbeRegion:
+    min_m: tuple[float, float, float]
+    max_m: tuple[float, float, float]
+    spacing_m: tuple[float, float, float]
+
+    def grid_shape(self) -> tuple[int, int, int]:
+        ext = np.asarray(self.max_m) - np.asarray(self.min_m)
+        return tuple(int(k) for k in np.floor(ext / np.asarray(self.spacing_m) + 1e-9) + 1)
+
+    def grid_max_m(self) -> np.ndarray:
+        """The far corner of the probe grid (m): ``min_m`` + (shape − 1)·spacing, ≤ ``max_m``."""
+        n = np.asarray(self.grid_shape()) - 1
+        return np.asarray(self.min_m) + n * np.asarray(self.spacing_m)
+
+
+@dataclass(frozen=True)
+class Scene:
+    root: Path
+    file: Path
+    name: str
+    description: str
+    site: Site
+    capture: Capture
+    camera: Camera
+    surfaces: tuple[Surface, ...]
+    virtual_objects: tuple[VirtualObject, ...]
+    probes: ProbeRegion
+
+    def surface(self, name: str) -> Surface:
+        for s in self.surfaces:
+            if s.name == name:
+                return s
+        raise KeyError(f"{self.file}: no surface named {name!r}")
+
+
+# --------------------------------------------------------------------------- validation core
+
+
+class _Table:
+    """A TOML table being validated: records which keys were read, then rejects the rest."""
+
+    def __init__(self, data: Any, where: str, file: Path):
+        self.file, self.where = file, where
+        if not isinstance(data, dict):
+            self.fail(f"expected a table, got {type(data).__name__}")
+        self.data = data
+        self.used: set[str] = set()
+
+    def fail(self, msg: str, key: str | None = None):
+        path = f"{self.where}.{key}" if key and self.where else (key or self.where or "<top>")
+        raise SceneError(f"{self.file}: {path}: {msg}")
+
+    def allow(self, *keys: str) -> _Table:
+        """Declare every key this table may hold; reject unknown ones now, before any check that
+        an unknown (misspelt) key would make confusing."""
+        known = set(keys)
+        for key in self.data:
+            if key not in known:
+                self.used |= known
+                self._unknown(key)
+        return self
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def get(self, key: str, kind, default=..., **kw):
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                self.fail("missing required key", key)
+            return default
+        return kind(self, key, self.data[key], **kw)
+
+    def sub(self, key: str, default=...) -> _Table | None:
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                self.fail("missing required table", key)
+            return None
+        return _Table(self.data[key], f"{self.where}.{key}" if self.where else key, self.file)
+
+    def _unknown(self, key: str):
+        hint = difflib.get_close_matches(key, sorted(self.used), n=1)
+        extra = f" (did you mean {hint[0]!r}?)" if hint else ""
+        for unit, what in (("_m", "lengths in metres"), ("_deg", "angles in degrees")):
+            if key + unit in self.used:
+                extra = f" (units are part of the name: {key}{unit}, {what})"
+        self.fail(f"unknown key{extra}; known keys: {', '.join(sorted(self.used))}", key)
+
+    def finish(self) -> None:
+        for key in self.data:
+            if key not in self.used:
+                self._unknown(key)
+
+
+def _num(t, key, v, *, lo=-np.inf, hi=np.inf, lo_open=False):
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        t.fail(f"expected a finite number, got {v!r}", key)
+    if v < lo or v > hi or (lo_open and v == lo):
+        t.fail(f"{v!r} out of range {'(' if lo_open else '['}{lo}, {hi}]", key)
+    return float(v)
+
+
+def _int(t, key, v, *, lo=None):
+    if isinstance(v, bool) or not isinstance(v, int):
+        t.fail(f"expected an integer, got {v!r}", key)
+    if lo is not None and v < lo:
+        t.fail(f"{v} must be ≥ {lo}", key)
+    return int(v)
+
+
+def _vec(t, key, v, *, n=3, lo=-np.inf, hi=np.inf, lo_open=False, unit=""):
+    if not isinstance(v, list) or len(v) != n:
+        t.fail(f"expected {n} numbers{unit}, got {v!r}", key)
+    return tuple(_num(t, key, x, lo=lo, hi=hi, lo_open=lo_open) for x in v)
+
+
+def _ivec(t, key, v, *, n=2, lo=1, unit=""):
+    if not isinstance(v, list) or len(v) != n:
+        t.fail(f"expected {n} integers{unit}, got {v!r}", key)
+    return tuple(_int(t, key, x, lo=lo) for x in v)
+
+
+def _rgb(t, key, v):
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        v = [v, v, v]
+    return _vec(t, key, v, n=3, lo=0.0, hi=1.0, unit=" (linear RGB albedo in [0, 1])")
+
+
+def _str(t, key, v, *, choices=None):
+    if not isinstance(v, str) or not v:
+        t.fail(f"expected a non-empty string, got {v!r}", key)
+    if choices and v not in choices:
+        t.fail(f"{v!r} is not one of {', '.join(choices)}", key)
+    return v
+
+
+def _bool(t, key, v):
+    if not isinstance(v, bool):
+        t.fail(f"expected true or false, got {v!r}", key)
+    return v
+
+
+def _file(t, key, v, *, root: Path, must_exist: bool = True):
+    s = _str(t, key, v)
+    p = (root / s).resolve()
+    if must_exist and not p.is_file():
+        t.fail(f"file {s!r} not found (looked for {p})", key)
+    return p
+
+
+def _matrix4(t, key, v):
+    if not (
+        isinstance(v, list) and len(v) == 4 and all(isinstance(r, list) and len(r) == 4 for r in v)
+    ):
+        t.fail("expected a 4×4 matrix (a list of 4 rows of 4 numbers)", key)
+    m = np.array([[_num(t, key, x) for x in r] for r in v])
+    try:
+        return check_rigid(m, name="matrix")
+    except ValueError as e:
+        t.fail(str(e), key)
+
+
+def _any(t, key, v):
+    return v
+
+
+# --------------------------------------------------------------------------- sections
+
+
+def _site(t: _Table) -> Site:
+    t.allow("latitude_deg", "longitude_deg", "altitude_m", "timezone")
+    lat = t.get("latitude_deg", _num, lo=-90, hi=90)
+    lon = t.get("longitude_deg", _num, lo=-180, hi=180)
+    alt = t.get("altitude_m", _num, 0.0, lo=-500, hi=9000)
+    tz = t.get("timezone", _str, "UTC")
+    t.finish()
+    try:
+        return Site(latitude_deg=lat, longitude_deg=lon, altitude_m=alt, timezone=tz)
+    except ValueError as e:
+        t.fail(str(e), "timezone")
+
+
+def _capture(t: _Table, root: Path, site: Site, require_file: bool) -> Capture:
+    t.allow("file", "position_m", "time", "resolution", "truth")
+    file = t.get("file", _file, root=root, must_exist=require_file)
+    pos = t.get("position_m", _vec, unit=" (metres)")
+    raw_time = t.get("time", _any)
+    try:
+        time = parse_time(raw_time, site)
+    except (ValueError, TypeError) as e:
+        t.fail(f"not an ISO-8601 time: {e}", "time")
+    res = t.get("resolution", _ivec, None, lo=2, unit=" (width, height in pixels)")
+    if res is not None:
+        if res[0] != 2 * res[1]:
+            t.fail(f"equirect capture must be 2:1 (width = 2·height), got {res}", "resolution")
+    truth = t.get("truth", _any, {})
+    if not isinstance(truth, dict):
+        t.fail("expected a table", "truth")
+    t.finish()
+    return Capture(file=file, position_m=pos, time=time, resolution=res, truth=dict(truth))
+
+
+def _camera(t: _Table) -> Camera:
+    t.allow("resolution", "vfov_deg", "intrinsics", "world_from_camera", "look_at")
+    w, h = t.get("resolution", _ivec, unit=" (width, height in pixels)")
+    has_fov, has_k = t.has("vfov_deg"), t.has("intrinsics")
+    if has_fov == has_k:
+        t.fail("give exactly one of vfov_deg or intrinsics", "vfov_deg")
+    if has_fov:
+        vfov = t.get("vfov_deg", _num, lo=1.0, hi=170.0)
+        fy = h / (2 * np.tan(np.radians(vfov) / 2))
+        fx, cx, cy = fy, w / 2, h / 2
+    else:
+        k = t.sub("intrinsics").allow("fx", "fy", "cx", "cy")
+        fx = k.get("fx", _num, lo=0, lo_open=True)
+        fy = k.get("fy", _num, lo=0, lo_open=True)
+        cx = k.get("cx", _num, w / 2, lo=0, hi=w)
+        cy = k.get("cy", _num, h / 2, lo=0, hi=h)
+        k.finish()
+    has_m, has_la = t.has("world_from_camera"), t.has("look_at")
+    if has_m == has_la:
+        t.fail("give exactly one of world_from_camera or look_at", "world_from_camera")
+    if has_m:
+        wfc = t.get("world_from_camera", _matrix4)
+    else:
+        la = t.sub("look_at").allow("eye_m", "target_m", "up")
+        eye = la.get("eye_m", _vec, unit=" (metres)")
+        target = la.get("target_m", _vec, unit=" (metres)")
+        up = la.get("up", _vec, (0.0, 1.0, 0.0))
+        la.finish()
+        try:
+            wfc = look_at(eye, target, up)
+        except ValueError as e:
+            la.fail(str(e))
+    t.finish()
+    return Camera(resolution=(w, h), fx=fx, fy=fy, cx=cx, cy=cy, world_from_camera=wfc)
+
+
+def _pose(t: _Table | None) -> Pose:
+    if t is None:
+        return Pose()
+    t.allow("translation_m", "rotation_deg", "scale")
+    pose = Pose(
+        translation_m=t.get("translation_m", _vec, (0.0, 0.0, 0.0), unit=" (metres)"),
+        rotation_deg=t.get("rotation_deg", _vec, (0.0, 0.0, 0.0), unit=" (degrees)"),
+        scale=t.get("scale", _num, 1.0, lo=0, lo_open=True),
+    )
+    t.finish()
+    return pose
+
+
+def _primitive(t: _Table) -> Primitive:
+    kind = t.get("type", _str, choices=PRIMITIVES)
+    t.allow(
+        "type",
+        *{
+            "box": ("center_m", "size_m", "yaw_deg", "bottom"),
+            "quad": ("center_m", "size_m", "normal", "yaw_deg"),
+            "cylinder": ("base_center_m", "radius_m", "height_m", "segments", "caps"),
+        }[kind],
+    )
+    pos = {"lo": 0, "lo_open": True}
+    if kind == "box":
+        p = dict(
+            center_m=t.get("center_m", _vec, unit=" (metres)"),
+            size_m=t.get("size_m", _vec, unit=" (metres)", **pos),
+            yaw_deg=t.get("yaw_deg", _num, 0.0),
+            bottom=t.get("bottom", _bool, True),
+        )
+    elif kind == "quad":
+        p = dict(
+            center_m=t.get("center_m", _vec, unit=" (metres)"),
+            size_m=t.get("size_m", _vec, n=2, unit=" (metres)", **pos),
+            normal=t.get("normal", _vec, (0.0, 1.0, 0.0)),
+            yaw_deg=t.get("yaw_deg", _num, 0.0),
+        )
+        if np.linalg.norm(p["normal"]) < 1e-9:
+            t.fail("normal must not be zero", "normal")
+    else:
+        p = dict(
+            base_center_m=t.get("base_center_m", _vec, unit=" (metres)"),
+            radius_m=t.get("radius_m", _num, **pos),
+            height_m=t.get("height_m", _num, **pos),
+            segments=t.get("segments", _int, 24, lo=3),
+            caps=t.get("caps", _bool, True),
+        )
+    t.finish()
+    return Primitive(kind, p)
+
+
+def _albedo(t: _Table, root: Path) -> Albedo:
+    t.allow("value", "texture", "texture_size_m")
+    has_v, has_t = t.has("value"), t.has("texture")
+    if has_v == has_t:
+        t.fail("give exactly one of value or texture", "value")
+    value = t.get("value", _rgb, None)
+    tex = t.get("texture", _file, None, root=root)
+    if tex is not None and tex.suffix.lower() not in (".png", ".exr"):
+        t.fail(f"texture must be .png (linear 8-bit) or .exr, got {tex.name!r}", "texture")
+    size = t.get("texture_size_m", _vec, (1.0, 1.0), n=2, lo=0, lo_open=True, unit=" (metres)")
+    t.finish()
+    return Albedo(value=value, texture=tex, texture_size_m=size)
+
+
+def _surface(t: _Table, root: Path) -> Surface:
+    t.allow(
+        "name", "primitive", "mesh", "pose", "diffuse", "albedo_truth", "albedo_prior", "caster"
+    )
+    name = t.get("name", _str)
+    has_p, has_m = t.has("primitive"), t.has("mesh")
+    if has_p == has_m:
+        t.fail("give exactly one of primitive or mesh", "primitive")
+    prim = _primitive(t.sub("primitive")) if has_p else None
+    mesh = t.get("mesh", _file, None, root=root)
+    pose = _pose(t.sub("pose", None))
+    diffuse = t.get("diffuse", _bool, True)
+    at = t.sub("albedo_truth", None)
+    truth = _albedo(at, root) if at else None
+    prior = t.get("albedo_prior", _rgb, None)
+    caster = t.get("caster", _bool, True)
+    t.finish()
+    return Surface(
+        name=name,
+        primitive=prim,
+        mesh_file=mesh,
+        pose=pose,
+        diffuse=diffuse,
+        albedo_truth=truth,
+        albedo_prior=prior,
+        caster=caster,
+    )
+
+
+def _virtual(t: _Table, root: Path) -> VirtualObject:
+    t.allow("name", "mesh", "pose", "anchor", "albedo")
+    name = t.get("name", _str)
+    mesh = t.get("mesh", _file, root=root)
+    pose = _pose(t.sub("pose", None))
+    anchor = t.get("anchor", _str, "origin", choices=("origin", "base"))
+    albedo = t.get("albedo", _rgb, (0.6, 0.6, 0.6))
+    t.finish()
+    return VirtualObject(name=name, mesh_file=mesh, pose=pose, anchor=anchor, albedo=albedo)
+
+
+def _probes(t: _Table) -> ProbeRegion:
+    t.allow("min_m", "max_m", "spacing_m")
+    lo = t.get("min_m", _vec, unit=" (metres)")
+    hi = t.get("max_m", _vec, unit=" (metres)")
+    sp = t.get("spacing_m", _any)
+    if isinstance(sp, int | float) and not isinstance(sp, bool):
+        sp = [sp, sp, sp]
+    sp = _vec(t, "spacing_m", sp, lo=0, lo_open=True, unit=" (metres)")
+    if any(b <= a for a, b in zip(lo, hi, strict=True)):
+        t.fail(f"max_m {list(hi)} must exceed min_m {list(lo)} on every axis", "max_m")
+    t.finish()
+    return ProbeRegion(min_m=lo, max_m=hi, spacing_m=sp)
+
+
+def _list_of_tables(top: _Table, key: str, required: bool) -> list[_Table]:
+    top.used.add(key)
+    items = top.data.get(key)
+    if items is None:
+        if required:
+            top.fail("missing required list of tables", key)
+        return []
+    if not isinstance(items, list) or not items:
+        top.fail("expected a non-empty list of tables ([[" + key + "]])", key)
+    return [_Table(x, f"{key}[{i}]", top.file) for i, x in enumerate(items)]
+
+
+def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
+    """Load and validate a scene folder (or its ``scene.toml``). Raises :class:`SceneError`.
+
+    ``require_capture=False`` accepts a capture file that does not exist yet (for the script that
+    renders it)."""
+    p = Path(path)
+    file = p / "scene.toml" if p.is_dir() else p
+    if not file.is_file():
+        raise SceneError(f"{file}: scene file not found")
+    try:
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise SceneError(f"{file}: not valid TOML: {e}") from e
+    root = file.parent.resolve()
+    top = _Table(data, "", file).allow(
+        "format",
+        "name",
+        "description",
+        "site",
+        "capture",
+        "camera",
+        "surfaces",
+        "virtual_objects",
+        "probes",
+    )
+    fmt = top.get("format", _int, FORMAT_VERSION)
+    if fmt != FORMAT_VERSION:
+        top.fail(f"unsupported scene format {fmt} (this version reads {FORMAT_VERSION})", "format")
+    name = top.get("name", _str)
+    desc = top.get("description", _str, "")
+    site = _site(top.sub("site"))
+    capture = _capture(top.sub("capture"), root, site, require_capture)
+    camera = _camera(top.sub("camera"))
+    surfaces = tuple(_surface(t, root) for t in _list_of_tables(top, "surfaces", True))
+    names = [s.name for s in surfaces]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        top.fail(f"duplicate surface names {dup}", "surfaces")
+    virtuals = tuple(_virtual(t, root) for t in _list_of_tables(top, "virtual_objects", False))
+    probes = _probes(top.sub("probes"))
+    top.finish()
+    return Scene(
+        root=root,
+        file=file,
+        name=name,
+        description=desc,
+        site=site,
+        capture=capture,
+        camera=camera,
+        surfaces=surfaces,
+        virtual_objects=virtuals,
+        probes=probes,
+    )
+
+
+# --------------------------------------------------------------------------- meshes
+
+
+def _mesh_from_file(path: Path) -> TriangleMesh:
+    """The mesh of ``path`` with trimesh's area-weighted vertex normals. A vertex that only
+    zero-area faces use has no normal (trimesh gives 0): it gets +Y — such faces cover no pixel
+    and no ray hits them, so any unit normal renders the same — and a warning gives the count."""
+
+    m = load_mesh(path)
+    uv = getattr(m.visual, "uv", None)
+    uv = None if uv is None or len(uv) != len(m.vertices) else np.asarray(uv, dtype=np.float64)
+    n = np.array(m.vertex_normals, dtype=np.float64)
+    lone = ~(np.linalg.norm(n, axis=1) > 0)
+    if lone.any():
+        n[lone] = (0.0, 1.0, 0.0)
+        log.warning(
+            "%s: %d vertices only on zero-area faces; their normal set to +Y", path, lone.sum()
+        )
+    return TriangleMesh(
+        np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64), uv, n
+    )
+
+
+def surface_mesh(surface: Surface) -> TriangleMesh:
+    """World-space mesh of a real surface (primitive or mesh file, then its pose)."""
+    tex = surface.albedo_truth.texture_size_m if surface.albedo_truth else (1.0, 1.0)
+    if surface.primitive is not None:
+        m = surface.primitive.mesh(tex)
+    else:
+        m = _mesh_from_file(surface.mesh_file)
+    return m.transformed(surface.pose.matrix())
+
+
+def probe_grid_coverage(scene: Scene) -> dict[str, dict]:
+    """Which vertices of each virtual object's posed mesh lie outside the probe grid:
+    ``{name: {"vertices": count, "max_distance_m": farthest}}``. Their ambient is read at the
+    grid's nearest face (clamped, :func:`ibl_dr.lighting.volume.trilinear_weights`) — a documented
+    fallback, harmless while the distance is small against the spacing (the embedded scenes:
+    the bottom 5 cm below a grid that starts 5 cm above the ground). An object with every vertex
+    outside raises :class:`SceneError` naming ``[probes]``: its ambient would come from probes
+    that are not where it is."""
+    lo = np.asarray(scene.probes.min_m)
+    hi = scene.probes.grid_max_m()
+    out = {}
+    for obj in scene.virtual_objects:
+        v = virtual_mesh(obj).vertices
+        dist = np.maximum(np.maximum(lo - v, v - hi), 0.0).max(axis=1)
+        outside = dist > 1e-9
+        if outside.all():
+            vlo, vhi = v.min(axis=0).round(3).tolist(), v.max(axis=0).round(3).tolist()
+            raise SceneError(
+                f"{scene.file}: [probes] grid {np.round(lo, 3).tolist()}–"
+                f"{np.round(hi, 3).tolist()} m does not reach virtual object {obj.name!r} "
+                f"(its mesh spans {vlo}–{vhi} m)"
+            )
+        far = float(dist.max())
+        out[obj.name] = {"vertices": int(outside.sum()), "max_distance_m": round(far, 6)}
+    return out
+
+
+def virtual_mesh(obj: VirtualObject) -> TriangleMesh:
+    """World-space mesh of a virtual object. ``anchor = "base"`` puts the bottom centre of the
+    posed mesh's bounding box at ``translation_m``; ``"origin"`` puts the mesh origin there."""
+    m = _mesh_from_file(obj.mesh_file)
+    pose = obj.pose.matrix()
+    if obj.anchor == "base":
+        p = m.vertices @ pose[:3, :3].T
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        pose[:3, 3] -= np.array([(lo[0] + hi[0]) / 2, lo[1], (lo[2] + hi[2]) / 2])
+    return m.transformed(pose)

@@ -1,0 +1,501 @@
+"""``ibl-dr replay``: a sequence augmented frame by frame, as the live system would run it.
+
+Per frame (Jensen et al., GRAPP 2006, the per-frame loop): read the frame; estimate ``Pa``,
+``Pd`` (folded into a :class:`~ibl_dr.perframe.estimate.TemporalFilter` unless ``filter=False``);
+the effect planner decides what runs; the per-sun maps are rebuilt only when the sun moved; the
+probes near the objects are updated; the objects are rendered and composited
+(:class:`ibl_dr.augment.augmenter.Augmenter`).
+
+Outputs in ``OUT``, all streamed so a sequence of any length runs in flat memory:
+
+- ``replay.csv``: one row per frame (:data:`CSV_COLUMNS`): time, sun, ``Pa``/``Pd`` with their
+  standard deviations, ``sun_visible``, the effects that ran, ms per stage, and — when the
+  sequence has ``truth.csv`` — the true ``Pa``/``Pd`` and the errors. Written and flushed row
+  by row: an interrupted run leaves every finished row.
+- ``replay.mp4`` (H.264 through imageio-ffmpeg): a *fragmented* MP4 (``frag_keyframe+
+  empty_moov``), playable up to its last fragment even if the run is killed.
+- ``frames/NNNNNN.png`` every ``every`` frames (atomic writes), one exposure for the sequence.
+- ``replay.json``: the summary (fps, dropped and skipped frames, ms per stage, error medians),
+  written atomically at the end, also after Ctrl-C (``"interrupted": true``).
+
+A frame that cannot be read (missing, corrupt, wrong size, NaN) is reported (``status``), skipped,
+and the replay goes on. ``realtime``: frames are paced to their timestamps (``speed`` sequence
+seconds per wall second); a frame whose successor is already due is dropped, and the achieved
+fps and dropped frames are reported. ``show``: a live window when a display exists.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.core.display import auto_exposure, to_display
+from ibl_dr.core.io import json_safe, write_json_atomic, write_png
+from ibl_dr.core.machine import one_line
+from ibl_dr.core.paths import cache_dir, default_offline_dir
+from ibl_dr.evaluate.metrics import delta_e2000, heat_map, region_metrics, regions_of
+from ibl_dr.evaluate.references import cached_reference
+from ibl_dr.evaluate.skies import sky_state
+from ibl_dr.perframe.estimate import TemporalFilter
+from ibl_dr.scene.spec import load_scene
+from ibl_dr.sequence.folder import read_or_error, read_sequence, truth_of
+
+log = logging.getLogger(__name__)
+
+CSV_COLUMNS = (
+    ["index", "time_utc", "status", "l_x", "l_y", "l_z", "sun_elevation_deg"]
+    + [f"{q}_{c}" for q in ("Pa", "Pa_sigma", "Pd", "Pd_sigma") for c in "rgb"]
+    + ["sun_visible", "reason", "effects", "sun_maps_rebuilt", "smooth_maps_rebuilt"]
+    + ["probes_updated"]
+    + [f"ms_{s}" for s in ("read", "estimate", "sun_maps", "plan", "probes", "render", "total")]
+    + [f"{q}_true_{c}" for q in ("Pa", "Pd") for c in "rgb"]
+    + ["Pa_rel_error", "Pd_rel_error", "Pa_raw_rel_error", "Pd_raw_rel_error", "true_sun_scale"]
+)
+
+
+#: The images :func:`evaluate_frame` writes per frame.
+EVAL_IMAGES = ("augmented", "reference", "delta_e")
+
+
+class _RowWriter:
+    """``replay.csv``, one flushed row at a time."""
+
+    def __init__(self, path: Path):
+        self.f = open(path, "w", newline="")
+        self.w = csv.DictWriter(self.f, fieldnames=CSV_COLUMNS, extrasaction="raise")
+        self.w.writeheader()
+        self.f.flush()
+
+    def write(self, row: dict) -> None:
+        self.w.writerow({k: _cell(row.get(k)) for k in CSV_COLUMNS})
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def _cell(v):
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if isinstance(v, (float, np.floating)):
+        return "" if not math.isfinite(v) else f"{float(v):.10g}"
+    return v
+
+
+class _Video:
+    """A fragmented H.264 MP4 fed one frame at a time (imageio-ffmpeg): a keyframe, and so a
+    fragment, every 8 frames, no encoder look-ahead — a killed run loses at most the last 8."""
+
+    def __init__(self, path: Path, size: tuple[int, int], fps: float):
+        import imageio_ffmpeg
+
+        self.gen = imageio_ffmpeg.write_frames(
+            str(path), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p", quality=8,
+            macro_block_size=1, output_params=["-movflags", "frag_keyframe+empty_moov", "-g", "8",
+                                                "-tune", "zerolatency"],
+        )  # fmt: skip
+        self.gen.send(None)
+        self.frames = 0
+
+    def write(self, rgb8: np.ndarray) -> None:
+        self.gen.send(np.ascontiguousarray(rgb8))
+        self.frames += 1
+
+    def close(self) -> None:
+        self.gen.close()
+
+
+class _StopOnSigint:
+    """Between :meth:`install` and :meth:`restore` (in the main thread), a first SIGINT
+    (Ctrl-C) only sets ``requested``: the replay stops between two frames, so the CSV, the MP4
+    (closed by ffmpeg, not killed mid-fragment) and the JSON hold the same frames. A second
+    SIGINT raises :class:`KeyboardInterrupt` at once."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def install(self) -> None:
+        """Take over SIGINT, unless it is ignored (``nohup``, a shell's background job)."""
+        main = threading.current_thread() is threading.main_thread()
+        if main and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+            self._old = signal.signal(signal.SIGINT, self._handler)
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
+
+
+class _Window:
+    """A live matplotlib window, when a display exists."""
+
+    def __init__(self):
+        import matplotlib.pyplot as plt
+
+        self.plt = plt
+        plt.ion()
+        self.fig, self.ax = plt.subplots()
+        self.im = None
+
+    def show(self, rgb8, title: str) -> None:
+        if self.im is None:
+            self.im = self.ax.imshow(rgb8)
+            self.ax.axis("off")
+        else:
+            self.im.set_data(rgb8)
+        self.ax.set_title(title, fontsize=9)
+        self.plt.pause(0.001)
+
+    def close(self) -> None:
+        self.plt.close(self.fig)
+
+
+def _rel_error(x, truth):
+    if truth is None or x is None:
+        return None
+    t = np.asarray(truth, dtype=np.float64)
+    if not np.all(t > 0):
+        return None
+    return float(np.max(np.abs(np.asarray(x) / t - 1)))
+
+
+def _row_for(entry, a, truth, ms_read: float, cloud_threshold: float) -> dict:
+    """The CSV row of one augmented frame; ``Pd`` errors only where the truth's sun is out
+    (``sun_scale ≥ cloud_threshold``: behind a cloud ``Pd`` is small and not what is used)."""
+    r, e = a.result, a.result.estimate
+    l = r.sun.direction if r.sun.above_horizon else np.full(3, np.nan)
+    row = {"index": entry.index, "time_utc": entry.time.isoformat(), "status": "ok",
+           "l_x": l[0], "l_y": l[1], "l_z": l[2],
+           "sun_elevation_deg": r.sun.elevation_deg, "sun_visible": e.sun_visible,
+           "reason": e.reason, "sun_maps_rebuilt": r.basis_recomputed}  # fmt: skip
+    for q, v in (("Pa", e.Pa), ("Pa_sigma", e.Pa_sigma), ("Pd", e.Pd), ("Pd_sigma", e.Pd_sigma)):
+        for c, x in zip("rgb", v, strict=True):
+            row[f"{q}_{c}"] = float(x)
+    lit = a.lighting
+    eff = [n for n in ("sun", "real_shadows", "virtual_shadows") if getattr(lit, n)]
+    if a.plan is not None:
+        row["probes_updated"] = None if a.plan.probes is None else int(np.size(a.plan.probes))
+    row["effects"] = ";".join(eff) or "ambient only"
+    for k, v in a.ms.items():
+        row[f"ms_{k}"] = v
+    row["ms_read"] = ms_read
+    row["ms_total"] = ms_read + sum(a.ms.values())
+    if truth is not None:
+        for q in ("Pa", "Pd"):
+            for c, x in zip("rgb", truth[q], strict=True):
+                row[f"{q}_true_{c}"] = float(x)
+        row["true_sun_scale"] = truth["sun_scale"]
+        row["Pa_rel_error"] = _rel_error(e.Pa, truth["Pa"])
+        row["Pa_raw_rel_error"] = _rel_error(a.raw_estimate.Pa, truth["Pa"])
+        if truth["sun_scale"] >= cloud_threshold:
+            row["Pd_rel_error"] = _rel_error(e.Pd, truth["Pd"])
+            row["Pd_raw_rel_error"] = _rel_error(a.raw_estimate.Pd, truth["Pd"])
+    return row
+
+
+def _median(v):
+    v = [x for x in v if x is not None and math.isfinite(x)]
+    return float(np.median(v)) if v else None
+
+
+def _percentile(v, q):
+    v = [x for x in v if x is not None and math.isfinite(x)]
+    return float(np.percentile(v, q)) if v else None
+
+
+class _Stats:
+    """What the summary needs, a few numbers per frame."""
+
+    def __init__(self):
+        self.ms = {}
+        self.err = {k: [] for k in ("Pa", "Pd", "Pa_raw", "Pd_raw")}
+        self.processed = 0
+        self.skipped = []
+        self.dropped = 0
+        self.cloud = {"truth_cloudy": 0, "flagged": 0, "agree": 0, "frames": 0}
+        self.cloud.update(flagged_true_sun_scale_max=None, visible_true_sun_scale_min=None)
+        self.steady_ms = []
+        self.rebuilds = {"sharp": 0, "smooth": 0}
+
+    def frame_wall(self, row: dict, ms: float) -> None:
+        """The whole loop body's ms of a processed frame (read to the last write): the
+        frames with no sun-map rebuild of any tier make the steady fps."""
+        if not row["sun_maps_rebuilt"] and not row.get("smooth_maps_rebuilt"):
+            self.steady_ms.append(ms)
+
+    def add(self, row: dict, cloud_threshold: float) -> None:
+        self.processed += 1
+        for k in ("read", "estimate", "sun_maps", "plan", "probes", "render", "total"):
+            if row.get(f"ms_{k}") is not None:
+                self.ms.setdefault(k, []).append(row[f"ms_{k}"])
+        self.rebuilds["sharp"] += bool(row["sun_maps_rebuilt"])
+        self.rebuilds["smooth"] += bool(row.get("smooth_maps_rebuilt"))
+        for k in self.err:
+            if row.get(f"{k}_rel_error") is not None:
+                self.err[k].append(row[f"{k}_rel_error"])
+        if row.get("true_sun_scale") is not None:
+            k = row["true_sun_scale"]
+            cloudy = k < cloud_threshold
+            flagged = not row["sun_visible"]
+            c = self.cloud
+            c["frames"] += 1
+            c["truth_cloudy"] += cloudy
+            c["flagged"] += flagged
+            c["agree"] += cloudy == flagged
+            key = "flagged_true_sun_scale_max" if flagged else "visible_true_sun_scale_min"
+            pick = max if flagged else min
+            c[key] = k if c.get(key) is None else pick(c[key], k)
+
+
+def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime: bool = False,
+           speed: float | None = None, filter: bool = True, video: bool = True,
+           fps: float = 8.0, sun_threshold_deg: float = 0.5, max_frames: int | None = None,
+           show: bool = False, progress: bool = True, cloud_threshold: float = 0.3,
+           evaluate_at=(), reference_spp: int = 128, reference_passes: int = 2,
+           options: dict | None = None, on_frame=None) -> dict:  # fmt: skip
+    """Replay the sequence at ``seq_path`` on the scene at ``scene_path`` into ``out`` (module
+    docstring); returns the summary (also ``out/replay.json``). ``options``: more
+    :class:`~ibl_dr.augment.augmenter.Augmenter` options. ``evaluate_at``: frame indices whose
+    augmented frame is compared with a path-traced reference (:func:`evaluate_frame`, EXR sequences
+    with ``truth.csv``; the time it takes is not counted in the fps). ``on_frame``: called with
+    each CSV row (a dict) once it is written."""
+    from tqdm import tqdm
+
+    if every < 1:
+        raise ValueError(f"every must be ≥ 1, got {every}")
+    if realtime and not (speed and speed > 0):
+        raise ValueError(f"realtime replay needs speed > 0 (sequence s per wall s), got {speed}")
+    scene = load_scene(scene_path)
+    seq = read_sequence(seq_path, scene=scene)
+    evaluate_at = {int(i) for i in evaluate_at}
+    if evaluate_at and (seq.encoding != "exr" or not seq.truth):
+        raise ValueError(
+            f"{seq.root}: evaluation needs an EXR sequence with truth.csv (ibl-dr sequence)"
+        )
+    offline = Path(offline) if offline else default_offline_dir(scene.name)
+    out = Path(out)
+    _clear_outputs(out)
+    W, H = scene.camera.resolution
+    stats = _Stats()
+    temporal = TemporalFilter() if filter else None
+    # one display exposure for the whole replay (PNG frames are already relative to their
+    # clipping level; an EXR sequence's unit is arbitrary): the first frame's log-average
+    exposure = None
+    n_total = len(seq) if max_frames is None else min(len(seq), int(max_frames))
+    interrupted = False
+    evaluations, eval_s = [], 0.0
+    prev_t = None
+    t_setup = time.perf_counter()
+    t_wall0 = t_setup
+    t_seq0 = seq.frames[0].time
+    rows = vid = win = None
+    bar = tqdm(total=n_total, disable=not progress, desc="replay", unit="frame")
+    stop = _StopOnSigint()
+    try:
+        stop.install()
+        if show:
+            if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+                win = _Window()
+            else:
+                log.warning("replay: no display ($DISPLAY unset): no live window")
+        rows = _RowWriter(out / "replay.csv")
+        vid = _Video(out / "replay.mp4", (W, H), fps) if video else None
+        with Augmenter(scene, offline, sun_threshold_deg=sun_threshold_deg,
+                       **(options or {})) as aug:  # fmt: skip
+            if realtime:  # pre-roll: the first frame's sun maps, before the clock starts
+                _warm(aug, seq, (H, W))
+            t_wall0 = time.perf_counter()
+
+            t_clock0 = [t_wall0]  # the pacing clock: moved on by the evaluations' time
+
+            def _due(seq, k):  # wall-clock time frame k is due at
+                return t_clock0[0] + (seq.frames[k].time - t_seq0).total_seconds() / speed
+
+            for k in range(n_total):
+                if stop.requested:
+                    raise KeyboardInterrupt
+                entry = seq.frames[k]
+                if realtime:
+                    late = k + 1 < len(seq) and time.perf_counter() > _due(seq, k + 1)
+                    if late:  # the next frame is already due: drop this one unread
+                        stats.dropped += 1
+                        rows.write({"index": entry.index, "time_utc": entry.time.isoformat(),
+                                    "status": "dropped"})  # fmt: skip
+                        bar.update()
+                        continue
+                    if (wait := _due(seq, k) - time.perf_counter()) > 0:
+                        time.sleep(wait)
+                t0 = t_frame = time.perf_counter()
+                frame = read_or_error(entry, (H, W))
+                ms_read = 1e3 * (time.perf_counter() - t0)
+                if isinstance(frame, Exception):
+                    msg = f"skipped: {frame}"
+                    log.warning("replay: frame %d: %s", entry.index, msg)
+                    stats.skipped.append({"index": entry.index, "reason": str(frame)})
+                    rows.write({"index": entry.index, "time_utc": entry.time.isoformat(),
+                                "status": msg})  # fmt: skip
+                    bar.update()
+                    continue
+                dt = 0.0 if prev_t is None else (entry.time - prev_t).total_seconds()
+                smooth0 = _smooth_misses(aug)
+                a = aug.frame(frame, entry.time, temporal=temporal, dt_s=dt)
+                smooth = _smooth_misses(aug)
+                prev_t = entry.time
+                if exposure is None:
+                    exposure = auto_exposure(frame.I)
+                shown = vid is not None or win is not None or k % every == 0
+                rgb8 = to_display(a.hdr, exposure=exposure) if shown else None  # only if used
+                row = _row_for(entry, a, truth_of(seq, entry.index), ms_read, cloud_threshold)
+                row["smooth_maps_rebuilt"] = smooth > smooth0
+                rows.write(row)
+                stats.add(row, cloud_threshold)
+                if on_frame is not None:
+                    on_frame(row)
+                if vid is not None:
+                    vid.write(rgb8)
+                if k % every == 0:
+                    write_png(out / "frames" / f"{entry.index:06d}.png", rgb8)
+                if entry.index in evaluate_at:
+                    t_ev = time.perf_counter()
+                    evaluations.append(
+                        evaluate_frame(scene, seq, entry, frame, a, out / "eval",
+                                       spp=reference_spp, passes=reference_passes)
+                    )  # fmt: skip
+                    dt_ev = time.perf_counter() - t_ev
+                    eval_s += dt_ev
+                    t_clock0[0] += dt_ev  # frames due meanwhile are not dropped for it
+                if win is not None:
+                    win.show(
+                        rgb8, f"{entry.time.isoformat()}  Pa {np.round(a.result.estimate.Pa, 3)}"
+                    )
+                stats.frame_wall(row, 1e3 * (time.perf_counter() - t_frame))
+                bar.update()
+    except KeyboardInterrupt:
+        interrupted = True
+        log.warning("replay: interrupted; the outputs so far are complete")
+    finally:
+        stop.restore()
+        bar.close()
+        if rows is not None:
+            rows.close()
+        if vid is not None:
+            vid.close()
+        if win is not None:
+            win.close()
+    wall = time.perf_counter() - t_wall0 - eval_s
+    summary = {
+        "scene": scene.name,
+        "sequence": str(Path(seq_path)),
+        "machine": one_line(),
+        "frames": n_total,
+        "processed": stats.processed,
+        "skipped": stats.skipped,
+        "dropped": stats.dropped,
+        "interrupted": interrupted,
+        "realtime": realtime,
+        "speed": speed if realtime else None,
+        "sun_map_rebuilds": stats.rebuilds,
+        "filter": filter,
+        "seconds": wall,
+        "setup_seconds": t_wall0 - t_setup,
+        "fps": stats.processed / wall if wall > 0 else None,
+        "fps_steady": 1e3 / _median(stats.steady_ms) if stats.steady_ms else None,
+        "ms_median": {k: _median(v) for k, v in stats.ms.items()},
+        "Pa_rel_error_median": _median(stats.err["Pa"]),
+        "Pa_rel_error_p95": _percentile(stats.err["Pa"], 95),
+        "Pd_rel_error_median": _median(stats.err["Pd"]),
+        "Pd_rel_error_p95": _percentile(stats.err["Pd"], 95),
+        "Pa_raw_rel_error_median": _median(stats.err["Pa_raw"]),
+        "Pd_raw_rel_error_median": _median(stats.err["Pd_raw"]),
+        "cloud_frames": stats.cloud,
+        "cloud_threshold": cloud_threshold,
+        "video_frames": None if vid is None else vid.frames,
+        "evaluation": evaluations,
+        "evaluation_seconds": eval_s,
+    }
+    summary = json_safe(summary)
+    write_json_atomic(out / "replay.json", summary)
+    return summary
+
+
+def _smooth_misses(aug) -> int:
+    """How often the smooth per-sun terms were traced so far (estimator, relighter, camera
+    bounce)."""
+    return aug.estimator.smooth_cache.misses + aug.relighter.smooth_cache.misses + aug.bounce.misses
+
+
+def _clear_outputs(out: Path) -> None:
+    """Make ``out`` and drop what an earlier replay left there (its frame PNGs and
+    evaluation folders), so nothing stale is mistaken for this run's."""
+    import shutil
+
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    for p in (out / "frames").glob("[0-9]" * 6 + ".png"):
+        p.unlink()
+    if (out / "eval").is_dir():
+        for d in (out / "eval").glob("[0-9]" * 6):
+            shutil.rmtree(d)
+    (out / "replay.json").unlink(missing_ok=True)
+
+
+def _warm(aug, seq, hw) -> None:
+    """Build the per-sun maps of the first readable frame (its result is dropped) and the other
+    skies the estimate may switch to
+    (:meth:`ibl_dr.augment.augmenter.Augmenter.prepare_other_skies`)."""
+
+    for entry in seq.frames:
+        frame = read_or_error(entry, hw)
+        if not isinstance(frame, Exception):
+            a = aug.frame(frame, entry.time)
+            if a.result.sky == "shape" and a.result.l is not None:
+                aug.prepare_other_skies(a.result.l)
+            return
+
+
+def evaluate_frame(scene, seq, entry, frame, a, out: Path, *, spp: int, passes: int) -> dict:
+    """The replayed frame ``a`` against a reference by differential rendering under the frame's
+    true lighting (``truth.csv``): ΔE2000 over the object and its shadow
+    (:func:`ibl_dr.evaluate.metrics.regions_of`); writes ``augmented.png``, ``reference.png``,
+    ``delta_e.png`` into ``out/NNNNNN``."""
+
+    t = truth_of(seq, entry.index)
+    state = sky_state(scene, t["l"], sun_scale=t["sun_scale"], sky_scale=t["sky_scale"])
+    cache = cache_dir("references")
+    ref = cached_reference(scene, state, frame.I, spp=spp, max_passes=passes, cache=cache)
+    regions = regions_of(ref, a.layer, ref.R, frame.I)
+    k = auto_exposure(ref.R)
+    test8, ref8 = to_display(a.hdr, exposure=k), to_display(ref.R, exposure=k)
+    dE = delta_e2000(test8, ref8)
+    d = out / f"{entry.index:06d}"
+    d.mkdir(parents=True, exist_ok=True)
+    write_png(d / "augmented.png", test8)
+    write_png(d / "reference.png", ref8)
+    write_png(d / "delta_e.png", heat_map(dE, 5.0))
+    m = {name: region_metrics(a.hdr, ref.R, dE, regions[name]) for name in ("object", "shadow")}
+    return {
+        "index": entry.index,
+        "time_utc": entry.time.isoformat(),
+        "sun_scale": t["sun_scale"],
+        "object_delta_e2000": m["object"]["delta_e2000_mean"],
+        "shadow_delta_e2000": m["shadow"]["delta_e2000_mean"],
+        "shadow_pixels": m["shadow"]["pixels"],
+        "reference_spp": ref.spp,
+        "images": {n: f"eval/{entry.index:06d}/{n}.png" for n in EVAL_IMAGES},
+    }
