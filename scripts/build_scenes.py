@@ -29,7 +29,8 @@ from ibl_dr.scene.sun import Site, sun_position
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ibl_dr.core.io import write_exr, write_png, write_text_atomic  # noqa: E402
+from ibl_dr.core.exr import write_exr  # noqa: E402
+from ibl_dr.core.io import write_png, write_text_atomic  # noqa: E402
 
 SHARED_MODELS = ROOT.parent / "shared" / "data" / "models"
 SHARED_HDRI = ROOT.parent / "shared" / "data" / "hdri"

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from ibl_dr.cli.offline import ensure_offline
+from ibl_dr.core.paths import cache_dir
 from ibl_dr.evaluate.frames import cached_frame, true_lighting
 from ibl_dr.offline.sky import horizontal_sky_irradiance
 from ibl_dr.perframe.estimator import FrameEstimator
 from ibl_dr.scene.spec import load_scene
 from ibl_dr.scene.sun import sun_position
-from ibl_dr.core.paths import cache_dir  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))

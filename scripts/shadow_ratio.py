@@ -28,11 +28,11 @@ from ibl_dr.cli.study import _checked_scene
 from ibl_dr.core.display import auto_exposure, to_display
 from ibl_dr.core.io import write_text_atomic
 from ibl_dr.core.machine import one_line
+from ibl_dr.core.paths import cache_dir
 from ibl_dr.evaluate.frames import cached_frame
 from ibl_dr.evaluate.metrics import delta_e2000, regions_of
 from ibl_dr.evaluate.references import FRAME_SPP, cached_reference
 from ibl_dr.evaluate.states import STATES
-from ibl_dr.core.paths import cache_dir  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))

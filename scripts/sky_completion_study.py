@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ibl_dr.core.envmap import rotate_azimuth
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.evaluate.skies import hdri_sky_map
 from ibl_dr.offline.sky import SkyFit, complete_sky, fit_sky, horizontal_sky_irradiance
 from ibl_dr.scene.sun import direction_from_angles

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibl_dr.core.io import write_exr
+from ibl_dr.core.exr import write_exr
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline import transport as O

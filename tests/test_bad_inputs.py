@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ibl_dr.cli.main import main
-from ibl_dr.core.io import read_exr, write_exr
+from ibl_dr.core.exr import read_exr, write_exr
 from ibl_dr.offline import transport as O
 from ibl_dr.scene.spec import load_scene
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.core.io import read_exr, write_exr
+from ibl_dr.core.exr import read_exr, write_exr
 from ibl_dr.offline.capture import read_capture
 from ibl_dr.scene.spec import SceneError, load_scene
 

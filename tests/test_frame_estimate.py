@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 from ibl_dr.cli.main import main
-from ibl_dr.core.io import write_exr
+from ibl_dr.core.exr import write_exr
 from ibl_dr.evaluate.frames import SkyState, add_sensor_noise, render_frame, true_lighting
 from ibl_dr.evaluate.skies import sky_state
 from ibl_dr.evaluate.states import CIE_OVERCAST

@@ -15,7 +15,7 @@ import OpenEXR
 import pytest
 import trimesh
 
-from ibl_dr.core import io
+from ibl_dr.core import exr, io, mesh_io
 
 ROOT = Path(__file__).resolve().parents[1]
 PARK = ROOT / "tests" / "data" / "hdri" / "park.exr"
@@ -49,12 +49,12 @@ def _write_raw_exr(path: Path, channels: dict[str, np.ndarray]) -> None:
 def test_exr_round_trip_float_is_exact(tmp_path: Path, shape: tuple[int, ...]) -> None:
     img = _image(shape)
     path = tmp_path / "img.exr"
-    io.write_exr(path, img)
-    out = io.read_exr(path)
+    exr.write_exr(path, img)
+    out = exr.read_exr(path)
     assert out.dtype == np.float32
     assert out.shape == shape
     np.testing.assert_array_equal(out, img)
-    info = io.exr_info(path)
+    info = exr.exr_info(path)
     assert (info["width"], info["height"], info["parts"]) == (9, 6, 1)
     assert set(info["pixel_types"].values()) == {"FLOAT"}
     assert info["compression"] == "ZIP_COMPRESSION"
@@ -64,22 +64,22 @@ def test_exr_round_trip_float_is_exact(tmp_path: Path, shape: tuple[int, ...]) -
 def test_exr_round_trip_half_within_half_precision(tmp_path: Path, shape: tuple[int, ...]) -> None:
     img = _image(shape, seed=1)
     path = tmp_path / "img.exr"
-    io.write_exr(path, img, half=True)
-    out = io.read_exr(path)
+    exr.write_exr(path, img, half=True)
+    out = exr.read_exr(path)
     assert out.dtype == np.float32
     assert out.shape == shape
     # exactly what rounding to half gives, which is within half's relative precision 2**-11
     np.testing.assert_array_equal(out, img.astype(np.float16).astype(np.float32))
     np.testing.assert_allclose(out, img, rtol=2.0**-11)
-    assert set(io.exr_info(path)["pixel_types"].values()) == {"HALF"}
+    assert set(exr.exr_info(path)["pixel_types"].values()) == {"HALF"}
 
 
 def test_exr_float64_input_and_custom_single_channel_name(tmp_path: Path) -> None:
     img = _image((5, 7)).astype(np.float64)
     path = tmp_path / "depth.exr"
-    io.write_exr(path, img, channels=["Z"])
-    assert io.exr_info(path)["channels"] == ["Z"]
-    out, report = io.read_exr_with_report(path)
+    exr.write_exr(path, img, channels=["Z"])
+    assert exr.exr_info(path)["channels"] == ["Z"]
+    out, report = exr.read_exr_with_report(path)
     assert out.shape == (5, 7)
     np.testing.assert_array_equal(out, img.astype(np.float32))
     assert report.channels == ("Z",)
@@ -91,16 +91,16 @@ def test_exr_non_contiguous_input_is_written_correctly(tmp_path: Path) -> None:
     view = base.transpose(1, 0, 2)[:, ::-1]  # (6, 9, 3), non-contiguous
     assert not view.flags["C_CONTIGUOUS"]
     path = tmp_path / "view.exr"
-    io.write_exr(path, view)
-    np.testing.assert_array_equal(io.read_exr(path), view)
+    exr.write_exr(path, view)
+    np.testing.assert_array_equal(exr.read_exr(path), view)
 
 
 def test_exr_rgb_channel_order(tmp_path: Path) -> None:
     img = np.zeros((2, 3, 3), np.float32)
     img[..., 0], img[..., 1], img[..., 2] = 1.0, 2.0, 3.0
     path = tmp_path / "rgb.exr"
-    io.write_exr(path, img)
-    out = io.read_exr(path)
+    exr.write_exr(path, img)
+    out = exr.read_exr(path)
     assert out[0, 0].tolist() == [1.0, 2.0, 3.0]
 
 
@@ -126,10 +126,10 @@ def test_multi_part_exr_is_rejected(tmp_path: Path) -> None:
         ),
     ]
     OpenEXR.File(parts).write(str(path))
-    with pytest.raises(io.ExrError, match="2 parts") as err:
-        io.read_exr(path)
+    with pytest.raises(exr.ExrError, match="2 parts") as err:
+        exr.read_exr(path)
     assert str(path) in str(err.value)
-    info = io.exr_info(path)
+    info = exr.exr_info(path)
     assert info["parts"] == 2
     assert info["part_names"] == ["beauty", "depth"]
 
@@ -137,12 +137,12 @@ def test_multi_part_exr_is_rejected(tmp_path: Path) -> None:
 @pytest.mark.parametrize("keep_fraction", [0.02, 0.5, 0.98])
 def test_truncated_exr_raises_exr_error_naming_file(tmp_path: Path, keep_fraction: float) -> None:
     good = tmp_path / "good.exr"
-    io.write_exr(good, _image((32, 32, 3)))
+    exr.write_exr(good, _image((32, 32, 3)))
     data = good.read_bytes()
     bad = tmp_path / "truncated.exr"
     bad.write_bytes(data[: int(len(data) * keep_fraction)])
-    with pytest.raises(io.ExrError, match=r"truncated or corrupt|not a readable OpenEXR") as err:
-        io.read_exr(bad)
+    with pytest.raises(exr.ExrError, match=r"truncated or corrupt|not a readable OpenEXR") as err:
+        exr.read_exr(bad)
     assert str(bad) in str(err.value)
 
 
@@ -150,28 +150,28 @@ def test_non_exr_and_missing_files_raise_exr_error(tmp_path: Path) -> None:
     junk = tmp_path / "junk.exr"
     junk.write_text("this is not an OpenEXR file\n")
     for path in (junk, tmp_path / "missing.exr"):
-        with pytest.raises(io.ExrError) as err:
-            io.read_exr(path)
+        with pytest.raises(exr.ExrError) as err:
+            exr.read_exr(path)
         assert str(path) in str(err.value)
-        with pytest.raises(io.ExrError):
-            io.exr_info(path)
-    assert issubclass(io.ExrError, ValueError)
+        with pytest.raises(exr.ExrError):
+            exr.exr_info(path)
+    assert issubclass(exr.ExrError, ValueError)
 
 
 def test_unsupported_channel_set_is_rejected(tmp_path: Path) -> None:
     path = tmp_path / "xy.exr"
     _write_raw_exr(path, {"X": _image((3, 3)), "Y": _image((3, 3))})
-    with pytest.raises(io.ExrError, match="unsupported channel set"):
-        io.read_exr(path)
+    with pytest.raises(exr.ExrError, match="unsupported channel set"):
+        exr.read_exr(path)
 
 
 def test_bad_policy_value_is_value_error(tmp_path: Path) -> None:
     path = tmp_path / "a.exr"
-    io.write_exr(path, _image((2, 2)))
+    exr.write_exr(path, _image((2, 2)))
     with pytest.raises(ValueError, match="negative"):
-        io.read_exr(path, negative="clip")  # type: ignore[arg-type]
+        exr.read_exr(path, negative="clip")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="nonfinite"):
-        io.read_exr(path, nonfinite="keep")  # type: ignore[arg-type]
+        exr.read_exr(path, nonfinite="keep")  # type: ignore[arg-type]
 
 
 # ------------------------------------------------------------------------------------------
@@ -191,8 +191,8 @@ def _nonfinite_file(tmp_path: Path) -> tuple[Path, np.ndarray]:
 
 def test_nonfinite_raise_gives_count_and_positions(tmp_path: Path) -> None:
     path, _ = _nonfinite_file(tmp_path)
-    with pytest.raises(io.ExrError) as err:
-        io.read_exr(path)
+    with pytest.raises(exr.ExrError) as err:
+        exr.read_exr(path)
     msg = str(err.value)
     assert str(path) in msg
     assert "3 non-finite values (1 NaN, 2 inf)" in msg
@@ -201,8 +201,8 @@ def test_nonfinite_raise_gives_count_and_positions(tmp_path: Path) -> None:
 
 def test_nonfinite_repair_zeroes_and_logs(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     path, img = _nonfinite_file(tmp_path)
-    with caplog.at_level(logging.WARNING, logger="ibl_dr.core.io"):
-        out, report = io.read_exr_with_report(path, nonfinite="repair")
+    with caplog.at_level(logging.WARNING, logger="ibl_dr.core.exr"):
+        out, report = exr.read_exr_with_report(path, nonfinite="repair")
     assert (report.n_nan, report.n_inf, report.n_negative) == (1, 2, 0)
     assert report.repaired
     assert out[1, 2, 1] == 0.0 and out[3, 0, 2] == 0.0 and out[3, 5, 0] == 0.0
@@ -216,9 +216,9 @@ def test_nonfinite_repair_zeroes_and_logs(tmp_path: Path, caplog: pytest.LogCapt
 def test_clean_file_report(tmp_path: Path) -> None:
     path = tmp_path / "clean.exr"
     img = _image((3, 4, 4))
-    io.write_exr(path, img)
-    _, report = io.read_exr_with_report(path)
-    assert report == io.PixelReport(
+    exr.write_exr(path, img)
+    _, report = exr.read_exr_with_report(path)
+    assert report == exr.PixelReport(
         0, 0, 0, False, float(img.min()), float(img.max()), ("R", "G", "B", "A")
     )
 
@@ -227,31 +227,31 @@ def test_negative_policy_synthetic(tmp_path: Path) -> None:
     img = _image((3, 4))
     img[2, 1] = -0.5
     path = tmp_path / "neg.exr"
-    io.write_exr(path, img)  # negatives are legal to write
-    with pytest.raises(io.ExrError, match=r"1 negative values .*\(2, 1, 'Y'\)"):
-        io.read_exr(path)
-    kept = io.read_exr(path, negative="keep")
+    exr.write_exr(path, img)  # negatives are legal to write
+    with pytest.raises(exr.ExrError, match=r"1 negative values .*\(2, 1, 'Y'\)"):
+        exr.read_exr(path)
+    kept = exr.read_exr(path, negative="keep")
     assert kept[2, 1] == -0.5
-    fixed, report = io.read_exr_with_report(path, negative="repair")
+    fixed, report = exr.read_exr_with_report(path, negative="repair")
     assert fixed[2, 1] == 0.0 and report.n_negative == 1 and report.repaired
     assert report.min == -0.5
 
 
 def test_real_hdri_negative_pixels_detected_and_repaired(caplog: pytest.LogCaptureFixture) -> None:
-    kept, kept_report = io.read_exr_with_report(PARK, negative="keep")
+    kept, kept_report = exr.read_exr_with_report(PARK, negative="keep")
     expected = int((kept < 0).sum())
     assert expected > 0  # DWAB ringing: the data README documents negatives in park.exr
     assert kept_report.n_negative == expected
     assert not kept_report.repaired
     assert kept.shape == (256, 512, 3)
 
-    with pytest.raises(io.ExrError) as err:
-        io.read_exr(PARK)
+    with pytest.raises(exr.ExrError) as err:
+        exr.read_exr(PARK)
     assert f"{expected} negative values" in str(err.value)
     assert str(PARK) in str(err.value)
 
-    with caplog.at_level(logging.WARNING, logger="ibl_dr.core.io"):
-        fixed, report = io.read_exr_with_report(PARK, negative="repair")
+    with caplog.at_level(logging.WARNING, logger="ibl_dr.core.exr"):
+        fixed, report = exr.read_exr_with_report(PARK, negative="repair")
     assert report.n_negative == expected and report.repaired
     assert report.min == float(kept.min()) < 0
     assert fixed.min() >= 0.0
@@ -262,7 +262,7 @@ def test_real_hdri_negative_pixels_detected_and_repaired(caplog: pytest.LogCaptu
 
 
 def test_real_hdri_info_without_pixels() -> None:
-    info = io.exr_info(PARK)
+    info = exr.exr_info(PARK)
     assert (info["width"], info["height"], info["parts"]) == (512, 256, 1)
     assert sorted(info["channels"]) == ["B", "G", "R"]
     assert set(info["pixel_types"].values()) == {"HALF"}
@@ -280,7 +280,7 @@ def test_write_exr_refuses_nonfinite(tmp_path: Path, bad: float) -> None:
     img[0, 1, 2] = bad
     path = tmp_path / "bad.exr"
     with pytest.raises(ValueError, match="non-finite") as err:
-        io.write_exr(path, img)
+        exr.write_exr(path, img)
     assert str(path) in str(err.value)
     assert not path.exists()
     assert _leftovers(tmp_path) == []
@@ -291,38 +291,38 @@ def test_write_exr_refuses_half_overflow(tmp_path: Path) -> None:
     img[2, 2] = 70000.0
     path = tmp_path / "big.exr"
     with pytest.raises(ValueError, match="65504") as err:
-        io.write_exr(path, img, half=True)
+        exr.write_exr(path, img, half=True)
     assert "70000" in str(err.value) and str(path) in str(err.value)
     assert not path.exists()
-    io.write_exr(path, img, half=False)  # FLOAT holds it
-    assert io.read_exr(path)[2, 2] == 70000.0
-    img[2, 2] = io.HALF_MAX  # the max itself is representable
-    io.write_exr(path, img, half=True)
-    assert io.read_exr(path)[2, 2] == io.HALF_MAX
+    exr.write_exr(path, img, half=False)  # FLOAT holds it
+    assert exr.read_exr(path)[2, 2] == 70000.0
+    img[2, 2] = exr.HALF_MAX  # the max itself is representable
+    exr.write_exr(path, img, half=True)
+    assert exr.read_exr(path)[2, 2] == exr.HALF_MAX
 
 
 @pytest.mark.parametrize("shape", [(5,), (4, 4, 2), (4, 4, 5), (2, 2, 2, 3)])
 def test_write_exr_shape_errors(tmp_path: Path, shape: tuple[int, ...]) -> None:
     with pytest.raises(ValueError, match=str(shape).replace("(", r"\(").replace(")", r"\)")):
-        io.write_exr(tmp_path / "s.exr", np.ones(shape, np.float32))
+        exr.write_exr(tmp_path / "s.exr", np.ones(shape, np.float32))
 
 
 def test_write_exr_rejects_bad_channels_and_dtype(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="channels"):
-        io.write_exr(tmp_path / "c.exr", _image((2, 2, 3)), channels=["R", "G"])
+        exr.write_exr(tmp_path / "c.exr", _image((2, 2, 3)), channels=["R", "G"])
     with pytest.raises(ValueError, match="channels"):
-        io.write_exr(tmp_path / "c.exr", _image((2, 2, 3)), channels=["R", "R", "B"])
+        exr.write_exr(tmp_path / "c.exr", _image((2, 2, 3)), channels=["R", "R", "B"])
     with pytest.raises(ValueError, match="floating"):
-        io.write_exr(tmp_path / "c.exr", np.ones((2, 2, 3), np.uint8))
+        exr.write_exr(tmp_path / "c.exr", np.ones((2, 2, 3), np.uint8))
     assert list(tmp_path.iterdir()) == []
 
 
 def test_write_exr_replaces_existing_file_atomically(tmp_path: Path) -> None:
     path = tmp_path / "img.exr"
-    io.write_exr(path, _image((3, 3), seed=1))
+    exr.write_exr(path, _image((3, 3), seed=1))
     new = _image((3, 3), seed=2)
-    io.write_exr(path, new)
-    np.testing.assert_array_equal(io.read_exr(path), new)
+    exr.write_exr(path, new)
+    np.testing.assert_array_equal(exr.read_exr(path), new)
     assert [p.name for p in tmp_path.iterdir()] == ["img.exr"]
 
 
@@ -396,11 +396,11 @@ def test_write_json_atomic_refuses_nan_and_keeps_old(tmp_path: Path, bad: float)
 
 
 def test_load_real_meshes() -> None:
-    bunny = io.load_mesh(BUNNY)
+    bunny = mesh_io.load_mesh(BUNNY)
     assert isinstance(bunny, trimesh.Trimesh)
-    report = io.mesh_report(bunny)
+    report = mesh_io.mesh_report(bunny)
     assert report.n_faces == 5648 and report.watertight
-    suzi = io.mesh_report(io.load_mesh(SUZI))
+    suzi = mesh_io.mesh_report(mesh_io.load_mesh(SUZI))
     assert suzi.n_faces == 14842 and not suzi.watertight
 
 
@@ -410,8 +410,8 @@ def test_glb_without_dracopy_is_mesh_error(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setitem(sys.modules, "DracoPy", None)
     raw = trimesh.load(str(BUNNY), force="mesh", process=False)
     assert not np.asarray(raw.vertices).any()  # the silent failure this guards against
-    with pytest.raises(io.MeshError, match="DracoPy") as err:
-        io.load_mesh(BUNNY)
+    with pytest.raises(mesh_io.MeshError, match="DracoPy") as err:
+        mesh_io.load_mesh(BUNNY)
     assert str(BUNNY) in str(err.value)
     assert "NOT importable" in str(err.value)
 
@@ -427,8 +427,8 @@ def _minimal_glb(doc: dict) -> bytes:
 def test_glb_with_no_geometry_is_mesh_error(tmp_path: Path) -> None:
     path = tmp_path / "empty.glb"
     path.write_bytes(_minimal_glb({"asset": {"version": "2.0"}, "scenes": [{"nodes": []}]}))
-    with pytest.raises(io.MeshError, match="DracoPy") as err:
-        io.load_mesh(path)
+    with pytest.raises(mesh_io.MeshError, match="DracoPy") as err:
+        mesh_io.load_mesh(path)
     assert str(path) in str(err.value)
 
 
@@ -448,8 +448,8 @@ def test_glb_with_no_geometry_is_mesh_error(tmp_path: Path) -> None:
 def test_empty_mesh_files_are_mesh_errors(tmp_path: Path, name: str, text: str) -> None:
     path = tmp_path / name
     path.write_text(text)
-    with pytest.raises(io.MeshError) as err:
-        io.load_mesh(path)
+    with pytest.raises(mesh_io.MeshError) as err:
+        mesh_io.load_mesh(path)
     assert str(path) in str(err.value)
     assert "DracoPy" not in str(err.value)
 
@@ -460,10 +460,10 @@ def test_missing_unreadable_and_unsupported_mesh_files(tmp_path: Path) -> None:
     other = tmp_path / "mesh.xyz"
     other.write_text("1 2 3\n")
     for path in (tmp_path / "missing.obj", junk, other):
-        with pytest.raises(io.MeshError) as err:
-            io.load_mesh(path)
+        with pytest.raises(mesh_io.MeshError) as err:
+            mesh_io.load_mesh(path)
         assert str(path) in str(err.value)
-    assert issubclass(io.MeshError, ValueError)
+    assert issubclass(mesh_io.MeshError, ValueError)
 
 
 def test_scene_is_concatenated_with_node_transforms(tmp_path: Path) -> None:
@@ -475,7 +475,7 @@ def test_scene_is_concatenated_with_node_transforms(tmp_path: Path) -> None:
     scene.add_geometry(box, node_name="b", geom_name="box", transform=shift)
     path = tmp_path / "two.glb"
     scene.export(str(path))
-    mesh = io.load_mesh(path)
+    mesh = mesh_io.load_mesh(path)
     assert len(mesh.faces) == 24 and len(mesh.vertices) == 16  # nothing merged
     np.testing.assert_allclose(mesh.bounds, [[-0.5, -0.5, -0.5], [10.5, 0.5, 0.5]])
 
@@ -508,17 +508,17 @@ def _tetra_with_defects() -> trimesh.Trimesh:
 
 def test_mesh_report_and_clean_mesh(caplog: pytest.LogCaptureFixture) -> None:
     mesh = _tetra_with_defects()
-    report = io.mesh_report(mesh)
+    report = mesh_io.mesh_report(mesh)
     assert (report.n_vertices, report.n_faces) == (6, 7)
     assert (report.n_degenerate, report.n_duplicate) == (2, 1)
     assert not report.watertight
     assert report.bounds == ((0.0, 0.0, 0.0), (5.0, 5.0, 5.0))
 
-    with caplog.at_level(logging.INFO, logger="ibl_dr.core.io"):
-        cleaned, removed = io.clean_mesh(mesh)
+    with caplog.at_level(logging.INFO, logger="ibl_dr.core.mesh_io"):
+        cleaned, removed = mesh_io.clean_mesh(mesh)
     assert removed == {"degenerate_faces": 2, "duplicate_faces": 1, "unreferenced_vertices": 2}
     assert len(mesh.faces) == 7  # input untouched
-    after = io.mesh_report(cleaned)
+    after = mesh_io.mesh_report(cleaned)
     assert (after.n_vertices, after.n_faces, after.n_degenerate, after.n_duplicate) == (4, 4, 0, 0)
     assert after.watertight and after.winding_consistent
     assert any("2 degenerate faces" in r.getMessage() for r in caplog.records)
@@ -530,15 +530,15 @@ def test_load_mesh_keeps_defects_for_reporting(tmp_path: Path) -> None:
     lines = [f"v {x:g} {y:g} {z:g}" for x, y, z in mesh.vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces]
     path.write_text("\n".join(lines) + "\n")
-    report = io.mesh_report(io.load_mesh(path))
+    report = mesh_io.mesh_report(mesh_io.load_mesh(path))
     assert (report.n_faces, report.n_degenerate, report.n_duplicate) == (7, 2, 1)
 
 
 def test_all_degenerate_mesh_is_mesh_error(tmp_path: Path) -> None:
     path = tmp_path / "flat.ply"
     trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], process=False).export(path)
-    with pytest.raises(io.MeshError, match="degenerate"):
-        io.load_mesh(path)
+    with pytest.raises(mesh_io.MeshError, match="degenerate"):
+        mesh_io.load_mesh(path)
 
 
 def test_io_does_not_import_renderers() -> None:

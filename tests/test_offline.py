@@ -11,7 +11,7 @@ import pytest
 from helpers import open_ground, yard_capture
 
 from ibl_dr.cli.offline import pd_from_shadows, run_offline
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.offline import transport as O
 from ibl_dr.offline.albedo import inverse_gi, naive_albedo, smooth_irradiance
 from ibl_dr.offline.sky import complete_sky, fit_sky, sunsky_sky_map

@@ -10,7 +10,7 @@ import pytest
 
 from ibl_dr.augment.augmenter import Augmenter
 from ibl_dr.augment.planner import EffectPlanner
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.lighting import volume as V
 from ibl_dr.offline import transport as O
 from ibl_dr.render.realtime import Lighting, RealtimeRenderer

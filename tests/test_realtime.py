@@ -18,8 +18,8 @@ import pytest
 
 from ibl_dr.cli.main import main
 from ibl_dr.core.envmap import sh9_irradiance
+from ibl_dr.core.exr import read_exr, write_exr
 from ibl_dr.core.geometry import TriangleMesh, box
-from ibl_dr.core.io import read_exr, write_exr
 from ibl_dr.lighting import volume as V
 from ibl_dr.lighting.occlusion import (
     multi_bounce,

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.core.io import write_exr
+from ibl_dr.core.exr import write_exr
 from ibl_dr.sequence.folder import generate, read_sequence
 from ibl_dr.sequence.replay import CSV_COLUMNS, _StopOnSigint, replay
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibl_dr.core.io import write_exr
+from ibl_dr.core.exr import write_exr
 from ibl_dr.scene.spec import SceneError, _mesh_from_file, load_scene, surface_mesh, virtual_mesh
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from ibl_dr.core.conventions import pixel_solid_angles
 from ibl_dr.core.envmap import irradiance, sh9_irradiance, sh9_project
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.offline.albedo import inverse_gi, naive_albedo
 from ibl_dr.offline.sky import horizontal_sky_irradiance, sunsky_sky_map
 from ibl_dr.render.mitsuba_check import darkening_factor
@@ -210,7 +210,8 @@ def test_inverse_gi_does_not_diverge(yard, capture):
 _WRITER = textwrap.dedent(
     """
     import sys, numpy as np
-    from ibl_dr.core.io import write_exr, write_json_atomic
+    from ibl_dr.core.exr import write_exr
+    from ibl_dr.core.io import write_json_atomic
     exr, js = sys.argv[1], sys.argv[2]
     a = [np.full((1024, 1024, 3), v, np.float32) for v in (1.0, 2.0)]
     k = 0

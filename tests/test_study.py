@@ -14,7 +14,7 @@ from ibl_dr.augment.augmenter import Augmenter
 from ibl_dr.cli import study
 from ibl_dr.cli.study import configurations, markdown, pareto_front, summarise
 from ibl_dr.core.envmap import sh9_irradiance
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.lighting.relight import load_envmaps
 from ibl_dr.scene.spec import load_scene
 

@@ -35,7 +35,8 @@ import numpy as np
 
 from ibl_dr.augment.augmenter import Augmenter
 from ibl_dr.core.display import auto_exposure, to_display
-from ibl_dr.core.io import json_safe, portable_name, write_exr, write_json_atomic, write_png
+from ibl_dr.core.exr import write_exr
+from ibl_dr.core.io import json_safe, portable_name, write_json_atomic, write_png
 from ibl_dr.core.machine import one_line
 from ibl_dr.core.paths import cache_dir, default_offline_dir
 from ibl_dr.evaluate import differential as DF

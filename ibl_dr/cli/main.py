@@ -53,7 +53,7 @@ def _cmd_env(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from ibl_dr.core.io import exr_info
+    from ibl_dr.core.exr import exr_info
     from ibl_dr.scene.spec import load_scene, probe_grid_coverage
     from ibl_dr.scene.sun import sun_position
 
@@ -107,7 +107,7 @@ def _mesh_summary(name: str, path) -> dict:
     """A virtual object's mesh as loaded (``load_mesh`` refuses a missing, empty or all-degenerate
     one by name): counts, degenerate/duplicate faces (the renderer drops them), watertightness
     (a caster that is not closed casts through a shadow map, not a shadow volume)."""
-    from ibl_dr.core.io import load_mesh, mesh_report
+    from ibl_dr.core.mesh_io import load_mesh, mesh_report
 
     r = mesh_report(load_mesh(path))
     return {
@@ -245,7 +245,8 @@ def _cmd_sun(args) -> int:
 def _cmd_render(args) -> int:
     from ibl_dr.augment.augmenter import Augmenter
     from ibl_dr.core.display import to_display
-    from ibl_dr.core.io import json_safe, write_exr, write_json_atomic, write_png
+    from ibl_dr.core.exr import write_exr
+    from ibl_dr.core.io import json_safe, write_json_atomic, write_png
 
     scene, offline, when, frame = _frame_args(args)
     out = Path(args.out)

@@ -29,7 +29,8 @@ import numpy as np
 
 from ibl_dr.core import backend
 from ibl_dr.core.display import contact_sheet, normals_to_display, to_display
-from ibl_dr.core.io import write_exr, write_figure, write_json_atomic, write_png, write_text_atomic
+from ibl_dr.core.exr import write_exr
+from ibl_dr.core.io import write_figure, write_json_atomic, write_png, write_text_atomic
 from ibl_dr.core.machine import describe, one_line
 from ibl_dr.core.paths import default_offline_dir
 from ibl_dr.evaluate.metrics import mean_abs_rel_error, truth_albedo_envmap

@@ -22,7 +22,8 @@ import numpy as np
 
 from ibl_dr.core import backend
 from ibl_dr.core.display import contact_sheet, normals_to_display, to_display
-from ibl_dr.core.io import write_exr, write_json_atomic, write_png
+from ibl_dr.core.exr import write_exr
+from ibl_dr.core.io import write_json_atomic, write_png
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline.capture import read_capture

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibl_dr.core.io import portable_name, read_exr, write_exr
+from ibl_dr.core.exr import read_exr, write_exr
+from ibl_dr.core.io import portable_name
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline.sky import horizontal_sky_irradiance, sunsky_sky_map

@@ -33,7 +33,7 @@ import numpy as np
 
 from ibl_dr.core.conventions import SUN_RADIUS_DEG, pixel_directions
 from ibl_dr.core.envmap import rotate_azimuth
-from ibl_dr.core.io import read_exr_with_report
+from ibl_dr.core.exr import read_exr_with_report
 from ibl_dr.evaluate.frames import SkyState, true_lighting
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline.capture_sun import detect_sun, remove_sun

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.core.kernels import relight as relight_kernel
 from ibl_dr.offline import transport as O
 from ibl_dr.offline.cie import cie_sky_map

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ibl_dr.core.io import read_exr_with_report
+from ibl_dr.core.exr import read_exr_with_report
 from ibl_dr.scene.spec import Scene, SceneError
 
 

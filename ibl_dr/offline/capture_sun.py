@@ -107,7 +107,8 @@ from scipy.ndimage import gaussian_filter1d
 
 from ibl_dr.core.conventions import pixel_directions, pixel_solid_angles
 from ibl_dr.core.envmap import check_radiance
-from ibl_dr.core.io import HALF_MAX, json_safe, read_exr_with_report
+from ibl_dr.core.exr import HALF_MAX, read_exr_with_report
+from ibl_dr.core.io import json_safe
 from ibl_dr.scene.sun import angles_from_direction
 
 __all__ = [

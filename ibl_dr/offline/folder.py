@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ibl_dr import __version__
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.scene.spec import Scene
 
 #: Settings of a full run, of the per-frame pipeline's maps alone (``pipeline``: the demo) and

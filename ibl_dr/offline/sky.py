@@ -21,7 +21,7 @@ import numpy as np
 
 from ibl_dr.core.conventions import pixel_directions, pixel_solid_angles
 from ibl_dr.core.envmap import rotate_azimuth
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 

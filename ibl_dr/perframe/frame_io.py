@@ -3,8 +3,8 @@
 Formats (chosen by the file's extension, case-insensitive):
 
 ``.exr`` — linear, scene-referred radiance (``source = "exr"``)
-    Read by :func:`ibl_dr.core.io.read_exr` with its default policy: NaN/inf or negative values
-    raise an :class:`ibl_dr.core.io.ExrError` naming the file (nothing is repaired). RGB or RGBA
+    Read by :func:`ibl_dr.core.exr.read_exr` with its default policy: NaN/inf or negative values
+    raise an :class:`ibl_dr.core.exr.ExrError` naming the file (nothing is repaired). RGB or RGBA
     (alpha dropped); a one-channel file is refused. No pixel is flagged saturated: an EXR carries no
     clipping level.
 ``.png``, ``.jpg``, ``.jpeg`` — 8-bit sRGB (``source = "srgb8"``)
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 
 __all__ = ["FRAME_SUFFIXES", "Frame", "read_frame"]
 

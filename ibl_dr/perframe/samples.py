@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibl_dr.core.io import read_exr
+from ibl_dr.core.exr import read_exr
 from ibl_dr.core.kernels import footprint_mean
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R

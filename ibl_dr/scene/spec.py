@@ -21,7 +21,7 @@ import numpy as np
 
 from ibl_dr.core.conventions import check_rigid, look_at
 from ibl_dr.core.geometry import TriangleMesh, box, cylinder, pose_matrix, quad
-from ibl_dr.core.io import load_mesh
+from ibl_dr.core.mesh_io import load_mesh
 from ibl_dr.scene.sun import Site, parse_time
 
 log = logging.getLogger(__name__)

@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ibl_dr.core.io import write_exr, write_json_atomic, write_png, write_text_atomic
+from ibl_dr.core.exr import write_exr
+from ibl_dr.core.io import write_json_atomic, write_png, write_text_atomic
 from ibl_dr.evaluate.frames import add_sensor_noise, render_frame, true_lighting
 from ibl_dr.evaluate.skies import sky_state
 from ibl_dr.perframe.frame_io import read_frame
