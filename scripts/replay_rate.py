@@ -20,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from ibl_dr.sequence.folder import read_sequence
-from ibl_dr.sequence.replay import replay
+from ibl_dr.sequence.replay import ReplayOptions, replay
 
 
 def _rss_mib() -> float:
@@ -57,8 +57,8 @@ def main() -> None:
             rebuilt = row["sun_maps_rebuilt"] or row.get("smooth_maps_rebuilt")
             rss.append((int(row["index"]), round(_rss_mib()), bool(rebuilt)))
 
-        rep = replay(a.scene, seq, Path(tmp) / "out", offline=a.offline, every=10**9,
-                     progress=True, on_frame=on_frame)  # fmt: skip
+        rep = replay(a.scene, seq, Path(tmp) / "out", ReplayOptions(every=10**9),
+                     offline=a.offline, progress=True, on_frame=on_frame)  # fmt: skip
     steady = [r for r in rss if not r[2]]
     half = [m for k, m, _ in steady if k >= a.frames // 4]
     print(json.dumps({

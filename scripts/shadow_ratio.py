@@ -24,15 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from ibl_dr.augment.augmenter import Augmenter
-from ibl_dr.cli.study import _checked_scene
-from ibl_dr.core.display import auto_exposure, to_display
 from ibl_dr.core.io import write_text_atomic
 from ibl_dr.core.machine import one_line
 from ibl_dr.core.paths import cache_dir
 from ibl_dr.evaluate.frames import cached_frame
-from ibl_dr.evaluate.metrics import delta_e2000, regions_of
+from ibl_dr.evaluate.metrics import regions_of
 from ibl_dr.evaluate.references import FRAME_SPP, cached_reference
-from ibl_dr.evaluate.states import STATES
+from ibl_dr.evaluate.score import score_frame
+from ibl_dr.evaluate.states import states_of
+from ibl_dr.scene.spec import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -40,13 +40,13 @@ sys.path.insert(0, str(ROOT))
 
 def scene_rows(name: str, supersample: int, sun_samples: int) -> list[str]:
 
-    scene = _checked_scene(ROOT / "scenes" / name)
+    scene = load_scene(ROOT / "scenes" / name)
     cache = cache_dir()
     rows = []
     with Augmenter(scene, ROOT / "results" / "offline" / name) as base:
         opts = {"supersample": supersample, "sun_samples": sun_samples}
         aug = base.variant(**opts) if (supersample, sun_samples) != (1, 1) else base
-        for ls in STATES[name]:
+        for ls in states_of(scene, who="shadow_ratio"):
             label = ls.label
             when, state = ls.state(scene)
             B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=cache / "frames")
@@ -57,8 +57,7 @@ def scene_rows(name: str, supersample: int, sun_samples: int) -> list[str]:
             aug.frame(B, when)  # the per-sun maps
             aug.estimator.reset_draws()
             a = aug.frame(B, when)
-            k = auto_exposure(ref.R)
-            dE = delta_e2000(to_display(a.hdr, exposure=k), to_display(ref.R, exposure=k))
+            dE = score_frame(a.hdr, ref, {}, additive=False, noise=False).delta_e
             k_true = (ref.R[shade] / B[shade]).mean(-1)
             k_ours = (a.hdr[shade] / B[shade]).mean(-1)
             sun = ref.shadow_on_real[shade]

@@ -1,5 +1,6 @@
 """The ``ibl-dr`` command line: real runs, one-line errors with exit status 2."""
 
+import ast
 import json
 import subprocess
 import sys
@@ -42,6 +43,40 @@ def test_bad_scene_is_one_line_error_without_traceback(tmp_path):
     assert "scene.toml" in r.stderr and "sizee" in r.stderr
     r = _cli("--debug", "info", str(tmp_path))
     assert r.returncode != 0 and "Traceback" in r.stderr
+
+
+def test_every_subcommand_has_a_handler_function():
+    """``COMMANDS`` names one ``module:function`` per subcommand, and that function exists (read
+    from the module's source: importing the command modules would load Mitsuba and OpenGL)."""
+    from ibl_dr.cli.main import COMMANDS, build_parser
+
+    (sub,) = [a for a in build_parser()._actions if a.dest == "command"]
+    assert list(sub.choices) == list(COMMANDS)
+    for target in COMMANDS.values():
+        module, _, name = target.partition(":")
+        path = ROOT.joinpath(*module.split(".")).with_suffix(".py")
+        defs = {n.name for n in ast.parse(path.read_text()).body if isinstance(n, ast.FunctionDef)}
+        assert name in defs, f"{target}: no such function"
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["info", "scenes/courtyard"]])
+def test_help_and_info_load_no_renderer(argv):
+    """The command modules are imported only when their command runs: ``--help`` and ``info``
+    load neither Mitsuba/Dr.Jit nor OpenGL nor numba."""
+    code = (
+        "import contextlib, io, sys\n"
+        "from ibl_dr.cli.main import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n"
+        f"        main({argv!r})\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(sorted({m.split('.')[0] for m in sys.modules}"
+        " & {'mitsuba', 'drjit', 'OpenGL', 'numba'}))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
 
 
 def test_solar_reports_night_without_a_direction():

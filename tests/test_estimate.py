@@ -1,4 +1,5 @@
-"""Tests for ibl_dr.perframe.estimate: Pa, Pd from pixel samples (Jensen, Andersen & Madsen 2006,
+"""Tests for ibl_dr.perframe.estimate (and its consensus, irls, uncertainty and temporal
+modules): Pa, Pd from pixel samples (Jensen, Andersen & Madsen 2006,
 and the 3-term model with the sun's bounce light).
 
 Samples are rendered here by the model's own equation,
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -18,16 +20,10 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.stats import binom
 
-from ibl_dr.perframe.estimate import (
-    PACK_ROWS,
-    Estimate,
-    TemporalFilter,
-    cluster_jackknife,
-    estimate,
-    sample_pixels,
-    sun_visible_rule,
-    time_estimate,
-)
+from ibl_dr.perframe.estimate import Estimate, estimate, sample_pixels, sun_visible_rule
+from ibl_dr.perframe.pack import PACK, PACK_ROWS, pack_columns
+from ibl_dr.perframe.temporal import TemporalFilter
+from ibl_dr.perframe.uncertainty import cluster_jackknife
 
 PA = np.array([0.35, 0.45, 0.60])  # a bluish sky
 PD = np.array([1.50, 1.40, 1.20])  # a yellowish sun (sunsky units at ~50° elevation)
@@ -511,6 +507,35 @@ def test_sample_pixels_rejects_bad_input(mask, n, pattern):
         sample_pixels(mask, n)
 
 
+def _synthetic(n: int, rng, *, noise: float = 0.01, outliers: float = 0.1):
+    """A 3-term sample set (half sunlit) with multiplicative noise and gross outliers."""
+    Pa = np.array([0.35, 0.45, 0.6])
+    Pd = np.array([1.5, 1.4, 1.2])
+    rho = rng.uniform(0.1, 0.9, (n, 3))
+    c = rng.uniform(0.2, 1.0, (n, 3))
+    s = (rng.random(n) < 0.5).astype(float)
+    nl = rng.uniform(-0.2, 1.0, n)
+    b = rng.uniform(0.0, 0.2, (n, 3))
+    I = rho / np.pi * (c * Pa + Pd * ((s * np.maximum(nl, 0))[:, None] + b))
+    I *= 1 + noise * rng.standard_normal((n, 3))
+    bad = rng.random(n) < outliers
+    I[bad] *= 3.0
+    return I, rho, c, s, nl, b
+
+
+def time_estimate(n: int = 500, repeats: int = 200, *, seed: int = 0) -> float:
+    """Median wall time in seconds of one :func:`estimate` call on ``n`` synthetic samples
+    (3-term, 1 % noise, 10 % outliers), over ``repeats`` calls (docs/ESTIMATE.md quotes it)."""
+    args = _synthetic(n, np.random.default_rng(seed))
+    estimate(*args)  # warm-up
+    times = np.empty(repeats)
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        estimate(*args)
+        times[k] = time.perf_counter() - t0
+    return float(np.median(times))
+
+
 def test_time_estimate_helper_returns_seconds():
     t = time_estimate(n=100, repeats=3)
     assert isinstance(t, float) and 0 < t < 10
@@ -628,7 +653,9 @@ def test_compiled_kernels_equal_the_numpy_reference():
     random sample sets with outliers, overcast and all-shadow cases, with and without the
     regressor-noise correction: the same inliers, iterations and notes, and Pa, Pd equal to
     rounding (the sums run in a different order)."""
+    import ibl_dr.perframe.consensus as CS
     import ibl_dr.perframe.estimate as E
+    import ibl_dr.perframe.irls as IR
 
     rng = np.random.default_rng(7)
     worst = 0.0
@@ -649,9 +676,9 @@ def test_compiled_kernels_equal_the_numpy_reference():
             kw.update(c_var=(0.01 * c) ** 2, b_var=(0.02 * b) ** 2)
         fast = E.estimate(I, rho, c, s, nl, b, **kw)
         with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(E, "_refine_fast", E._refine_numpy)
-            mp.setattr(E, "_consensus_loss", E._consensus_loss_reference)
-            mp.setattr(E, "_hypotheses_fast", E._hypotheses)
+            mp.setattr(E, "refine_fast", IR.refine_numpy)
+            mp.setattr(CS, "consensus_loss", CS.consensus_loss_reference)
+            mp.setattr(CS, "hypotheses_fast", CS.hypotheses)
             ref = E.estimate(I, rho, c, s, nl, b, **kw)
         assert (fast.iterations, fast.n_used, fast.reason) == (
             ref.iterations,
@@ -669,38 +696,33 @@ def test_compiled_kernels_equal_the_numpy_reference():
 
 
 def _pack(d) -> np.ndarray:
-    """The estimate's channel-first column pack (ibl_dr.perframe.estimate.PACK_ROWS) of a
-    sample set."""
+    """The estimate's channel-first column pack (ibl_dr.perframe.pack.PACK) of a sample set."""
 
-    n = len(d["s"])
-    X = np.zeros((PACK_ROWS, n))
-    X[0:3], X[3:6], X[6], X[7] = d["rho"].T, d["c"].T, d["s"], d["n_dot_l"]
-    X[8:11] = d["b"].T
-    return X
+    return pack_columns(d["rho"], d["c"], d["s"], d["n_dot_l"], d["b"])
 
 
 def test_cluster_sums_compiled_equal_the_numpy_reference():
     """ibl_dr.core.kernels.cluster_sums against its numpy reference, 2- and 3-term, with outliers,
     zero predictions and a zero albedo (z = inf: out of the sums in both)."""
-    import ibl_dr.perframe.estimate as E
+    import ibl_dr.perframe.uncertainty as U
 
     rng = np.random.default_rng(11)
     for trial in range(40):
         n = int(rng.integers(5, 700))
-        X = np.zeros((E.PACK_ROWS, n))
-        X[0:3] = rng.uniform(0.05, 0.9, (3, n))
-        X[3:6] = rng.uniform(0.0, 1.0, (3, n)) * (rng.random(n) > 0.05)
-        X[6], X[7] = rng.random(n) < 0.6, rng.uniform(-0.3, 1, n)
-        X[8:11] = rng.uniform(0, 0.3, (3, n))
-        X[0, 0] = 0.0  # z = inf
+        X = np.zeros((PACK_ROWS, n))
+        X[PACK.rho] = rng.uniform(0.05, 0.9, (3, n))
+        X[PACK.c] = rng.uniform(0.0, 1.0, (3, n)) * (rng.random(n) > 0.05)
+        X[PACK.s], X[PACK.n_dot_l] = rng.random(n) < 0.6, rng.uniform(-0.3, 1, n)
+        X[PACK.b] = rng.uniform(0, 0.3, (3, n))
+        X[PACK.rho.start, 0] = 0.0  # z = inf
         Pa, Pd = rng.uniform(0.1, 1, 3), rng.uniform(0, 3, 3) * (trial % 4 != 0)
         I = rng.uniform(0.0, 1.0, (n, 3))
         tau = rng.uniform(0.05, 2.0, 3)
         lab = rng.integers(0, int(rng.integers(1, 12)), n)
         G = int(lab.max()) + 1
         for three in (True, False):
-            ref = E._cluster_sums_numpy(I, X, Pa, Pd, tau, three, lab, G)
-            fast = E._cluster_sums(I, X, Pa, Pd, tau, three, lab, G)
+            ref = U.cluster_sums_numpy(I, X, Pa, Pd, tau, three, lab, G)
+            fast = U.cluster_sums(I, X, Pa, Pd, tau, three, lab, G)
             assert np.isfinite(fast).all()
             np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
 

@@ -11,19 +11,21 @@ import numpy as np
 import pytest
 
 from ibl_dr.cli.main import main
+from ibl_dr.core.display import auto_exposure
 from ibl_dr.core.io import portable_name
 from ibl_dr.evaluate import differential as DF
 from ibl_dr.evaluate.frames import SkyState, render_frame
 from ibl_dr.evaluate.metrics import delta_e2000, region_metrics
-from ibl_dr.evaluate.references import reference_task
+from ibl_dr.evaluate.references import Reference, reference_task
+from ibl_dr.evaluate.score import score_frame
 from ibl_dr.evaluate.skies import sky_state
 from ibl_dr.evaluate.states import STATES
 from ibl_dr.lighting import volume as V
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline import transport as O
+from ibl_dr.render.frame import Lighting
 from ibl_dr.render.mitsuba_check import reference_layer
-from ibl_dr.render.realtime import Lighting
 from ibl_dr.scene.spec import load_scene
 from ibl_dr.scene.sun import sun_position
 from ibl_dr.sequence.folder import run_tasks
@@ -166,6 +168,27 @@ def test_delta_e2000_and_region_metrics():
     assert r["pixels"] == 2 and abs(r["delta_e2000_mean"] - dE[0, 0] / 2) < 1e-12
     assert abs(r["rel_error_mean"] - 0.1) < 1e-9 and abs(r["rmse_rel"] - 0.1) < 1e-9
     assert region_metrics(hdr, hdr, dE, np.zeros_like(m))["delta_e2000_mean"] is None
+
+
+def test_score_frame_scores_every_region_against_both_forms():
+
+    rng = np.random.default_rng(0)
+    R = rng.uniform(0.05, 0.5, (6, 8, 3))
+    halves = np.stack([R * 1.02, R * 0.98])
+    m = np.zeros((6, 8), bool)
+    m[1:3, 1:4] = True
+    regions = {"object": m, "shadow": ~m}
+    ref = Reference(R, R * 1.1, halves, m, ~m, np.zeros((6, 8), np.int32), 64, 0.01)
+    same = score_frame(R, ref, regions)
+    assert np.all(same.delta_e == 0) and same.metrics["object"]["delta_e2000_mean"] == 0
+    assert same.additive["object"] > 0 and same.noise_floor["shadow"] > 0
+    assert same.exposure == auto_exposure(R) and same.ref8.dtype == np.uint8
+    s = score_frame(R * 1.2, ref, regions, exposure=2.0, additive=False, noise=False)
+    assert s.additive is None and s.noise_floor is None and s.exposure == 2.0
+    assert s.metrics["shadow"]["pixels"] == int((~m).sum())
+    assert abs(s.metrics["object"]["rel_error_mean"] - 0.2) < 1e-9
+    one_pass = dataclasses.replace(ref, R_half=np.zeros((0, 6, 8, 3)))
+    assert score_frame(R, one_pass, regions).noise_floor == {"object": None, "shadow": None}
 
 
 @pytest.mark.mitsuba

@@ -138,7 +138,7 @@ def test_check_offline_dir_names_what_is_missing_or_foreign(tmp_path):
     (tmp_path / "offline.json").write_text(json.dumps(rep))
     with pytest.raises(ValueError, match="stale"):
         check_offline_dir(scene, tmp_path)
-    assert check_offline_dir(scene, tmp_path, check_cache_key=False) == rep
+    assert check_offline_dir(scene, tmp_path, check_cache_key=False).json == rep
 
 
 def test_cli_estimate_input_errors_exit_2(tmp_path, capsys):

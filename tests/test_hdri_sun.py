@@ -21,7 +21,8 @@ from scipy.integrate import quad
 from ibl_dr.core.conventions import pixel_directions, pixel_solid_angles, row_theta_bounds
 from ibl_dr.core.envmap import irradiance
 from ibl_dr.core.exr import read_exr
-from ibl_dr.offline.capture_sun import detect_sun, detect_sun_file, remove_sun, sun_command
+from ibl_dr.offline.capture_sun import detect_sun, detect_sun_file, sun_command
+from ibl_dr.offline.sun_removal import remove_sun
 from ibl_dr.scene.spec import load_scene
 from ibl_dr.scene.sun import direction_from_angles, sun_position
 

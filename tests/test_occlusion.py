@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 
 from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.core.conventions import SUN_RADIUS_DEG
 from ibl_dr.core.envmap import SH_Y00
 from ibl_dr.lighting.occlusion import (
     object_self_occlusion,
     object_sky_occlusion,
     stratified_cosine_rays,
 )
-from ibl_dr.render.realtime import SUN_RADIUS_DEG, sun_disc_directions
+from ibl_dr.render.frame import sun_disc_directions
 from ibl_dr.scene.spec import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]

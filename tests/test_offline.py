@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 from helpers import open_ground, yard_capture
 
-from ibl_dr.cli.offline import pd_from_shadows, run_offline
+from ibl_dr.cli.offline import run_offline
 from ibl_dr.core.exr import read_exr
 from ibl_dr.offline import transport as O
 from ibl_dr.offline.albedo import inverse_gi, naive_albedo, smooth_irradiance
+from ibl_dr.offline.job import pd_from_shadows
 from ibl_dr.offline.sky import complete_sky, fit_sky, sunsky_sky_map
 from ibl_dr.offline.transport import SunMapCache
 from ibl_dr.scene.sun import direction_from_angles
@@ -213,6 +214,75 @@ def test_offline_job_quick_writes_finite_maps_and_caches(tmp_path):
     assert not list(out.glob(".*.tmp"))
     again = run_offline(ROOT / "scenes" / "parking", out, profile="quick", progress=False)
     assert again["cached"] is True and again["cache_key"] == rep["cache_key"]
+
+
+def test_cache_key_covers_every_file_the_meshes_load(tmp_path):
+    """Editing an .stl mesh, a glTF's external .bin buffer (also outside the scene folder) or
+    an .obj's material file changes the offline maps' cache key."""
+    from ibl_dr.offline.folder import cache_key, scene_files
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    (shared / "car.gltf").write_text(json.dumps({"buffers": [{"uri": "car.bin"}]}))
+    (shared / "car.bin").write_bytes(b"\0" * 16)
+    root = tmp_path / "scene"
+    root.mkdir()
+    (root / "post.stl").write_bytes(b"solid a\nendsolid a\n")
+    (root / "kiosk.obj").write_text("mtllib kiosk.mtl\nv 0 0 0\n")
+    (root / "kiosk.mtl").write_text("newmtl a\n")
+    extra = "".join(
+        f'[[surfaces]]\nname = "{n}"\nmesh = "{m}"\n'
+        for n, m in (("car", "../shared/car.gltf"), ("post", "post.stl"), ("kiosk", "kiosk.obj"))
+    )
+    scene = open_ground(root, extra)
+    names = {p.name for p in scene_files(scene)}
+    assert {"car.gltf", "car.bin", "post.stl", "kiosk.obj", "kiosk.mtl", "cap.exr"} <= names
+    key = cache_key(scene, "quick")
+    for f in (shared / "car.bin", root / "post.stl", root / "kiosk.mtl"):
+        before = f.read_bytes()
+        f.write_bytes(before + b"\n")
+        assert cache_key(scene, "quick") != key, f.name
+        f.write_bytes(before)
+        assert cache_key(scene, "quick") == key
+
+
+def test_offline_report_reads_the_current_offline_json(tmp_path):
+    """``offline.json`` as written before ``format_version`` (version 1) reads as typed
+    sections; a newer format is refused; a missing section is a KeyError naming it."""
+    from ibl_dr.offline.folder import FORMAT_VERSION, read_offline, write_offline
+
+    rep = {  # the layout of results/offline/<scene>/offline.json, trimmed
+        "scene": "parking",
+        "profile": "full",
+        "cache_key": "1e536997b28e0a4ae156",
+        "sky": {"Pa": [0.11, 0.17, 0.25], "fit_turbidity": 2.5, "fit_scale": [0.98, 0.98, 0.98],
+                "fit_log_rms": 0.026, "fit_texels": 53709, "completion_log_rms": 0.0029,
+                "source": "measured", "seen_fraction": 0.81},
+        "sun": {"model_direction": [0.517, 0.333, 0.788], "model_elevation_deg": 19.46,
+                "model_azimuth_deg": 146.7, "detection": {"sun_visible": True},
+                "Pd": [1.29, 0.95, 0.53], "Pd_source": "capture sun disc", "clipped": False},
+        "albedo": {"naive": {"unreliable_texels": 0, "mean_abs_rel_error": 0.54},
+                   "inverse_gi": {"iterations": 8, "surface_mean": {"tarmac": [0.1, 0.1, 0.1]},
+                                  "mean_abs_rel_error": 0.012, "history": [{"iteration": 0}]}},
+        "sky_weight": {"uniform": {"gt_seconds": 70.4}, "fast_vs_gt_mean_abs_error": 0.004},
+        "capture": {"negative_values_repaired": 0, "shape": [256, 512]},
+        "outputs": ["albedo_inverse_gi.exr"],
+    }  # fmt: skip
+    (tmp_path / "offline.json").write_text(json.dumps(rep))
+    r = read_offline(tmp_path)
+    assert r.format_version == 1 and r.scene == "parking" and r.capture_shape == (256, 512)
+    assert r.albedo.surface_mean == rep["albedo"]["inverse_gi"]["surface_mean"]
+    np.testing.assert_array_equal(r.sun.l, rep["sun"]["model_direction"])
+    assert r.sky.turbidity == rep["sky"]["fit_turbidity"] and r.json == rep
+    assert r.albedo.naive_error == 0.54 and len(r.albedo.history) == 1
+    assert list(r.sky_weight) == ["uniform"] and r.sun.Pd_source == "capture sun disc"
+    written = write_offline(tmp_path, {"scene": "x"})
+    assert list(written) == ["format_version", "scene"] and written["format_version"] == 1
+    with pytest.raises(KeyError, match="sky"):
+        read_offline(tmp_path).require("sky")
+    (tmp_path / "offline.json").write_text(json.dumps({"format_version": FORMAT_VERSION + 1}))
+    with pytest.raises(ValueError, match="newer"):
+        read_offline(tmp_path)
 
 
 def test_sun_map_cache_recomputes_only_when_the_sun_moved():

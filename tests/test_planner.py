@@ -13,7 +13,8 @@ from ibl_dr.augment.planner import EffectPlanner
 from ibl_dr.core.exr import read_exr
 from ibl_dr.lighting import volume as V
 from ibl_dr.offline import transport as O
-from ibl_dr.render.realtime import Lighting, RealtimeRenderer
+from ibl_dr.render.frame import Lighting
+from ibl_dr.render.realtime import RealtimeRenderer
 from ibl_dr.scene.spec import load_scene
 from ibl_dr.scene.sun import sun_position
 

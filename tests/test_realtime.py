@@ -10,14 +10,18 @@ the separate IoU figures bound).
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 import logging
+import tomllib
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ibl_dr.cli.main import main
-from ibl_dr.core.envmap import sh9_irradiance
+from ibl_dr.core.conventions import SUN_RADIUS_DEG
+from ibl_dr.core.envmap import SH9_C, sh9_basis, sh9_irradiance
 from ibl_dr.core.exr import read_exr, write_exr
 from ibl_dr.core.geometry import TriangleMesh, box
 from ibl_dr.lighting import volume as V
@@ -32,17 +36,11 @@ from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline import transport as O
 from ibl_dr.offline.transport import camera_rays, non_edge_mask
+from ibl_dr.render.composite import REAL_FLAG, composite, resolve_supersampled
+from ibl_dr.render.frame import Lighting, sun_disc_directions
+from ibl_dr.render.glsl import shader_names, shader_source
 from ibl_dr.render.mitsuba_check import iou, reference_layer
-from ibl_dr.render.realtime import (
-    _REAL_FLAG,
-    FILL_THRESHOLD_DEG,
-    SUN_RADIUS_DEG,
-    Lighting,
-    RealtimeRenderer,
-    _resolve,
-    composite,
-    sun_disc_directions,
-)
+from ibl_dr.render.realtime import FILL_THRESHOLD_DEG, RealtimeRenderer
 from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
 from ibl_dr.scene.spec import Pose, load_scene, virtual_mesh
 from ibl_dr.scene.sun import direction_from_angles, sun_position
@@ -258,6 +256,39 @@ def test_object_outside_the_probe_region_is_clamped_and_logged(setups, caplog):
     assert len(obj) > 100 and np.all(np.isfinite(obj)) and np.all(obj > 0)
 
 
+def test_shaders_ship_as_package_data_with_their_includes_expanded():
+    """Every ``.glsl`` file matches the package-data glob of pyproject.toml (so a wheel holds
+    it) and expands to a whole GLSL 3.30 source: no include left, the shared pieces once."""
+    names = shader_names()
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    globs = conf["tool"]["setuptools"]["package-data"]["ibl_dr.render"]
+    assert len(names) >= 11
+    assert all(any(fnmatch.fnmatch(f"shaders/{n}", g) for g in globs) for n in names)
+    for n in names:
+        src = shader_source(n)
+        assert "#include" not in src, n
+        assert src.startswith("#version 330 core\n") or n in (
+            "probe_irradiance.glsl",
+            "shadow_map.glsl",
+        ), n
+    obj = shader_source("object.frag.glsl")
+    assert obj.count("vec3 probe_irradiance(") == 1 and obj.count("float sm_lit(") == 1
+    with pytest.raises(FileNotFoundError):
+        shader_source("no_such_shader.glsl")
+
+
+def test_probe_shader_evaluates_the_sh9_polynomials_of_envmap():
+    """One SH9 definition: the shader's basis polynomials, times :data:`SH9_C` (folded into the
+    uploaded coefficients), are :func:`sh9_basis`."""
+    src = shader_source("probe_irradiance.glsl")
+    poly = " ".join(src.split("float y[9] = float[9](", 1)[1].split(");", 1)[0].split())
+    d = np.random.default_rng(0).normal(size=(50, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    n = types.SimpleNamespace(x=d[:, 0], y=d[:, 1], z=d[:, 2])
+    y = np.stack(np.broadcast_arrays(*eval(poly, {}, {"n": n})), axis=-1)
+    np.testing.assert_allclose(SH9_C * y, sh9_basis(d), rtol=1e-12, atol=1e-15)
+
+
 def test_composite_and_its_shape_check():
 
     layer = np.zeros((2, 3, 4), np.float32)
@@ -280,7 +311,7 @@ def test_supersampled_resolve_composites_as_the_mean_of_its_samples():
     x = rng.uniform(0.1, 4.0, (s * h, s * w, 4)).astype(np.float32)
     x[..., 3] = (rng.random((s * h, s * w)) < 0.4).astype(np.float32)  # coverage is 0 or 1
     B = rng.uniform(0.0, 3.0, (h, w, 3)).astype(np.float32)
-    res = _resolve(x, s)
+    res = resolve_supersampled(x, s)
     want = composite(x, np.repeat(np.repeat(B, s, 0), s, 1)).reshape(h, s, w, s, 3).mean((1, 3))
     np.testing.assert_allclose(res.composite(B), want, rtol=1e-5)
     A = x[..., 3].reshape(h, s, w, s).mean((1, 3))
@@ -632,7 +663,7 @@ def test_soft_shadows_are_the_mean_light_of_their_sun_samples(setups):
     with RealtimeRenderer(scene, lay, sky_weight=c) as r:
         for d in sun_disc_directions(lit.l, K):
             res = r.render(dataclasses.replace(lit, l=d), keep_stencil=True)
-            r_i = (res.stencil & _REAL_FLAG) == 0
+            r_i = (res.stencil & REAL_FLAG) == 0
             B_i = amb + r_i[..., None] * lit.Pd * np.maximum(n @ d, 0.0)[..., None]
             light = light + res.darkening * B_i / K
             B_mean = B_mean + B_i / K
@@ -678,7 +709,7 @@ def test_soft_shares_are_rebuilt_when_the_sun_moves_and_keep_the_occlusion(setup
     np.testing.assert_array_equal(b_fresh.layer, b.layer)
     assert np.abs(a.layer - b.layer).max() > 0.1  # the shadow moved
     real = ~hard.coverage & ~a.coverage
-    sets = [hard.shadow_on_real() & (hard.darkening[..., 0] < 0.9), (hard.stencil & _REAL_FLAG) > 0]
+    sets = [hard.shadow_on_real() & (hard.darkening[..., 0] < 0.9), (hard.stencil & REAL_FLAG) > 0]
     edges = np.logical_or.reduce(
         [binary_dilation(m, iterations=3) & binary_dilation(~m, iterations=3) for m in sets]
     )

@@ -18,15 +18,8 @@ import numpy as np
 import pytest
 
 from ibl_dr.core.conventions import pixel_directions
-from ibl_dr.core.gl import (
-    GL,
-    MIN_GL_VERSION,
-    FloatFramebuffer,
-    GLContext,
-    ShaderError,
-    ShaderProgram,
-    _gl_version,
-)
+from ibl_dr.core.gl import GL, MIN_GL_VERSION, FloatFramebuffer, GLContext, _gl_version
+from ibl_dr.core.gl_draw import ShaderError, ShaderProgram
 from ibl_dr.offline.normals import two_pass_normal_envmap
 from ibl_dr.offline.transport import envmap_gbuffer, non_edge_mask
 from ibl_dr.scene.spec import load_scene

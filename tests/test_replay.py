@@ -4,6 +4,7 @@ runs that leave valid files, and flat memory over long sequences."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import shutil
@@ -18,7 +19,7 @@ import pytest
 
 from ibl_dr.core.exr import write_exr
 from ibl_dr.sequence.folder import generate, read_sequence
-from ibl_dr.sequence.replay import CSV_COLUMNS, _StopOnSigint, replay
+from ibl_dr.sequence.replay import CSV_COLUMNS, ReplayOptions, _StopOnSigint, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.gl, pytest.mark.mitsuba]
@@ -87,8 +88,8 @@ def test_replay_writes_every_output_and_skips_bad_frames(
         f.write(f"3,frames/small.exr,{later}\n")
     out = tmp_path / "out"
     seen = []
-    rep = replay(ROOT / "scenes" / "parking", seq, out, offline=offline_quick_parking, every=1,
-                 progress=False, on_frame=seen.append)  # fmt: skip
+    rep = replay(ROOT / "scenes" / "parking", seq, out, ReplayOptions(every=1),
+                 offline=offline_quick_parking, progress=False, on_frame=seen.append)  # fmt: skip
     rows = _rows(out / "replay.csv")
     assert [r["status"][:7] for r in rows] == ["ok", "skipped", "ok", "skipped"]
     assert "000001.exr" in rows[1]["status"] and "640×480" in rows[3]["status"]
@@ -117,12 +118,14 @@ def test_realtime_pacing_drops_frames_it_cannot_keep_up_with(
 ):
 
     seq = _long_copy(parking_sequence, tmp_path / "seq", 12, dt_s=0.5)
-    kw = dict(offline=offline_quick_parking, progress=False, video=False, realtime=True)
+    kw = dict(offline=offline_quick_parking, progress=False)
     # 1× speed: frames due every 0.5 s, each takes far less once the sun maps exist
-    slow = replay(ROOT / "scenes" / "parking", seq, tmp_path / "slow", speed=1.0, **kw)
+    opts = ReplayOptions(video=False, realtime=True, speed=1.0)
+    slow = replay(ROOT / "scenes" / "parking", seq, tmp_path / "slow", opts, **kw)
     assert slow["seconds"] >= 11 * 0.5  # paced: the last frame waits for its due time
     # 10 000×: a frame is due every 50 µs — nearly all are dropped, and the count says so
-    fast = replay(ROOT / "scenes" / "parking", seq, tmp_path / "fast", speed=1e4, **kw)
+    opts = dataclasses.replace(opts, speed=1e4)
+    fast = replay(ROOT / "scenes" / "parking", seq, tmp_path / "fast", opts, **kw)
     rows = _rows(tmp_path / "fast" / "replay.csv")
     assert fast["dropped"] == sum(r["status"] == "dropped" for r in rows)
     # every frame but the last (never dropped: no successor) and at most the first, which may
@@ -201,8 +204,8 @@ def test_memory_stays_flat_over_a_long_sequence(parking_sequence, offline_quick_
 
     tracemalloc.start()
     try:
-        replay(ROOT / "scenes" / "parking", seq, tmp_path / "out", offline=offline_quick_parking,
-               progress=False, every=50, on_frame=on_frame)  # fmt: skip
+        replay(ROOT / "scenes" / "parking", seq, tmp_path / "out", ReplayOptions(every=50),
+               offline=offline_quick_parking, progress=False, on_frame=on_frame)  # fmt: skip
     finally:
         tracemalloc.stop()
     # 200 frames later: what the summary keeps (a few floats a frame) and nothing else
@@ -229,3 +232,13 @@ def test_first_ctrl_c_asks_to_stop_the_second_interrupts_an_ignored_one_stays_ig
         stop.restore()
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_replay_options_check_themselves():
+
+    with pytest.raises(ValueError, match="every"):
+        ReplayOptions(every=0)
+    with pytest.raises(ValueError, match="speed"):
+        ReplayOptions(realtime=True)
+    o = ReplayOptions(evaluate_at=[3, 1, 3])
+    assert o.evaluate_at == {1, 3} and o.augment.sun_threshold_deg == 0.5

@@ -4,15 +4,16 @@ models, coarser env maps, variants sharing their parts)."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.augment.augmenter import Augmenter, AugmentOptions
 from ibl_dr.cli import study
-from ibl_dr.cli.study import configurations, markdown, pareto_front, summarise
+from ibl_dr.cli.study import StudyRow, configurations, markdown, pareto_front, summarise
 from ibl_dr.core.envmap import sh9_irradiance
 from ibl_dr.core.exr import read_exr
 from ibl_dr.lighting.relight import load_envmaps
@@ -44,10 +45,10 @@ def _rows():
     for scene in ("a", "b"):
         for frame in ("noon", "cloud"):
             for cfg, obj, shadow, ms in _CONFIGS:
-                rows.append({"scene": scene, "frame": frame, "config": cfg, "label": cfg.upper(),
-                             "group": "g", "object_delta_e2000": obj,
-                             "shadow_delta_e2000": None if frame == "cloud" else shadow,
-                             "ms": ms, "reference_spp": 512})  # fmt: skip
+                rows.append(StudyRow(scene=scene, frame=frame, config=cfg, label=cfg.upper(),
+                                     group="g", object_delta_e2000=obj,
+                                     shadow_delta_e2000=None if frame == "cloud" else shadow,
+                                     ms=ms, reference_spp=512))  # fmt: skip
     return rows
 
 
@@ -68,9 +69,7 @@ def test_summary_averages_regions_and_marks_the_front():
 
 def test_run_study_writes_csv_markdown_plot_and_json(tmp_path, monkeypatch):
 
-    monkeypatch.setattr(
-        study, "study_scene", lambda s, **kw: [r for r in _rows() if r["scene"] == s]
-    )
+    monkeypatch.setattr(study, "study_scene", lambda s, **kw: [r for r in _rows() if r.scene == s])
     monkeypatch.setattr(study, "_checked_scene", lambda s: s)
     rep = study.run_study(["a", "b"], tmp_path / "out", progress=False)
     out = tmp_path / "out"
@@ -82,6 +81,8 @@ def test_run_study_writes_csv_markdown_plot_and_json(tmp_path, monkeypatch):
     png = (out / "pareto.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert not list(out.glob("*.tmp"))
+    # a row without timing quartiles (a path-traced one) has no such keys
+    assert "ms_p25" not in rep["rows"][0] and rep["rows"][0]["config"] == "fast"
 
 
 def test_configurations_vary_one_option_each():
@@ -90,7 +91,7 @@ def test_configurations_vary_one_option_each():
     full, quick = configurations(scene), configurations(scene, quick=True)
     assert {c.name for c in quick} < {c.name for c in full}
     assert len({c.name for c in full}) == len(full)
-    known = set(Augmenter.__init__.__code__.co_varnames)
+    known = {f.name for f in dataclasses.fields(AugmentOptions)}
     for c in full:
         assert c.realtime == (c.spp is None)
         assert set(c.options) <= known
@@ -164,3 +165,18 @@ def test_ambient_models_and_shared_parts(offline_quick_parking):
         finally:
             for v in (const, dist, coarse):
                 v.close()
+
+
+def test_augment_options_normalise_and_check_themselves():
+
+    o = AugmentOptions(occlusion=True, self_occlusion=False, M=64.0, probe_spacing=[1, 2, 3])
+    assert o.occlusion == "radiance" and o.self_occlusion is None
+    assert o.M == 64 and isinstance(o.M, int) and o.probe_spacing == (1.0, 2.0, 3.0)
+    with pytest.raises(ValueError, match="ambient"):
+        AugmentOptions(ambient="sh")
+    with pytest.raises(ValueError, match="occlusion"):
+        AugmentOptions(occlusion="some")
+    with pytest.raises(TypeError, match="unknown options"):
+        o.replace(spp=3)
+    assert AugmentOptions.from_mapping({"supersample": 2}) == AugmentOptions(supersample=2)
+    assert AugmentOptions.from_mapping(None) == AugmentOptions()

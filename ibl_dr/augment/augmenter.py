@@ -4,7 +4,7 @@ The per-frame pipeline of Jensen et al. (GRAPP 2006) end to end for a single fra
 keeps these objects alive across frames): :class:`ibl_dr.perframe.estimator.FrameEstimator` for
 ``Pa``, ``Pd``; :class:`ibl_dr.lighting.relight.SunRelighter` for the frame's sun (cached per sun
 direction); :class:`ibl_dr.lighting.volume.IrradianceVolume` on its linear basis;
-:class:`ibl_dr.render.realtime.RealtimeRenderer`; :func:`ibl_dr.render.realtime.composite` over the
+:class:`ibl_dr.render.realtime.RealtimeRenderer`; :func:`ibl_dr.render.composite.composite` over the
 frame.
 """
 
@@ -29,7 +29,8 @@ from ibl_dr.offline import transport as O
 from ibl_dr.offline.filters import EdgeAwareFilter
 from ibl_dr.perframe.estimator import FrameEstimator
 from ibl_dr.perframe.frame_io import Frame
-from ibl_dr.render.realtime import Lighting, RealtimeRenderer
+from ibl_dr.render.frame import Lighting
+from ibl_dr.render.realtime import RealtimeRenderer
 from ibl_dr.scene.spec import ProbeRegion, virtual_mesh
 from ibl_dr.scene.sun import SunPosition
 
@@ -37,10 +38,10 @@ from ibl_dr.scene.sun import SunPosition
 @dataclass
 class Augmented:
     """``hdr`` ``(H, W, 3)`` float32 linear radiance (the frame's unit), ``layer`` the rendered
-    layer (:class:`~ibl_dr.render.realtime.RenderResult`), ``result`` the estimate
+    layer (:class:`~ibl_dr.render.composite.RenderResult`), ``result`` the estimate
     (:class:`~ibl_dr.perframe.estimator.FrameResult`), ``casters`` how each caster casts, ``ms`` per
     stage, ``plan`` the effect planner's :class:`~ibl_dr.augment.planner.Plan` (None without one),
-    ``lighting`` the :class:`~ibl_dr.render.realtime.Lighting` rendered, ``raw_estimate`` the
+    ``lighting`` the :class:`~ibl_dr.render.frame.Lighting` rendered, ``raw_estimate`` the
     frame's own estimate (before a temporal filter; ``result.estimate`` is what was used)."""
 
     hdr: np.ndarray
@@ -67,133 +68,180 @@ SELF_OCCLUSIONS = ("radiance", "fit", None)
 AMBIENTS = ("volume", "distant", "constant")
 
 
+def _one_of(name: str, value, allowed, *, bools: bool = True):
+    """``value`` checked against ``allowed`` (``True``/``False`` read as the first/None when
+    ``bools``)."""
+    if bools:
+        value = {True: allowed[0], False: None}.get(value, value)
+    if value not in allowed:
+        alt = " (or a bool)" if bools else ""
+        raise ValueError(f"Augmenter: {name} must be one of {allowed}{alt}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class AugmentOptions:
+    """The options of an :class:`Augmenter` (defaults: the study's default row).
+
+    ``model``: the estimate's (``"3term"``, ``"2term"``); ``lookup``, ``darkening``: the
+    renderer's (:class:`~ibl_dr.render.realtime.RealtimeRenderer`); ``plan``: decide the effects
+    per frame (:mod:`ibl_dr.augment.planner`); ``occlusion``: the light the objects take from the
+    real surfaces around them and give back, one of :data:`OCCLUSIONS` (True: ``"radiance"``,
+    :class:`~ibl_dr.lighting.occlusion.LightExchange`; ``"uniform"``: the hidden share of the
+    hemisphere; None/False: the paper's sun shadows alone); ``bounce_spp``: cosine rays per pixel
+    of the camera sun bounce; ``ambient``: one of :data:`AMBIENTS`; ``M``: gather directions per
+    probe; ``probe_spacing`` ``(3,)`` m or None for the scene's ``[probes]`` spacing;
+    ``env_scale``: relight and gather an env map ``1/env_scale`` of the offline one;
+    ``sun_threshold_deg``, ``smooth_threshold_deg``: how far (°) the sun moves before the per-sun
+    maps, and their smooth path-traced terms, are rebuilt; ``supersample``: samples per side of a
+    camera pixel; ``self_occlusion``: the objects' own occlusion of their ambient, one of
+    :data:`SELF_OCCLUSIONS` (True: ``"radiance"``); ``sun_samples``: directions over the sun's
+    disc for the objects' shadows (penumbrae). Bools and numbers are normalised on creation."""
+
+    model: str = "3term"
+    lookup: str = "vertex"
+    darkening: str = "normal"
+    plan: bool = True
+    occlusion: str | bool | None = "radiance"
+    bounce_spp: int = 32
+    ambient: str = "volume"
+    M: int = 512
+    probe_spacing: tuple | None = None
+    env_scale: int = 1
+    sun_threshold_deg: float = 0.5
+    smooth_threshold_deg: float = 2.0
+    supersample: int = 1
+    self_occlusion: str | bool | None = "radiance"
+    sun_samples: int = 1
+
+    def __post_init__(self):
+        norm = {
+            "occlusion": _one_of("occlusion", self.occlusion, OCCLUSIONS),
+            "self_occlusion": _one_of("self_occlusion", self.self_occlusion, SELF_OCCLUSIONS),
+            "ambient": _one_of("ambient", self.ambient, AMBIENTS, bools=False),
+            "probe_spacing": None
+            if self.probe_spacing is None
+            else tuple(map(float, self.probe_spacing)),
+        }
+        for k in ("bounce_spp", "M", "env_scale", "supersample", "sun_samples"):
+            norm[k] = int(getattr(self, k))
+        for k in ("sun_threshold_deg", "smooth_threshold_deg"):
+            norm[k] = float(getattr(self, k))
+        for k, v in norm.items():
+            object.__setattr__(self, k, v)
+
+    def replace(self, **changes) -> AugmentOptions:
+        """These options with ``changes`` (field names; a TypeError names unknown ones)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise TypeError(f"Augmenter: unknown options {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, options) -> AugmentOptions:
+        """Options from a mapping of field names (a command line's or a file's)."""
+        return cls().replace(**dict(options or {}))
+
+
+def _lighting(e, l, coeffs, above_horizon: bool, plan) -> Lighting:
+    """The frame's :class:`~ibl_dr.render.frame.Lighting`: the estimate ``e``, the sun ``l``,
+    the probes' ``coeffs``, the effects as planned (all on, the sun if visible, without a
+    plan)."""
+    return Lighting(
+        Pa=e.Pa,
+        Pd=e.Pd,
+        l=l,
+        coeffs=coeffs,
+        sun=(e.sun_visible and above_horizon) if plan is None else plan.sun,
+        real_shadows=True if plan is None else plan.real_shadows,
+        virtual_shadows=True if plan is None else plan.virtual_shadows,
+    )
+
+
 class Augmenter:
     """Holds the per-scene state (estimator, relighter, probe layout, effect planner, the
     objects' sky occlusion, renderer) of ``scene`` with the offline maps in ``offline_dir``;
-    :meth:`frame` augments one frame. ``plan``: decide the effects per frame
-    (:mod:`ibl_dr.augment.planner`); ``occlusion``: the light the objects take from the real
-    surfaces around them and give back (:mod:`ibl_dr.lighting.occlusion`; beyond the paper) —
-    ``"radiance"`` (True, the default: the hidden radiance less the objects' own, per frame,
-    :class:`~ibl_dr.lighting.occlusion.LightExchange`), ``"uniform"`` (the hidden share of the
-    hemisphere, :func:`~ibl_dr.lighting.occlusion.object_sky_occlusion`) or None (False: the paper's
-    sun shadows alone).
-
-    ``sun_threshold_deg``: how far the sun moves before the per-sun maps (estimate basis,
-    relight basis, planner tests) are rebuilt; ``smooth_threshold_deg``: how far before their
-    smooth, path-traced terms (and the camera bounce) are (:class:`ibl_dr.perframe.estimator.
-    FrameEstimator`). ``ambient``: one of :data:`AMBIENTS`.
-    ``M``: gather directions per probe; ``probe_spacing`` ``(3,)`` m or None for the scene's
-    ``[probes]`` spacing (same region); ``env_scale``: relight and gather an env map
-    ``1/env_scale`` of the offline one (:meth:`ibl_dr.lighting.relight.EnvMaps.downsampled`);
-    ``supersample``: samples per side of a camera pixel in the render (antialiased silhouettes
-    and shadow edges, :class:`ibl_dr.render.realtime.RealtimeRenderer`); ``self_occlusion``:
-    the objects' own occlusion of their ambient, per vertex, with its multi-bounce fill and the
-    light of the objects' sunlit parts (:func:`ibl_dr.lighting.occlusion.object_self_occlusion`;
-    beyond the paper; on by default: ~1 s of ray casting once, ~0.1 s per 0.5° of sun motion,
-    nothing per frame); ``sun_samples``: directions over the sun's disc for the objects' shadows on
-    the real scene (penumbrae; :class:`~ibl_dr.render.realtime.RealtimeRenderer`).
-    :meth:`variant` makes an augmenter with other options that shares every part the change
-    leaves alone (the accuracy–time study, :mod:`ibl_dr.cli.study`)."""
+    :meth:`frame` augments one frame. ``options``: an :class:`AugmentOptions` (default its
+    defaults), with ``changes`` (its field names as keywords) applied; ``context``: an OpenGL
+    context to draw in. :meth:`variant` makes an augmenter with other options that shares every
+    part the change leaves alone (the accuracy–time study, :mod:`ibl_dr.cli.study`)."""
 
     def __init__(
         self,
         scene,
         offline_dir,
+        options: AugmentOptions | None = None,
         *,
-        model: str = "3term",
-        lookup: str = "vertex",
-        darkening: str = "normal",
         context=None,
-        plan: bool = True,
-        occlusion: str | bool | None = "radiance",
-        bounce_spp: int = 32,
-        ambient: str = "volume",
-        M: int = 512,
-        probe_spacing=None,
-        env_scale: int = 1,
-        sun_threshold_deg: float = 0.5,
-        smooth_threshold_deg: float = 2.0,
-        supersample: int = 1,
-        self_occlusion: str | bool | None = "radiance",
-        sun_samples: int = 1,
         _share: Augmenter | None = None,
+        **changes,
     ):
-        occlusion = {True: "radiance", False: None}.get(occlusion, occlusion)
-        if occlusion not in OCCLUSIONS:
-            raise ValueError(
-                f"Augmenter: occlusion must be one of {OCCLUSIONS} (or a bool), got {occlusion!r}"
-            )
-        self_occlusion = {True: "radiance", False: None}.get(self_occlusion, self_occlusion)
-        if self_occlusion not in SELF_OCCLUSIONS:
-            raise ValueError(
-                f"Augmenter: self_occlusion must be one of {SELF_OCCLUSIONS} (or a bool), "
-                f"got {self_occlusion!r}"
-            )
-        if ambient not in AMBIENTS:
-            raise ValueError(f"Augmenter: ambient must be one of {AMBIENTS}, got {ambient!r}")
-        self.scene, self.offline_dir = scene, Path(offline_dir)
-        self.options = dict(
-            model=model, lookup=lookup, darkening=darkening, plan=plan, occlusion=occlusion,
-            bounce_spp=int(bounce_spp), ambient=ambient, M=int(M),
-            probe_spacing=None if probe_spacing is None else tuple(map(float, probe_spacing)),
-            env_scale=int(env_scale), sun_threshold_deg=float(sun_threshold_deg),
-            smooth_threshold_deg=float(smooth_threshold_deg), supersample=int(supersample),
-            self_occlusion=self_occlusion, sun_samples=int(sun_samples),
-        )  # fmt: skip
-        self.model, self.bounce_spp, self.ambient = model, int(bounce_spp), ambient
+        o = (options or AugmentOptions()).replace(**changes)
+        self.scene, self.offline_dir, self.options = scene, Path(offline_dir), o
+        self.model, self.bounce_spp, self.ambient = o.model, o.bounce_spp, o.ambient
         self._parts = {}
-        share = _share._parts if _share is not None else {}
-        o = self.options
+        self._share = _share._parts if _share is not None else {}
+        self._ctx = context if context is not None else (_share.context if _share else None)
+        self._make_pipeline_parts()
+        self.renderer = self._make_renderer()
+        self.volume = self._distant_volume = None
+        self._ground = None
+        self._bounce_shown = None
+        self._exchange_vertices = None
+        self._exchange_terms = (None, None)  # (relight basis, its LightExchange.sun_terms)
+        self.planner = None
+        if o.plan:
+            keys = ("env_scale", "M", "probe_spacing", "sun_threshold_deg")
+            self.planner = self._part("planner", keys, self._make_planner)
+        del self._share
 
-        def part(name, keys, make):
-            key = tuple(o[k] for k in keys)
-            if name in share and share[name][0] == key:
-                self._parts[name] = share[name]
-            else:
-                self._parts[name] = (key, make())
-            return self._parts[name][1]
+    def _part(self, name, keys, make):
+        """The part ``name``: the shared one (:meth:`variant`) if it was made with the same
+        option values ``keys``, else ``make()``."""
+        key = tuple(getattr(self.options, k) for k in keys)
+        if name in self._share and self._share[name][0] == key:
+            self._parts[name] = self._share[name]
+        else:
+            self._parts[name] = (key, make())
+        return self._parts[name][1]
 
+    def _make_pipeline_parts(self) -> None:
+        """Estimator, env maps, relighter, probe layouts, camera G-buffer, the objects'
+        occlusion and self-visibility, the filter and the camera bounce."""
+        part, o = self._part, self.options
         T, S = "sun_threshold_deg", "smooth_threshold_deg"
         self.estimator = part("estimator", ("model", T, S), self._make_estimator)
         self.maps = part("maps", ("env_scale",), self._make_maps)
         self.relighter = part("relighter", ("model", "env_scale", T, S), self._make_relighter)
         self.layout = part("layout", ("env_scale", "M", "probe_spacing"), self._make_layout)
         self.distant = None
-        if ambient == "distant":
+        if o.ambient == "distant":
             self.distant = part("distant", ("env_scale", "M"), self._make_distant)
         self.gcam = part("gcam", (), self._make_gcam)
-        occ = part("occlusion", ("occlusion", "env_scale"), self._make_occlusion)
-        self.exchange = occ if occlusion == "radiance" else None
+        self._occ = part("occlusion", ("occlusion", "env_scale"), self._make_occlusion)
+        self.exchange = self._occ if o.occlusion == "radiance" else None
         vis = part("self_visibility", ("self_occlusion",), self._make_self_visibility)
+        self._vis = vis
         self._self_F, self._self_so = vis[0], vis[2]
-        self._self_radiance = self_occlusion == "radiance"
-        self._ground = None
+        self._self_radiance = o.self_occlusion == "radiance"
         self._gfilter = part("gfilter", (), self._make_gfilter)
         self.bounce = part("bounce", ("model", "bounce_spp", S), self._make_bounce)
-        self.volume = self._distant_volume = None
-        self._ctx = context if context is not None else (_share.context if _share else None)
 
-        self.renderer = RealtimeRenderer(
-            scene,
+    def _make_renderer(self) -> RealtimeRenderer:
+        o, occ, vis = self.options, self._occ, self._vis
+        return RealtimeRenderer(
+            self.scene,
             self.layout,
-            lookup=lookup,
-            darkening=darkening,
+            lookup=o.lookup,
+            darkening=o.darkening,
             sky_weight=self.estimator.maps.c_uniform,
             context=self._ctx,
             sky_occlusion=occ.ao if self.exchange is not None else occ,
-            supersample=int(supersample),
+            supersample=o.supersample,
             self_visibility=vis[0],
             self_sun_fill=vis[1],
-            sun_samples=int(sun_samples),
+            sun_samples=o.sun_samples,
         )
-        self._bounce_shown = None
-        self._exchange_vertices = None
-        self._exchange_terms = (None, None)  # (relight basis, its LightExchange.sun_terms)
-        self.planner = None
-        if plan:
-            self.planner = part(
-                "planner", ("env_scale", "M", "probe_spacing", T), self._make_planner
-            )
 
     @property
     def context(self):
@@ -208,43 +256,40 @@ class Augmenter:
         self.relighter.overcast(self.relighter.basis(l))
 
     def variant(self, **changes) -> Augmenter:
-        """An augmenter with ``changes`` to the options (the constructor's keywords), sharing
+        """An augmenter with ``changes`` to the options (:class:`AugmentOptions` fields), sharing
         this one's OpenGL context and every part the changes do not touch. Close it apart."""
-        unknown = set(changes) - set(self.options)
-        if unknown:
-            raise TypeError(f"Augmenter.variant: unknown options {sorted(unknown)}")
-        return Augmenter(self.scene, self.offline_dir, **{**self.options, **changes}, _share=self)
+        return Augmenter(self.scene, self.offline_dir, self.options.replace(**changes), _share=self)
 
     # parts (each built once and shared by variants whose options it depends on agree)
     def _make_estimator(self):
 
         o = self.options
         return FrameEstimator(
-            self.scene, self.offline_dir, model=o["model"], threshold_deg=o["sun_threshold_deg"],
-            smooth_threshold_deg=o["smooth_threshold_deg"],
+            self.scene, self.offline_dir, model=o.model, threshold_deg=o.sun_threshold_deg,
+            smooth_threshold_deg=o.smooth_threshold_deg,
         )  # fmt: skip
 
     def _make_maps(self):
 
-        return RL.load_envmaps(self.offline_dir).downsampled(self.options["env_scale"])
+        return RL.load_envmaps(self.offline_dir).downsampled(self.options.env_scale)
 
     def _make_relighter(self):
 
         o = self.options
         return RL.SunRelighter(
-            self.scene, self.maps, model=o["model"], threshold_deg=o["sun_threshold_deg"],
-            smooth_threshold_deg=o["smooth_threshold_deg"],
+            self.scene, self.maps, model=o.model, threshold_deg=o.sun_threshold_deg,
+            smooth_threshold_deg=o.smooth_threshold_deg,
         )  # fmt: skip
 
     def _region(self):
 
-        r, spacing = self.scene.probes, self.options["probe_spacing"]
+        r, spacing = self.scene.probes, self.options.probe_spacing
         return r if spacing is None else ProbeRegion(r.min_m, r.max_m, spacing)
 
     def _make_layout(self):
         return V.probe_layout(
             self.scene, self.maps.surface_id, self.relighter.far, region=self._region(),
-            M=self.options["M"], mscene=self.relighter.mscene,
+            M=self.options.M, mscene=self.relighter.mscene,
         )  # fmt: skip
 
     def _make_distant(self):
@@ -253,7 +298,7 @@ class Augmenter:
         c = tuple(float(x) for x in self.scene.capture.position_m)
         return V.probe_layout(
             self.scene, self.maps.surface_id, self.relighter.far,
-            region=ProbeRegion(c, c, (1.0, 1.0, 1.0)), M=self.options["M"],
+            region=ProbeRegion(c, c, (1.0, 1.0, 1.0)), M=self.options.M,
             mscene=self.relighter.mscene,
         )  # fmt: skip
 
@@ -263,7 +308,7 @@ class Augmenter:
 
     def _make_occlusion(self):
 
-        how = self.options["occlusion"]
+        how = self.options.occlusion
         if how == "uniform":
             return OC.object_sky_occlusion(self.scene, camera_gbuffer=self.gcam)
         if how == "radiance":
@@ -277,7 +322,7 @@ class Augmenter:
         """(the renderer's ``self_visibility``, its ``self_sun_fill``, the
         :class:`~ibl_dr.lighting.occlusion.SelfOcclusion`); the radiance exchange gives the renderer
         no factor (it comes per frame as an offset, :meth:`_objects_ambient`)."""
-        how = self.options["self_occlusion"]
+        how = self.options.self_occlusion
         if how is None:
             return None, None, None
 
@@ -294,20 +339,18 @@ class Augmenter:
 
     def _make_bounce(self):
 
-        return O.SunMapCache(
-            self._camera_bounce, threshold_deg=self.options["smooth_threshold_deg"]
-        )
+        return O.SunMapCache(self._camera_bounce, threshold_deg=self.options.smooth_threshold_deg)
 
     def _make_planner(self):
         return EffectPlanner(
             self.scene, self.layout, mscene=self.relighter.mscene, camera_gbuffer=self.gcam,
-            threshold_deg=self.options["sun_threshold_deg"],
+            threshold_deg=self.options.sun_threshold_deg,
         )  # fmt: skip
 
     def frame(self, frame, when, *, temporal=None, dt_s: float = 0.0) -> Augmented:
         """Augment ``frame`` (a :class:`~ibl_dr.perframe.frame_io.Frame` or ``(H, W, 3)`` array)
         taken at ``when`` (ISO 8601, datetime or :class:`~ibl_dr.scene.sun.SunPosition`).
-        ``temporal``: a :class:`~ibl_dr.perframe.estimate.TemporalFilter` the frame's estimate is
+        ``temporal``: a :class:`~ibl_dr.perframe.temporal.TemporalFilter` the frame's estimate is
         folded into (``dt_s`` seconds after the previous frame) before it lights anything; the raw
         estimate is kept in :attr:`Augmented.raw_estimate`."""
 
@@ -332,6 +375,33 @@ class Augmenter:
         e = r.estimate
         ms["estimate"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter() - t_maps
+        basis = self._sun_maps(r, sun, l, basis)
+        ms["sun_maps"] = 1e3 * (time.perf_counter() - t)
+        plan = None
+        if self.planner is not None:
+            t = time.perf_counter()
+            B = self.estimator.basis(l)[0] if sun.above_horizon else None
+            plan = self.planner.plan(r, l, basis=B, sun_maps_recomputed=r.basis_recomputed)
+            ms["plan"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        coeffs = self._ambient(e.Pa, e.Pd, None if plan is None else plan.probes)
+        ms["probes"] = 1e3 * (time.perf_counter() - t)
+        lit = _lighting(e, l, coeffs, sun.above_horizon, plan)
+        if self.exchange is not None or self._self_radiance:
+            t = time.perf_counter()
+            self._occlusion(e, lit, coeffs, basis, l)
+            ms["occlusion"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        res = self.renderer.render(lit)
+        hdr = res.composite(frame.I)
+        ms["render"] = 1e3 * (time.perf_counter() - t)
+        return Augmented(hdr=hdr, layer=res, result=r, casters=self.renderer.caster_log, ms=ms,
+                         plan=plan, lighting=lit, raw_estimate=raw)  # fmt: skip
+
+    def _sun_maps(self, r, sun, l, basis):
+        """The relight basis the frame's estimate ``r`` calls for (overcast when it found the
+        sun hidden) set into the volumes, and the camera bounce of sun ``l`` into the renderer;
+        returns the basis."""
         if r.sky_source.get("selected", "measured") != "measured":
             basis = self.relighter.overcast(basis)  # the sky the estimate found (sun hidden)
         if self.volume is None:
@@ -348,61 +418,29 @@ class Augmenter:
             if b is not self._bounce_shown:  # a new sun (this augmenter's renderer)
                 self.renderer.set_bounce(b)
                 self._bounce_shown = b
-        ms["sun_maps"] = 1e3 * (time.perf_counter() - t)
-        plan = None
-        if self.planner is not None:
-            t = time.perf_counter()
-            B = self.estimator.basis(l)[0] if sun.above_horizon else None
-            plan = self.planner.plan(r, l, basis=B, sun_maps_recomputed=r.basis_recomputed)
-            ms["plan"] = 1e3 * (time.perf_counter() - t)
-        t = time.perf_counter()
-        coeffs = self._ambient(e.Pa, e.Pd, None if plan is None else plan.probes)
-        ms["probes"] = 1e3 * (time.perf_counter() - t)
-        sun_on = e.sun_visible and sun.above_horizon
-        lit = Lighting(
-            Pa=e.Pa,
-            Pd=e.Pd,
-            l=l,
-            coeffs=coeffs,
-            sun=sun_on if plan is None else plan.sun,
-            real_shadows=True if plan is None else plan.real_shadows,
-            virtual_shadows=True if plan is None else plan.virtual_shadows,
-        )
-        if self.exchange is not None or self._self_radiance:
-            t = time.perf_counter()
-            Pd = np.asarray(e.Pd, np.float64) if lit.sun else np.zeros(3)
-            E_objects, offset = self._objects_ambient(coeffs, Pd, l)
-            if self.exchange is not None:
-                if self._ground is None and self._self_so is not None:
-                    self._ground = self.exchange.ground_link(self._self_so)
-                if self._exchange_terms[0] is not basis:  # per sun: shadow rays from the hits
-                    self._exchange_terms = (basis, self.exchange.sun_terms(basis, self.layout))
-                a = self.exchange.occlusion(
-                    e.Pa, Pd, basis, self.layout,
-                    [E[u] for E, u in zip(E_objects, self.exchange.used, strict=True)],
-                    [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
-                    terms=self._exchange_terms[1],
-                )  # fmt: skip
-                self.renderer.set_sky_occlusion(a, self.exchange.pixels)
-                if self._ground is not None:
-                    ground = self.exchange.ambient_offset(self._ground)
-                    offset = [o + g for o, g in zip(offset, ground, strict=True)]
-            self.renderer.set_ambient_offset(offset)
-            ms["occlusion"] = 1e3 * (time.perf_counter() - t)
-        t = time.perf_counter()
-        res = self.renderer.render(lit)
-        hdr = res.composite(frame.I)
-        ms["render"] = 1e3 * (time.perf_counter() - t)
-        return Augmented(
-            hdr=hdr,
-            layer=res,
-            result=r,
-            casters=self.renderer.caster_log,
-            ms=ms,
-            plan=plan,
-            lighting=lit,
-            raw_estimate=raw,
-        )
+        return basis
+
+    def _occlusion(self, e, lit, coeffs, basis, l) -> None:
+        """The objects' light exchange with the real surfaces (the renderer's sky occlusion)
+        and with themselves (its ambient offset) for the frame's estimate ``e``."""
+        Pd = np.asarray(e.Pd, np.float64) if lit.sun else np.zeros(3)
+        E_objects, offset = self._objects_ambient(coeffs, Pd, l)
+        if self.exchange is not None:
+            if self._ground is None and self._self_so is not None:
+                self._ground = self.exchange.ground_link(self._self_so)
+            if self._exchange_terms[0] is not basis:  # per sun: shadow rays from the hits
+                self._exchange_terms = (basis, self.exchange.sun_terms(basis, self.layout))
+            a = self.exchange.occlusion(
+                e.Pa, Pd, basis, self.layout,
+                [E[u] for E, u in zip(E_objects, self.exchange.used, strict=True)],
+                [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
+                terms=self._exchange_terms[1],
+            )  # fmt: skip
+            self.renderer.set_sky_occlusion(a, self.exchange.pixels)
+            if self._ground is not None:
+                ground = self.exchange.ambient_offset(self._ground)
+                offset = [o + g for o, g in zip(offset, ground, strict=True)]
+        self.renderer.set_ambient_offset(offset)
 
     def _objects_ambient(self, coeffs, Pd, l) -> tuple[list, list]:
         """Per object, the ambient irradiance ``(n_vertices, 3)`` of its vertices as the object

@@ -1,47 +1,35 @@
-"""``ibl-dr bench``: per-stage timings, each the median of repeated runs after a warm-up, each
-comparison run side by side in the same process, on the embedded scenes.
+"""``ibl-dr bench``: per-stage timings on the embedded scenes, each the median of repeated runs
+after a warm-up (wall clock, ``time.perf_counter``), each comparison run side by side in the same
+process; what each figure measures and its goal: docs/BENCH.md.
 
-Every figure is a :class:`Figure` — ``name``, ``value``, ``unit``, ``goal`` (text),
-``meets_goal`` (bool or None where the figure has no goal) — and the JSON output is the list of
-them with the machine described. Figures so far:
+Every figure is a :class:`Figure` (``name``, ``value``, ``unit``, ``goal``, ``meets_goal``: a
+bool, or None without a goal); the JSON output is their list with the machine described.
 
-- ``per_frame_update``: estimate ``Pa``, ``Pd`` from 500 samples of a frame (footprint means,
-  :class:`ibl_dr.perframe.estimator.FrameEstimator`) + probe update, at 512, 4096 and 32768 probes —
-  ours (linear basis, :meth:`ibl_dr.lighting.volume.IrradianceVolume.update`) against the paper's
-  relight + re-gather of the same probes
-  (:meth:`~ibl_dr.lighting.volume.IrradianceVolume.regather`); goal ≤ 1 ms at 4096 probes;
-  ``probe_update_ratio``: the probe update alone, relight + re-gather over the linear basis, goal ≥
-  100× at 4096 probes (the whole-frame ratio, with the estimate common to both, is reported beside
-  it).
-- ``env_relight``: :func:`ibl_dr.lighting.relight.relight` at 512×256, 1024×512 and 2048×1024
-against a copy of the same bytes (the memory-bandwidth bound); goal ≤ 2× the copy. Timed in
-alternating pairs (:func:`paired_times`): the ratio is the median of the pairs', with its quartiles.
-- ``sun_move``: regeneration of the per-sun maps when the sun moved (env-map relight basis:
-  footprint shadows, bounce basis, shaped-sky c; sample basis at the estimate's candidates).
-- ``object_ambient``: the volume lookup at 1e3…1e5 vertices (scaling with the vertex count).
-- ``render``: frames per second at 640×480 with shadows — ours (render, float read-back and
-  composite; per-vertex and per-pixel probe lookup; sun fixed and moving) against pyrender's
-  own ``SHADOWS_DIRECTIONAL`` render of the same meshes in the same context; goal ≥ 30 fps and
-  ≥ 2×.
-- ``mitsuba_wrapper_overhead``: a camera render through :func:`ibl_dr.mitsuba.wrappers.render`
-against raw ``mi.render``; goal ≤ 10 % (alternating pairs, as above).
-- offline: inverse GI seconds to ≤ 2 % albedo error, sky weight path-traced and fast (from the
-  offline run's own ``offline.json``).
+- ``per_frame_update`` / ``probe_update_ratio``: the estimate of ``Pa``, ``Pd`` and the probe
+  update at 512, 4096 and 32768 probes, ours (linear basis) against the paper's relight +
+  re-gather (Jensen, Andersen & Madsen 2006); goals ≤ 1 ms and ≥ 100× at 4096 probes.
+- ``env_relight``: the env-map relight against a copy of the same bytes; goal ≤ 2×.
+- ``sun_move``: the per-sun maps rebuilt for a moved sun (s).
+- ``object_ambient``: the irradiance-volume lookup at 1e3…1e5 vertices (ms).
+- ``render``: fps at the camera's resolution with shadows against pyrender's
+  ``SHADOWS_DIRECTIONAL``; goals ≥ 30 fps and ≥ 2×.
+- ``mitsuba_wrapper_overhead``: our Mitsuba render wrapper against raw ``mi.render``; ≤ 10 %.
+- offline: inverse GI to ≤ 2 % albedo error, sky weight timings (from ``offline.json``).
 
-``write`` also draws ``bench_scaling.png``: per-frame cost against probes and vertices, log-log.
-
-The sun position of a frame is not part of the per-frame figure: replay computes the positions
-of a whole sequence in one vectorised call.
+:func:`write` also draws ``bench_scaling.png`` (per-frame cost against probes and vertices).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from ibl_dr.cli.offline import ensure_offline
 from ibl_dr.core import gl as G
@@ -54,13 +42,16 @@ from ibl_dr.lighting import volume as V
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline import transport as O
-from ibl_dr.offline.folder import check_offline_dir
+from ibl_dr.offline.folder import check_offline_dir, read_offline
 from ibl_dr.perframe.estimator import FrameEstimator
-from ibl_dr.render.realtime import Lighting, RealtimeRenderer, composite
+from ibl_dr.render.composite import composite
+from ibl_dr.render.frame import Lighting
+from ibl_dr.render.realtime import RealtimeRenderer
 from ibl_dr.scene.spec import load_scene, surface_mesh, virtual_mesh
 from ibl_dr.scene.sun import sun_position
 
-ROOT = Path(__file__).resolve().parents[1]
+#: The repository: its ``scenes/`` and ``results/``.
+ROOT = Path(__file__).resolve().parents[2]
 #: A sunny frame's lighting (RGB irradiance) for the figures that need one.
 _PA, _PD = np.array([0.15, 0.24, 0.42]), np.array([1.48, 1.23, 0.93])
 
@@ -136,10 +127,9 @@ def _grid_region(region, n: int):
     return dataclasses.replace(region, spacing_m=tuple((hi - lo) / (n - 1)))
 
 
-def per_frame_update(scene, off: Path, *, probes=(512, 4096, 32768), repeats=50) -> list[Figure]:
-
-    fe = FrameEstimator(scene, off)
-    sun = fe.sun_at(scene.capture.time)
+def _model_frame(fe: FrameEstimator, sun) -> np.ndarray:
+    """A frame ``(H, W, 3)`` that the 3-term model explains: each footprint group's pixels at
+    ``ρ/π (c·Pa + Pd (s·max(n·l, 0) + b))`` for :data:`_PA`, :data:`_PD`, 1 % sensor noise."""
     B, _ = fe.basis(sun.direction)
     Pa0, Pd0 = _PA, _PD
     value = (
@@ -149,7 +139,15 @@ def per_frame_update(scene, off: Path, *, probes=(512, 4096, 32768), repeats=50)
     flat = I.reshape(-1, 3)
     for k, px in enumerate(fe.groups.pixels):
         flat[px[px >= 0]] = value[k]
-    I = add_sensor_noise(I, rel_sigma=0.01, seed=1)
+    return add_sensor_noise(I, rel_sigma=0.01, seed=1)
+
+
+def per_frame_update(scene, off: Path, *, probes=(512, 4096, 32768), repeats=50) -> list[Figure]:
+    """The per-frame estimate + probe update at ``probes`` probe counts, ours (linear basis)
+    against relight + re-gather, and the probe update alone (docs/BENCH.md)."""
+    fe = FrameEstimator(scene, off)
+    sun = fe.sun_at(scene.capture.time)
+    I = _model_frame(fe, sun)
     t_est = median_time(lambda: fe.estimate(I, sun), repeats=repeats)
     maps = RL.load_envmaps(off)
     H, W = maps.surface.shape
@@ -253,8 +251,6 @@ def sun_move(scene, off: Path) -> list[Figure]:
 
     maps = RL.load_envmaps(off)
     rl = RL.SunRelighter(scene, maps)
-    import pandas as pd
-
     when = pd.Timestamp(scene.capture.time) + pd.Timedelta(hours=2)  # tz-aware: no ambiguity
     l = sun_position(scene.site, when.isoformat()).direction
     t0 = time.perf_counter()
@@ -309,17 +305,15 @@ def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 7) -> list[Figure]:
 def offline_figures(off: Path) -> list[Figure]:
     """The offline stage's own timings (``offline.json`` of the run in ``off``): inverse GI to
     ≤ 2 % albedo error, sky weight path-traced vs fast."""
-    import json
-
-    rep = json.loads((off / "offline.json").read_text())
+    rep = read_offline(off)
     out = []
-    hist = rep["albedo"]["inverse_gi"].get("history", [])
+    hist = rep.albedo.history if rep.albedo is not None else ()
     reach = [h["seconds"] for h in hist if (h.get("mean_abs_rel_error") or 1.0) <= 0.02]
     if reach:
         out.append(
             Figure("albedo_inverse_gi_seconds_to_2pct", reach[0], "s", "≤ 60 s", reach[0] <= 60)
         )
-    for name, st in rep["sky_weight"].items():
+    for name, st in rep.sky_weight.items():
         if isinstance(st, dict):
             out.append(Figure(f"sky_weight_{name}_path_traced", st["gt_seconds"], "s"))
             out.append(Figure(f"sky_weight_{name}_fast", st["fast_seconds"], "s"))
@@ -513,8 +507,6 @@ def write(figs: list[Figure], out: Path, *, quick: bool, seconds: float) -> None
 def scaling_plot(figs: list[Figure], path: Path) -> None:
     """Log-log plot of the per-frame cost against the probe count (ours and the paper's) and
     of the object ambient against the vertex count."""
-    import re
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -545,3 +537,16 @@ def scaling_plot(figs: list[Figure], path: Path) -> None:
     ax.set_title(f"per-frame cost — {one_line()}", fontsize=7)
     fig.tight_layout()
     write_figure(path, fig)
+
+
+def command(args) -> int:
+    """``ibl-dr bench``: run the figures; print them (Markdown, or ``--json``), ``--out``: write."""
+    t0 = time.perf_counter()
+    figs = run(quick=args.quick)
+    if args.out:
+        write(figs, Path(args.out), quick=args.quick, seconds=time.perf_counter() - t0)
+    if args.json:
+        print(json.dumps([f.to_json() for f in figs], indent=1, allow_nan=False))
+    else:
+        print(markdown(figs))
+    return 0

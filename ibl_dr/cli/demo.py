@@ -15,16 +15,21 @@ Everything goes to ``out`` (default ``results/demo``): ``sequence/``, ``replay/`
 
 from __future__ import annotations
 
+import datetime as dt
+import sys
 import time
 from pathlib import Path
+from zoneinfo import ZoneInfo
+
+import numpy as np
 
 from ibl_dr.cli.offline import ensure_offline
 from ibl_dr.core.io import json_safe, write_json_atomic
 from ibl_dr.core.machine import one_line
-from ibl_dr.core.paths import default_offline_dir
+from ibl_dr.core.paths import default_offline_dir, default_output_dir
 from ibl_dr.scene.spec import load_scene
 from ibl_dr.sequence.folder import generate, truth_of
-from ibl_dr.sequence.replay import replay
+from ibl_dr.sequence.replay import ReplayOptions, replay
 from ibl_dr.sequence.report import write_report
 
 #: The demo's sequence: the courtyard's capture day, 14:05–14:50 local time, 30 frames (93 s
@@ -32,6 +37,8 @@ from ibl_dr.sequence.report import write_report
 #: solar day 132) has the sun coming out of a thick cloud then (beam clearness 0.13 → 0.57,
 #: diffuse 5.2 → 3.4 × the clear sky's).
 DEFAULTS = dict(frames=30, start="14:05", end="14:50", day=132, spp=32)
+#: The demo's scene and output folder.
+DEFAULT_SCENE, DEFAULT_OUT = "scenes/courtyard", default_output_dir("demo")
 #: Under a real captured sky (``[capture.truth] sky = "hdri"``) the window is instead the
 #: minutes before the capture: the sky map turned with the sun then stays a real sky (its glow
 #: around a sun within a few degrees of where it was captured), not one whose sun has left it.
@@ -42,9 +49,6 @@ def sequence_window(scene, start=None, end=None) -> tuple[str, str]:
     """``(start, end)`` local clock times (HH:MM) of the demo's sequence: the given ones, else
     :data:`DEFAULTS`', or for a real-sky scene the :data:`HDRI_WINDOW_MIN` minutes that end at
     its capture time."""
-    import datetime as dt
-    from zoneinfo import ZoneInfo
-
     if start is None and end is None and scene.capture.truth.get("sky") == "hdri":
         t1 = scene.capture.time.astimezone(ZoneInfo(scene.site.timezone))
         t0 = t1 - dt.timedelta(minutes=HDRI_WINDOW_MIN)
@@ -56,8 +60,6 @@ def sequence_window(scene, start=None, end=None) -> tuple[str, str]:
 def _eval_indices(seq, n: int) -> list[int]:
     """``n`` frames to compare with references: the cloudiest, the sunniest, and evenly
     spaced ones in between (by index)."""
-    import numpy as np
-
     idx = [e.index for e in seq.frames]
     k = np.array([truth_of(seq, i)["sun_scale"] for i in idx])
     pick = list(dict.fromkeys([idx[int(np.argmin(k))], idx[int(np.argmax(k))]]))
@@ -69,12 +71,10 @@ def _eval_indices(seq, n: int) -> list[int]:
     return sorted(pick[:n])
 
 
-def run_demo(out="results/demo", *, scene_path="scenes/courtyard", frames=None, start=None,
-             end=None, day=None, spp=None, n_eval: int = 3, workers=None,
+def run_demo(out=DEFAULT_OUT, *, scene_path=DEFAULT_SCENE, frames=None,
+             start=None, end=None, day=None, spp=None, n_eval: int = 3, workers=None,
              progress: bool = True) -> dict:  # fmt: skip
     """Run the demo (module docstring) into ``out``; returns ``demo.json``'s content."""
-    import sys
-
     p = dict(DEFAULTS)
     p.update({k: v for k, v in dict(frames=frames, start=start, end=end, day=day,
                                     spp=spp).items() if v is not None})  # fmt: skip
@@ -92,8 +92,8 @@ def run_demo(out="results/demo", *, scene_path="scenes/courtyard", frames=None, 
                    progress=progress)  # fmt: skip
     timings["sequence (Mitsuba frames)"] = time.perf_counter() - t
     t = time.perf_counter()
-    rep = replay(scene_path, out / "sequence", out / "replay", offline=off,
-                 every=max(1, p["frames"] // 6), evaluate_at=_eval_indices(seq, n_eval),
+    opts = ReplayOptions(every=max(1, p["frames"] // 6), evaluate_at=_eval_indices(seq, n_eval))
+    rep = replay(scene_path, out / "sequence", out / "replay", opts, offline=off,
                  progress=progress)  # fmt: skip
     total = time.perf_counter() - t
     timings["replay"] = total - rep["evaluation_seconds"]
@@ -116,3 +116,19 @@ def run_demo(out="results/demo", *, scene_path="scenes/courtyard", frames=None, 
                         "replay": rep})  # fmt: skip
     write_json_atomic(out / "demo.json", result)
     return result
+
+
+def command(args) -> int:
+    """``ibl-dr demo``: run the demo; print where the report went, the replay's error, timings."""
+    r = run_demo(
+        args.out, scene_path=args.scene, frames=args.frames, spp=args.spp, start=args.start,
+        end=args.end, workers=args.workers, progress=not args.quiet,
+    )  # fmt: skip
+    rp = r["replay"]
+    print(
+        f"demo: {r['seconds'] / 60:.1f} min → {Path(args.out) / 'report.html'}; replay "
+        f"{rp['processed']} frames, Pa error median {100 * (rp['Pa_rel_error_median'] or 0):.1f} %"
+    )
+    for k, v in r["timings_s"].items():
+        print(f"  {k:28s} {v:7.1f} s")
+    return 0

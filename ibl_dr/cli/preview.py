@@ -15,6 +15,7 @@ Every file is written atomically.
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -139,3 +140,10 @@ def run_preview(scene_path: Path, out: Path, *, spp: int = 64, progress: bool = 
     }
     write_json_atomic(out / "preview.json", summary)
     return summary
+
+
+def command(args) -> int:
+    """``ibl-dr preview``: write the preview and print ``preview.json``."""
+    summary = run_preview(Path(args.scene), Path(args.out), spp=args.spp, progress=not args.quiet)
+    print(json.dumps(summary, indent=2))
+    return 0

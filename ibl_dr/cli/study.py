@@ -1,44 +1,26 @@
 """``ibl-dr study``: what each step of accuracy costs in time.
 
-For a matrix of configurations of the real-time pipeline
-(:class:`ibl_dr.augment.augmenter.Augmenter` options) and of the path tracer, on the lighting states
-of ``ibl-dr evaluate`` (:data:`ibl_dr.cli.evaluate.STATES`): the augmented frame's ΔE2000 against
-the converged reference composite (differential rendering, :mod:`ibl_dr.evaluate.differential`) in
-the object and shadow regions (:func:`ibl_dr.evaluate.metrics.regions_of`), and the time per frame.
+For a matrix of configurations of the real-time pipeline (:func:`configurations`, each a change
+of :class:`ibl_dr.augment.augmenter.AugmentOptions` from the default) and of the path tracer, on
+the lighting states of ``ibl-dr evaluate`` (:data:`ibl_dr.evaluate.states.STATES`): the augmented
+frame's ΔE2000 against the converged reference composite (differential rendering, Debevec 1998,
+:mod:`ibl_dr.evaluate.differential`) in the object and shadow regions
+(:func:`ibl_dr.evaluate.score.score_frame`), and the time per frame in ms (the real-time median
+after a warm-up, the per-sun rebuild apart as ``ms_sun_moved``; for the path tracer its two crop
+renders).
 
-The matrix varies one thing at a time from the default (irradiance volume at the scene's
-spacing, ``M = 512`` directions, per-vertex lookup, 3-term estimate, normal-aware darkening,
-the offline env map's resolution):
-
-- ambient: the paper's basic rendering (Phong sun + the constant ambient ``Pa``), distant IBL
-  (one probe at the capture point for every point), the volume;
-- the volume's spacing (×½, ×2, ×4) and direction count (128, 2048);
-- per-pixel instead of per-vertex lookup;
-- the 2-term estimate (the paper's model, no sun bounce);
-- the paper's shadow darkening; no sky occlusion by the objects, or the occlusion as a hidden
-  share of the hemisphere (instead of the light exchange by radiance, the default);
-- the env map at ½ and ¼ of its resolution;
-- the render supersampled 2×2, 3×3 and 4×4 (antialiased silhouettes and shadow edges), soft
-  shadows from 8 directions over the sun's disc, both;
-- without the objects' own occlusion of their ambient (per vertex, with the light of their
-  sunlit parts; by radiance by default), or with it from the visibility fit of Jimenez 2016;
-- the path tracer itself at 32, 128, 512 spp, half sun, half sky (one pass, another seed:
-  1000 + spp) — what a reference costs.
-
-Time: the real-time pipeline's median wall time per frame (estimate + probes + render +
-composite; the per-sun maps, shadow volumes and sun-sample shares are rebuilt when the sun
-moves and timed apart: ``ms_sun_moved``, the first frame at each state's sun), after a warm-up;
-a path-traced configuration's wall time of its two crop renders (with and without objects).
-
-Writes ``study.csv`` (one row per scene, frame and configuration), ``study.md`` (the table per
-configuration with the Pareto front and what each step on it costs), ``pareto.png`` (error vs
-ms) and ``study.json`` into the output folder. References are kept in
-``$IBL_DR_CACHE/references`` (:func:`ibl_dr.core.paths.cache_dir`).
+Writes ``study.csv`` (one :class:`StudyRow` per scene, frame and configuration), ``study.md``
+(the table per configuration with the Pareto front and what each step on it costs),
+``pareto.png`` (error vs ms) and ``study.json`` into the output folder. References are kept in
+``$IBL_DR_CACHE/references`` (:func:`ibl_dr.core.paths.cache_dir`). The matrix and how each
+figure is measured: docs/EVALUATE.md.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import gc
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,29 +28,25 @@ from pathlib import Path
 import numpy as np
 
 from ibl_dr.augment.augmenter import Augmenter
-from ibl_dr.core.display import auto_exposure, to_display
+from ibl_dr.core.display import auto_exposure
 from ibl_dr.core.io import json_safe, write_figure, write_json_atomic, write_text_atomic
 from ibl_dr.core.machine import one_line
-from ibl_dr.core.paths import cache_dir, default_offline_dir
+from ibl_dr.core.paths import cache_dir, default_offline_dir, default_output_dir
 from ibl_dr.evaluate import differential as DF
 from ibl_dr.evaluate.frames import cached_frame, true_lighting
-from ibl_dr.evaluate.metrics import delta_e2000, region_mean, region_metrics, regions_of
-from ibl_dr.evaluate.references import (
-    FRAME_SPP,
-    Reference,
-    cached_reference,
-    dr_sync,
-    reference_noise,
-)
-from ibl_dr.evaluate.states import STATES
+from ibl_dr.evaluate.metrics import regions_of
+from ibl_dr.evaluate.references import FRAME_SPP, cached_reference, dr_sync, reference_noise
+from ibl_dr.evaluate.score import FOCUS, FrameScore, score_frame
+from ibl_dr.evaluate.states import states_of
 from ibl_dr.scene.spec import load_scene
 
 
 @dataclass(frozen=True)
 class Config:
     """One configuration: ``name`` (short id), ``label`` (for the table), ``group`` (what it
-    varies), ``options`` the :class:`~ibl_dr.augment.augmenter.Augmenter` options changed from the
-    default, or ``spp`` for a path-traced configuration."""
+    varies), ``options`` the :class:`~ibl_dr.augment.augmenter.AugmentOptions` fields changed
+    from the default (:meth:`~ibl_dr.augment.augmenter.Augmenter.variant`'s keywords), or ``spp``
+    for a path-traced configuration."""
 
     name: str
     label: str
@@ -139,129 +117,102 @@ def configurations(scene, *, quick: bool = False) -> list[Config]:
     return full
 
 
-# --------------------------------------------------------------------------- reference
-
-
 # --------------------------------------------------------------------------- the study
 
 
-def _errors(test, ref: Reference, regions, exposure) -> dict:
-    """ΔE2000 and relative RMSE per region against the reference, and ΔE2000 against its
-    additive form (``*_additive``)."""
+@dataclass(frozen=True)
+class StudyRow:
+    """One measurement: configuration ``config`` (its ``label``, ``group``) on frame ``frame``
+    of ``scene``. Per region (``object``, ``shadow``): the mean ΔE2000 and the relative RMSE
+    against the reference, and the mean ΔE2000 against its additive form (``*_additive``);
+    ``Pa_rel_error`` (real time only); ``ms`` per frame (real time: the median, ``ms_p25``,
+    ``ms_p75`` its quartiles, and ``ms_sun_moved`` the first frame at the state's sun); the
+    reference's ``reference_spp`` and noise floor (``reference_noise_*``, ΔE2000)."""
 
-    test8 = to_display(test, exposure=exposure)
-    dE = delta_e2000(test8, to_display(ref.R, exposure=exposure))
-    dE_add = delta_e2000(test8, to_display(ref.R_additive, exposure=exposure))
+    scene: str
+    frame: str
+    config: str
+    label: str
+    group: str
+    ms_sun_moved: float | None = None
+    Pa_rel_error: float | None = None
+    object_delta_e2000: float | None = None
+    object_rmse_rel: float | None = None
+    object_delta_e2000_additive: float | None = None
+    shadow_delta_e2000: float | None = None
+    shadow_rmse_rel: float | None = None
+    shadow_delta_e2000_additive: float | None = None
+    reference_noise_object: float | None = None
+    reference_noise_shadow: float | None = None
+    ms: float | None = None
+    reference_spp: int | None = None
+    ms_p25: float | None = None
+    ms_p75: float | None = None
+
+    def to_dict(self) -> dict:
+        """The row for ``study.json`` / ``study.csv`` (a path-traced row has no quartiles)."""
+        d = dataclasses.asdict(self)
+        if self.ms_p25 is None and self.ms_p75 is None:
+            del d["ms_p25"], d["ms_p75"]
+        return d
+
+
+def _error_fields(score: FrameScore) -> dict:
+    """The :class:`StudyRow` error fields of a frame's score."""
     out = {}
-    for name in ("object", "shadow"):
-        m = region_metrics(test, ref.R, dE, regions[name])
+    for name in FOCUS:
+        m = score.metrics[name]
         out[f"{name}_delta_e2000"] = m["delta_e2000_mean"]
         out[f"{name}_rmse_rel"] = m["rmse_rel"]
-        out[f"{name}_delta_e2000_additive"] = region_mean(dE_add, regions[name])
+        out[f"{name}_delta_e2000_additive"] = score.additive[name]
     return out
 
 
-def _time_round_robin(rows, variants, B, when, reps: int) -> None:
-    """Set each row's ``ms``: the median of ``reps`` frames of its variant, the variants taking
-    turns (so a slow spell of the machine falls on all of them alike)."""
-    ts = {r["config"]: [] for r in rows}
+def _time_round_robin(configs, variants, B, when, reps: int) -> dict:
+    """``{config: {"ms", "ms_p25", "ms_p75"}}``: the median and quartiles of ``reps`` frames of
+    each variant, the variants taking turns (so a slow spell of the machine falls on all of them
+    alike)."""
+    ts = {c: [] for c in configs}
     for _ in range(reps):
-        for r in rows:
-            aug = variants[r["config"]]
+        for c in configs:
+            aug = variants[c]
             t = time.perf_counter()
             aug.frame(B, when)
-            ts[r["config"]].append(1e3 * (time.perf_counter() - t))
-    for r in rows:
-        r["ms"] = float(np.median(ts[r["config"]]))
-        r["ms_p25"], r["ms_p75"] = (float(x) for x in np.percentile(ts[r["config"]], [25, 75]))
+            ts[c].append(1e3 * (time.perf_counter() - t))
+    out = {}
+    for c in configs:
+        p25, p75 = (float(x) for x in np.percentile(ts[c], [25, 75]))
+        out[c] = {"ms": float(np.median(ts[c])), "ms_p25": p25, "ms_p75": p75}
+    return out
 
 
 def _checked_scene(scene_path):
-    """The scene at ``scene_path``, which must have lighting states (:data:`ibl_dr.
-    evaluate_job.STATES`)."""
+    """The scene at ``scene_path``, which must have lighting states
+    (:data:`ibl_dr.evaluate.states.STATES`)."""
 
     scene = load_scene(scene_path)
-    if scene.name not in STATES:
-        raise ValueError(
-            f"study: {scene.file}: no lighting states for scene {scene.name!r}; "
-            f"known: {list(STATES)}"
-        )
+    states_of(scene, who=f"study: {scene.file}")
     return scene
 
 
-def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=True) -> list[dict]:
+def study_scene(scene_path, *, offline=None, quick=False, reps=None,
+                progress=True) -> list[StudyRow]:  # fmt: skip
     """The study's rows for one scene (module docstring)."""
     from tqdm import tqdm
 
     scene = _checked_scene(scene_path)
     offline = Path(offline) if offline else default_offline_dir(scene.name)
-    states = STATES[scene.name]
-    if quick:
-        states = [states[1], states[3]]
+    states = states_of(scene, quick=quick)
     reps = reps or (5 if quick else 15)
     cfgs = configurations(scene, quick=quick)
-    root = cache_dir()
     rows = []
     with Augmenter(scene, offline) as base:
         variants = {}
         try:
             bar = tqdm(total=len(states) * len(cfgs), disable=not progress, desc=scene.name)
             for ls in states:
-                label = ls.label
-                when, state = ls.state(scene)
-                B = cached_frame(scene, label, state, spp=FRAME_SPP, cache=root / "frames")
-                a0 = base.frame(B, when)
-                truth = true_lighting(state)
-                ref = cached_reference(
-                    scene, state, B, spp=128 if quick else 512, max_passes=2 if quick else 8,
-                    cache=root / "references",
-                )  # fmt: skip
-                regions = regions_of(ref, a0.layer, ref.R, B)
-                exposure = auto_exposure(ref.R)
-                noise = reference_noise(ref.R_half, regions, exposure)
-                floor = {f"reference_noise_{k}": v for k, v in noise.items()}
-                for cfg in cfgs:
-                    row = {"scene": scene.name, "frame": label, "config": cfg.name,
-                           "label": cfg.label, "group": cfg.group}  # fmt: skip
-                    if cfg.realtime:
-                        if cfg.name not in variants:
-                            variants[cfg.name] = (
-                                base.variant(**cfg.options) if cfg.options else base
-                            )
-                        aug = variants[cfg.name]
-                        t = time.perf_counter()
-                        aug.frame(B, when)  # the per-sun maps of this variant (timed apart)
-                        row["ms_sun_moved"] = 1e3 * (time.perf_counter() - t)
-                        aug.estimator.reset_draws()  # every configuration: the same samples
-                        a = aug.frame(B, when)
-                        ms = None  # timed below, all variants in turn
-                        test = a.hdr
-                        row["Pa_rel_error"] = float(
-                            np.abs(a.result.estimate.Pa / truth["Pa"] - 1).max()
-                        )
-                    else:
-                        # not billed to the path tracer: the variants' pending Dr.Jit work and
-                        # garbage (their ray casts, freed arrays)
-                        dr_sync()
-                        gc.collect()
-                        t = time.perf_counter()
-                        pair = DF.render_pair(
-                            scene, state, ref.virtual, ref.shadow_on_real, spp=cfg.spp,
-                            max_passes=1, seed=1000 + cfg.spp,  # not the list position
-                        )  # fmt: skip
-                        ms = 1e3 * (time.perf_counter() - t)
-                        test = DF.composite(pair, B)
-                        row["Pa_rel_error"] = None
-                        row["ms_sun_moved"] = None
-                    row.update(_errors(test, ref, regions, exposure))
-                    row.update(floor)
-                    row["ms"] = ms
-                    row["reference_spp"] = ref.spp
-                    rows.append(row)
-                    bar.update()
-                _time_round_robin(
-                    [r for r in rows[-len(cfgs) :] if r["ms"] is None], variants, B, when, reps
-                )
+                rows += _state_rows(scene, ls, base, variants, cfgs, quick=quick, reps=reps,
+                                    bar=bar)  # fmt: skip
             bar.close()
         finally:
             for v in variants.values():
@@ -270,23 +221,86 @@ def study_scene(scene_path, *, offline=None, quick=False, reps=None, progress=Tr
     return rows
 
 
+def _state_rows(scene, ls, base, variants, cfgs, *, quick, reps, bar) -> list[StudyRow]:
+    """The rows of every configuration on the lighting state ``ls``; ``variants``: the real-time
+    configurations' augmenters by name (made here when missing, ``base`` the default's)."""
+    root = cache_dir()
+    when, state = ls.state(scene)
+    B = cached_frame(scene, ls.label, state, spp=FRAME_SPP, cache=root / "frames")
+    a0 = base.frame(B, when)
+    truth = true_lighting(state)
+    ref = cached_reference(
+        scene, state, B, spp=128 if quick else 512, max_passes=2 if quick else 8,
+        cache=root / "references",
+    )  # fmt: skip
+    regions = regions_of(ref, a0.layer, ref.R, B)
+    regions = {name: regions[name] for name in FOCUS}
+    exposure = auto_exposure(ref.R)
+    noise = reference_noise(ref.R_half, regions, exposure)
+    common = dict(scene=scene.name, frame=ls.label, reference_spp=ref.spp,
+                  **{f"reference_noise_{k}": v for k, v in noise.items()})  # fmt: skip
+    rows = []
+    for cfg in cfgs:
+        if cfg.realtime:
+            test, fields = _realtime_frame(cfg, base, variants, B, when, truth)
+        else:
+            test, fields = _path_traced_frame(cfg, scene, state, ref, B)
+        score = score_frame(test, ref, regions, exposure=exposure, noise=False)
+        rows.append(StudyRow(config=cfg.name, label=cfg.label, group=cfg.group, **common,
+                             **fields, **_error_fields(score)))  # fmt: skip
+        bar.update()
+    timed = _time_round_robin([r.config for r in rows if r.ms is None], variants, B, when, reps)
+    return [dataclasses.replace(r, **timed[r.config]) if r.config in timed else r for r in rows]
+
+
+def _realtime_frame(cfg, base, variants, B, when, truth) -> tuple[np.ndarray, dict]:
+    """The augmented frame of a real-time configuration (after the frame that builds its
+    per-sun maps, timed as ``ms_sun_moved``) and its row fields; ``ms`` is timed later."""
+    if cfg.name not in variants:
+        variants[cfg.name] = base.variant(**cfg.options) if cfg.options else base
+    aug = variants[cfg.name]
+    t = time.perf_counter()
+    aug.frame(B, when)  # the per-sun maps of this variant (timed apart)
+    ms_sun_moved = 1e3 * (time.perf_counter() - t)
+    aug.estimator.reset_draws()  # every configuration: the same samples
+    a = aug.frame(B, when)
+    Pa_err = float(np.abs(a.result.estimate.Pa / truth["Pa"] - 1).max())
+    return a.hdr, {"ms_sun_moved": ms_sun_moved, "Pa_rel_error": Pa_err, "ms": None}
+
+
+def _path_traced_frame(cfg, scene, state, ref, B) -> tuple[np.ndarray, dict]:
+    """The path tracer's composite at ``cfg.spp`` (one pass, seed ``1000 + spp``) and its
+    row fields (``ms``: the wall time of its two crop renders)."""
+    # not billed to the path tracer: the variants' pending Dr.Jit work and garbage (their ray
+    # casts, freed arrays)
+    dr_sync()
+    gc.collect()
+    t = time.perf_counter()
+    pair = DF.render_pair(
+        scene, state, ref.virtual, ref.shadow_on_real, spp=cfg.spp, max_passes=1,
+        seed=1000 + cfg.spp,  # not the list position
+    )  # fmt: skip
+    ms = 1e3 * (time.perf_counter() - t)
+    return DF.composite(pair, B), {"ms": ms}
+
+
 # --------------------------------------------------------------------------- summary
 
 
-def summarise(rows: list[dict]) -> list[dict]:
+def summarise(rows: list[StudyRow]) -> list[dict]:
     """One entry per configuration (in the rows' order): the mean over frames of the object and
     shadow ΔE2000, their mean (``delta_e2000``, the study's error), the mean ms per frame, per
     scene figures, and ``pareto`` — on the front of error against time."""
-    names = list(dict.fromkeys(r["config"] for r in rows))
+    names = list(dict.fromkeys(r.config for r in rows))
     out = []
     for n in names:
-        rs = [r for r in rows if r["config"] == n]
+        rs = [r for r in rows if r.config == n]
 
         def mean(key, rs=rs):
-            v = [r[key] for r in rs if r.get(key) is not None]
+            v = [getattr(r, key) for r in rs if getattr(r, key) is not None]
             return float(np.mean(v)) if v else None
 
-        e = {"config": n, "label": rs[0]["label"], "group": rs[0]["group"],
+        e = {"config": n, "label": rs[0].label, "group": rs[0].group,
              "frames": len(rs), "object_delta_e2000": mean("object_delta_e2000"),
              "shadow_delta_e2000": mean("shadow_delta_e2000"), "ms": mean("ms"),
              "ms_sun_moved": mean("ms_sun_moved"),
@@ -297,8 +311,8 @@ def summarise(rows: list[dict]) -> list[dict]:
         parts = [x for x in (e["object_delta_e2000"], e["shadow_delta_e2000"]) if x is not None]
         e["delta_e2000"] = float(np.mean(parts)) if parts else None
         e["scenes"] = {}
-        for sc in dict.fromkeys(r["scene"] for r in rs):
-            rs_s = [r for r in rs if r["scene"] == sc]
+        for sc in dict.fromkeys(r.scene for r in rs):
+            rs_s = [r for r in rs if r.scene == sc]
             e["scenes"][sc] = {
                 k: mean(k, rs_s) for k in ("object_delta_e2000", "shadow_delta_e2000")
             }
@@ -444,7 +458,8 @@ def pareto_plot(path, summary: list[dict], meta: dict) -> None:
     write_figure(path, fig)
 
 
-def write_csv(path, rows: list[dict]) -> None:
+def write_csv(path, rows: list[StudyRow]) -> None:
+    """``study.csv``: one line per row, empty cells for ``None``."""
     import csv
     import io
 
@@ -457,7 +472,8 @@ def write_csv(path, rows: list[dict]) -> None:
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else r[k]) for k in cols})
+        d = r.to_dict()
+        w.writerow({k: ("" if d.get(k) is None else d[k]) for k in cols})
     write_text_atomic(path, buf.getvalue())
 
 
@@ -480,15 +496,39 @@ def run_study(scenes, out, *, quick=False, offline_root=None, progress=True) -> 
         if sys.argv[0].endswith("ibl-dr")
         else "ibl-dr study" + (" --quick" if quick else ""),
         "machine": one_line(),
-        "scenes": list(dict.fromkeys(r["scene"] for r in rows)),
-        "frames": len({(r["scene"], r["frame"]) for r in rows}),
-        "reference_max_spp": max(r["reference_spp"] for r in rows),
+        "scenes": list(dict.fromkeys(r.scene for r in rows)),
+        "frames": len({(r.scene, r.frame) for r in rows}),
+        "reference_max_spp": max(r.reference_spp for r in rows),
         "quick": quick,
         "seconds": time.perf_counter() - t0,
     }
-    report = json_safe({**meta, "summary": summary, "rows": rows})
+    report = json_safe({**meta, "summary": summary, "rows": [r.to_dict() for r in rows]})
     write_csv(out / "study.csv", rows)
     write_text_atomic(out / "study.md", markdown(summary, meta))
     pareto_plot(out / "pareto.png", summary, meta)
     write_json_atomic(out / "study.json", report)
     return report
+
+
+#: The embedded scenes the study runs on by default.
+DEFAULT_STUDY_SCENES = ["scenes/courtyard", "scenes/parking"]
+
+
+def command(args) -> int:
+    """``ibl-dr study``: run the study; print its summary (a line per configuration, or JSON)."""
+    scenes = args.scene or (["scenes/courtyard"] if args.quick else DEFAULT_STUDY_SCENES)
+    out = Path(args.out) if args.out else default_output_dir("study", "quick" if args.quick else "")
+    rep = run_study(
+        scenes, out, quick=args.quick, offline_root=args.offline_root, progress=not args.json
+    )
+    if args.json:
+        print(json.dumps(rep["summary"], indent=1, allow_nan=False))
+        return 0
+    print(f"{len(rep['rows'])} measurements, {rep['seconds'] / 60:.1f} min → {out}")
+    for e in rep["summary"]:
+        front = "  (Pareto)" if e["pareto"] else ""
+        print(
+            f"  {e['config']:16s} ΔE2000 object {e['object_delta_e2000']:.2f}, shadow "
+            f"{e['shadow_delta_e2000'] or 0:.2f}; {e['ms']:8.1f} ms{front}"
+        )
+    return 0

@@ -21,8 +21,19 @@ import numpy as np
 
 from ibl_dr.core.conventions import check_equirect_shape, pixel_directions, pixel_solid_angles
 
+#: The real SH9 basis as constant × polynomial, ``Y_k(d) = SH9_C[k] · p_k(x, y, z)`` in the band
+#: order, with ``p = (1, y, z, x, xy, yz, 3z² − 1, xz, x² − y²)`` (R&H 2001, eq. 3; they print
+#: the constants to 6 digits: 0.282095, 0.488603, 1.092548, 0.315392, 0.546274). The one
+#: definition: :func:`sh9_basis` and the renderer's probe textures (whose shader evaluates the
+#: polynomials ``p``, the constants folded into the uploaded coefficients) both use it.
+SH9_C = np.array(
+    [0.5 / np.sqrt(np.pi)]
+    + [np.sqrt(3 / (4 * np.pi))] * 3
+    + [0.5 * np.sqrt(15 / np.pi)] * 2
+    + [0.25 * np.sqrt(5 / np.pi), 0.5 * np.sqrt(15 / np.pi), 0.25 * np.sqrt(15 / np.pi)]
+)
 #: The constant real SH basis function ``Y_00 = 1/(2√π)``.
-SH_Y00 = 0.5 / np.sqrt(np.pi)
+SH_Y00 = SH9_C[0]
 #: Convolution of a clamped cosine with band l (R&H 2001, eq. 8): Â_0 = π, Â_1 = 2π/3, Â_2 = π/4.
 A_HAT = np.array([np.pi, 2 * np.pi / 3, 2 * np.pi / 3, 2 * np.pi / 3] + [np.pi / 4] * 5)
 
@@ -65,20 +76,18 @@ def sh9_basis(d: np.ndarray) -> np.ndarray:
     """Real SH basis up to l = 2 at unit directions ``d`` ``S + (3,)`` → ``S + (9,)`` float64."""
     d = np.asarray(d, dtype=np.float64)
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    # R&H 2001 print these to 6 digits (0.282095, 0.488603, 1.092548, 0.315392, 0.546274)
-    c0, c1 = 0.5 / np.sqrt(np.pi), np.sqrt(3 / (4 * np.pi))
-    c2, c3, c4 = 0.5 * np.sqrt(15 / np.pi), 0.25 * np.sqrt(5 / np.pi), 0.25 * np.sqrt(15 / np.pi)
+    C = SH9_C
     return np.stack(
         [
-            np.full_like(x, c0),
-            c1 * y,
-            c1 * z,
-            c1 * x,
-            c2 * x * y,
-            c2 * y * z,
-            c3 * (3 * z * z - 1),
-            c2 * x * z,
-            c4 * (x * x - y * y),
+            np.full_like(x, C[0]),
+            C[1] * y,
+            C[2] * z,
+            C[3] * x,
+            C[4] * x * y,
+            C[5] * y * z,
+            C[6] * (3 * z * z - 1),
+            C[7] * x * z,
+            C[8] * (x * x - y * y),
         ],
         axis=-1,
     )

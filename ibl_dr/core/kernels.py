@@ -1,14 +1,13 @@
-"""Compiled inner loops (numba) of the per-frame stages: the consensus hypotheses and score and
-the IRLS refinement of :mod:`ibl_dr.perframe.estimate`, the env-map relight of
+"""Compiled inner loops (numba) of the per-frame stages: the consensus hypotheses and score
+(:mod:`ibl_dr.perframe.consensus`), the IRLS refinement (:mod:`ibl_dr.perframe.irls`) and the
+cluster sums of the jackknife (:mod:`ibl_dr.perframe.uncertainty`), the env-map relight of
 :mod:`ibl_dr.lighting.relight` and the resolve of a supersampled render
-(:mod:`ibl_dr.render.realtime`).
+(:mod:`ibl_dr.render.composite`).
 
-Each estimate kernel does what the numpy function it names in :mod:`ibl_dr.perframe.estimate` does —
-those stay as the readable reference, and ``tests/test_estimate.py`` checks the two agree — in
-one pass over the samples per iteration instead of some thirty array operations. At 500 samples
-the numpy versions spend their time in per-call overhead (~1–2 µs an operation on this CPU),
-not in arithmetic (``docs/PERFRAME.md``, "Cost of a frame"). Sums run in sample order, so
-results equal the reference to rounding, not bit for bit.
+Each estimate kernel does what the numpy function it names does — those stay as the readable
+reference, and ``tests/test_estimate.py`` checks the two agree — in one pass over the samples
+per iteration instead of some thirty array operations (why: ``docs/PERFRAME.md``, "Cost of a
+frame"). Sums run in sample order, so results equal the reference to rounding, not bit for bit.
 
 Compiled on first use and cached on disk (``cache=True``: ``__pycache__`` beside this file, or
 ``$NUMBA_CACHE_DIR``); ``error_model="numpy"``: a division by zero gives inf/NaN as in numpy
@@ -25,8 +24,10 @@ from numba import njit
 
 @njit(cache=True, error_model="numpy")
 def gram_stats(a11, a12, a22):
-    """``(1 − ρ₁₂², κ)`` of one channel's weighted Gram entries
-    (:func:`ibl_dr.perframe.estimate._gram_stats` documents it)."""
+    """``(1 − ρ₁₂², κ)`` of one channel's weighted design from its Gram entries: ``ρ₁₂ =
+    a₁₂/√(a₁₁a₂₂)`` the cosine between its two columns, ``κ = (1 + ρ₁₂)/√(1 − ρ₁₂²)`` the
+    condition number of the column-scaled design (``inf`` for a zero column or collinear
+    columns)."""
     if not (0 < a11 < math.inf and 0 < a22 < math.inf):
         return 0.0, math.inf
     r = min(a12 / math.sqrt(a11) / math.sqrt(a22), 1.0)
@@ -39,7 +40,7 @@ def gram_stats(a11, a12, a22):
 @njit(cache=True, error_model="numpy")
 def nnls2(sums, pd_free, cond_max, out):
     """Closed-form 2-variable NNLS per channel into ``out`` ``(5, 3)`` (the method:
-    :func:`ibl_dr.perframe.estimate._nnls2`)."""
+    :func:`ibl_dr.perframe.irls.solve_nnls2`)."""
     for k in range(3):
         a11, a12, a22, b1, b2 = sums[0, k], sums[1, k], sums[2, k], sums[3, k], sums[4, k]
         omr2, cond = gram_stats(a11, a12, a22)
@@ -69,7 +70,7 @@ def nnls2(sums, pd_free, cond_max, out):
 @njit(cache=True, error_model="numpy")
 def consensus_loss(zs, Cs, Gs, Pa_h, Pd_h, ok, floor, tol):
     """MSAC loss ``(3, H)`` of the hypotheses on the scoring subset (``zs``, ``Cs``, ``Gs``
-    ``(3, m)``): the loss of :func:`ibl_dr.perframe.estimate._consensus` (``inf`` where not
+    ``(3, m)``): the loss of :func:`ibl_dr.perframe.consensus.consensus` (``inf`` where not
     ``ok``)."""
     H = Pa_h.shape[1]
     m = zs.shape[1]
@@ -90,13 +91,98 @@ def consensus_loss(zs, Cs, Gs, Pa_h, Pd_h, ok, floor, tol):
     return loss
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _residuals(z, C, G, pa, pd, floor, k, pf, r):
+    """Channel ``k``'s floored prediction ``pf`` and relative residuals ``r`` ``(3, n)`` at
+    ``(pa, pd)``."""
+    for i in range(z.shape[1]):
+        pred = C[k, i] * pa + G[k, i] * pd
+        p = max(pred, floor)
+        pf[k, i] = p
+        r[k, i] = (z[k, i] - pred) / p
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _inliers(r, inl, have_inl, well, k, cutoff, noise_floor, mad_to_sigma, ar, new):
+    """Channel ``k``'s inliers ``new`` ``|r| ≤ cutoff·σ̂``: ``σ̂`` 1.4826·MAD before there is an
+    inlier set ``inl``, then the inliers' RMS (``well``: both parameters were fitted)."""
+    n = r.shape[1]
+    if not have_inl:
+        for i in range(n):
+            ar[i] = abs(r[k, i])
+        scale = mad_to_sigma * np.partition(ar, n // 2)[n // 2]
+    else:
+        cnt = 0
+        acc = 0.0
+        for i in range(n):
+            if inl[k, i]:
+                cnt += 1
+                acc += r[k, i] * r[k, i]
+        dof = max(cnt - (2 if well else 1), 1)
+        scale = math.sqrt(acc / dof)
+    thr = cutoff * max(scale, noise_floor)
+    for i in range(n):
+        new[k, i] = abs(r[k, i]) <= thr
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _channel_sums(z, C, G, Vc, Vg, corrected, pf, new, k, sums):
+    """Channel ``k``'s normal-equation sums ``cc, cg, gg, cz, gz`` into ``sums[:, k]`` with weights
+    ``1/pf²`` on the inliers ``new``; ``corrected``: less the regressor variances (the
+    errors-in-variables correction of :func:`ibl_dr.perframe.irls.eiv_corrected`). Returns
+    whether the correction was skipped (it would leave the Gram matrix not positive definite)."""
+    s_cc = s_cg = s_gg = s_cz = s_gz = 0.0
+    v_cc = v_gg = 0.0
+    for i in range(z.shape[1]):
+        if new[k, i]:
+            w = 1.0 / (pf[k, i] * pf[k, i])
+            c, g, zz = C[k, i], G[k, i], z[k, i]
+            s_cc += w * (c * c)
+            s_cg += w * (c * g)
+            s_gg += w * (g * g)
+            s_cz += w * (c * zz)
+            s_gz += w * (g * zz)
+            if corrected:
+                v_cc += w * Vc[k, i]
+                v_gg += w * Vg[k, i]
+    sums[0, k], sums[1, k], sums[2, k], sums[3, k], sums[4, k] = s_cc, s_cg, s_gg, s_cz, s_gz
+    if not corrected:
+        return False
+    a11, a22 = s_cc - v_cc, s_gg - v_gg
+    good = a11 > 0 and a22 >= 0
+    good = good and s_cg * s_cg < a11 * a22 * (1 - 1e-9) + (1.0 if a22 == 0 else 0.0)
+    if good:
+        sums[0, k], sums[2, k] = a11, a22
+    return not good
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _converged(robust, have_inl, new, inl, fit, prev_pa, prev_pd):
+    """Whether the IRLS is done: the inlier set unchanged (robust), else the solution."""
+    if robust:
+        if not have_inl:
+            return False
+        for k in range(3):
+            for i in range(new.shape[1]):
+                if new[k, i] != inl[k, i]:
+                    return False
+        return True
+    done = True
+    for k in range(3):
+        if not (abs(fit[0, k] - prev_pa[k]) <= 1e-9 * fit[0, k]):
+            done = False
+        if not (abs(fit[1, k] - prev_pd[k]) <= 1e-9 * fit[1, k]):
+            done = False
+    return done
+
+
 @njit(cache=True, error_model="numpy")
 def refine(z, C, G, Vc, Vg, corrected, Pa, Pd, pd_free, floor, robust, cutoff, noise_floor,
            cond_max, iters, mad_to_sigma):  # fmt: skip
-    """IRLS of :func:`ibl_dr.perframe.estimate._refine`, the normal-equation sums formed on the fly
-    (``cc, cg, gg, cz, gz``); ``corrected``: subtract the regressor variances ``Vc``, ``Vg``
-    ``(3, n)`` from ``cc``, ``gg`` (errors in variables). Returns ``(Pa, Pd, inliers (3, n),
-    sums (5, 3), well (3,), cond (3,), omr2 (3,), res2 (3,), iterations, eiv_skipped)``."""
+    """IRLS of :func:`ibl_dr.perframe.irls.refine_reference`, the normal-equation sums formed on
+    the fly (``cc, cg, gg, cz, gz``); ``corrected``: subtract the regressor variances ``Vc``,
+    ``Vg`` ``(3, n)`` from ``cc``, ``gg`` (errors in variables). Returns ``(Pa, Pd, inliers (3,
+    n), sums (5, 3), well (3,), cond (3,), omr2 (3,), res2 (3,), iterations, eiv_skipped)``."""
     n = z.shape[1]
     prev_pa = Pa.copy()
     prev_pd = Pd.copy()
@@ -114,79 +200,16 @@ def refine(z, C, G, Vc, Vg, corrected, Pa, Pd, pd_free, floor, robust, cutoff, n
         it += 1
         skipped = False
         for k in range(3):
-            pa, pd = prev_pa[k], prev_pd[k]
-            for i in range(n):
-                pred = C[k, i] * pa + G[k, i] * pd
-                p = max(pred, floor)
-                pf[k, i] = p
-                r[k, i] = (z[k, i] - pred) / p
+            _residuals(z, C, G, prev_pa[k], prev_pd[k], floor, k, pf, r)
             if robust:
-                if not have_inl:
-                    for i in range(n):
-                        ar[i] = abs(r[k, i])
-                    scale = mad_to_sigma * np.partition(ar, n // 2)[n // 2]
-                else:
-                    cnt = 0
-                    acc = 0.0
-                    for i in range(n):
-                        if inl[k, i]:
-                            cnt += 1
-                            acc += r[k, i] * r[k, i]
-                    dof = max(cnt - (2 if fit[2, k] > 0 else 1), 1)
-                    scale = math.sqrt(acc / dof)
-                thr = cutoff * max(scale, noise_floor)
-                for i in range(n):
-                    new[k, i] = abs(r[k, i]) <= thr
+                well = fit[2, k] > 0
+                _inliers(r, inl, have_inl, well, k, cutoff, noise_floor, mad_to_sigma, ar, new)
             else:
-                for i in range(n):
-                    new[k, i] = True
-            s_cc = s_cg = s_gg = s_cz = s_gz = 0.0
-            v_cc = v_gg = 0.0
-            for i in range(n):
-                if new[k, i]:
-                    w = 1.0 / (pf[k, i] * pf[k, i])
-                    c, g, zz = C[k, i], G[k, i], z[k, i]
-                    s_cc += w * (c * c)
-                    s_cg += w * (c * g)
-                    s_gg += w * (g * g)
-                    s_cz += w * (c * zz)
-                    s_gz += w * (g * zz)
-                    if corrected:
-                        v_cc += w * Vc[k, i]
-                        v_gg += w * Vg[k, i]
-            sums[0, k], sums[1, k], sums[2, k], sums[3, k], sums[4, k] = (
-                s_cc,
-                s_cg,
-                s_gg,
-                s_cz,
-                s_gz,
-            )
-            if corrected:  # errors-in-variables correction (ibl_dr.perframe.estimate._corrected)
-                a11, a22 = s_cc - v_cc, s_gg - v_gg
-                good = a11 > 0 and a22 >= 0
-                good = good and s_cg * s_cg < a11 * a22 * (1 - 1e-9) + (1.0 if a22 == 0 else 0.0)
-                if good:
-                    sums[0, k], sums[2, k] = a11, a22
-                else:
-                    skipped = True
+                new[k, :] = True
+            if _channel_sums(z, C, G, Vc, Vg, corrected, pf, new, k, sums):
+                skipped = True
         nnls2(sums, pd_free, cond_max, fit)
-        if robust:
-            done = have_inl
-            if done:
-                for k in range(3):
-                    for i in range(n):
-                        if new[k, i] != inl[k, i]:
-                            done = False
-                            break
-                    if not done:
-                        break
-        else:
-            done = True
-            for k in range(3):
-                if not (abs(fit[0, k] - prev_pa[k]) <= 1e-9 * fit[0, k]):
-                    done = False
-                if not (abs(fit[1, k] - prev_pd[k]) <= 1e-9 * fit[1, k]):
-                    done = False
+        done = _converged(robust, have_inl, new, inl, fit, prev_pa, prev_pd)
         for k in range(3):
             prev_pa[k] = fit[0, k]
             prev_pd[k] = fit[1, k]
@@ -206,7 +229,7 @@ def refine(z, C, G, Vc, Vg, corrected, Pa, Pd, pd_free, floor, robust, cutoff, n
 
 @njit(cache=True, error_model="numpy")
 def hypotheses(z, C, G, direct, pd_free_any, table, n_pairs, n_singles):
-    """Candidate ``(Pa, Pd, ok)`` ``(3, H)`` of :func:`ibl_dr.perframe.estimate._hypotheses`
+    """Candidate ``(Pa, Pd, ok)`` ``(3, H)`` of :func:`ibl_dr.perframe.consensus.hypotheses`
     (``table`` its fixed pseudo-random table)."""
     n = z.shape[1]
     H = n_pairs + n_singles
@@ -267,9 +290,7 @@ def relight(a, d, PA, PD, out):
     times. ``a``, ``d`` float32, products and ``out`` float64.
 
     The inner loop runs over one tile with a runtime trip count, so LLVM vectorises it (4 lanes)
-    instead of unrolling it into scalar code; the per-texel loop over ``(N, 6)`` it replaces was
-    store-bound at one scalar store a cycle (2.0–2.8× a copy at 512×256 against 1.3–1.7×
-    for this one, ``docs/PERFRAME.md``)."""
+    instead of unrolling it into scalar code (its cost against a copy: ``docs/PERFRAME.md`` §2)."""
     n = out.shape[0]
     T = PA.shape[0]
     nb = n // T
@@ -310,8 +331,8 @@ def resolve(samples, s, P, K, layer):
     """Average each camera pixel's ``s × s`` samples of a supersampled ``(s·H, s·W, 4)`` float32
     render target (rgb, α): ``P = mean(rgb·α)``, ``K = mean(rgb·(1 − α))`` ``(H, W, 3)``, and
     ``layer`` ``(H, W, 4)``: rgb ``P/A`` where ``A = mean(α) > ½``, else ``K/(1 − A)``; α ``A``
-    (:func:`ibl_dr.render.realtime._resolve`), in float64 sums. One pass over the samples:
-    numpy's strided means over the block axes took ~50× longer."""
+    (:func:`ibl_dr.render.composite.resolve_supersampled`), in float64 sums. One pass over the
+    samples: numpy's strided means over the block axes took ~50× longer."""
     h, w = layer.shape[0], layer.shape[1]
     inv = 1.0 / (s * s)
     for i in range(h):
@@ -350,24 +371,25 @@ def resolve(samples, s, P, K, layer):
 
 
 @njit(cache=True, error_model="numpy")
-def cluster_sums(X, I, Pa, Pd, tau, three, lab, out):
+def cluster_sums(R, C, S, NL, B, I, Pa, Pd, tau, three, lab, out):
     """``out`` ``(5, 3, G)``: per cluster ``lab[i]`` and channel, the weighted sums
     ``Σ w c², Σ w c g, Σ w g², Σ w c z, Σ w g z`` of
-    :func:`ibl_dr.perframe.estimate.cluster_jackknife` (``z = π I/ρ``, ``g = s·max(n·l, 0) [+ b]``,
-    ``w = 1/ẑ²`` for ``|z/ẑ − 1| ≤ τ``, else 0; ``X`` the packed columns ``(17, n)``, ``I`` ``(n,
-    3)``). One pass over the samples instead of a one-hot matrix product
-    (:func:`ibl_dr.perframe.estimate._cluster_sums_numpy`)."""
+    :func:`ibl_dr.perframe.uncertainty.cluster_jackknife` (``z = π I/ρ``,
+    ``g = s·max(n·l, 0) [+ b]``, ``w = 1/ẑ²`` for ``|z/ẑ − 1| ≤ τ``, else 0; ``R``, ``C``,
+    ``B`` ``(3, n)`` the rows ``ρ``, ``c``, ``b`` and ``S``, ``NL`` ``(n,)`` the rows ``s``,
+    ``n·l`` of the column pack, ``I`` ``(n, 3)``). One pass over the samples instead of a one-hot
+    matrix product (:func:`ibl_dr.perframe.uncertainty.cluster_sums_numpy`)."""
     out[:] = 0.0
     for i in range(I.shape[0]):
-        sun = X[6, i] * max(X[7, i], 0.0)
+        sun = S[i] * max(NL[i], 0.0)
         q = lab[i]
         for k in range(3):
-            c = X[3 + k, i]
-            g = sun + X[8 + k, i] if three else sun
+            c = C[k, i]
+            g = sun + B[k, i] if three else sun
             zh = c * Pa[k] + g * Pd[k]
             if not zh > 0:
                 continue
-            z = math.pi * I[i, k] / X[k, i]
+            z = math.pi * I[i, k] / R[k, i]
             if not abs(z / zh - 1.0) <= tau[k]:
                 continue
             w = 1.0 / (zh * zh)

@@ -1,1 +1,2 @@
-"""evaluate."""
+"""The test world and its scoring: skies, synthetic frames, references by differential rendering,
+metrics, lighting states, the frame score."""

@@ -8,37 +8,19 @@ lighting, and composite onto the background frame ``B``::
     R = M·L_obj + (1 − M)·B·L_obj / L_noobj                 (ratio)
 
 ``M`` the object mask. On real surfaces the difference carries everything the objects do to
-the scene — their shadows, the light they reflect onto it — so ``R`` is the ground truth of an
-augmented frame (:mod:`ibl_dr.augment.augmenter`).
+the scene (their shadows, the light they reflect onto it), so ``R`` is the ground truth of an
+augmented frame (:mod:`ibl_dr.augment.augmenter`). The forms agree in expectation; the ratio form
+scales the frame's own noise with the shading, as the real-time compositor does, and is the one
+measured against (:mod:`ibl_dr.cli.evaluate`).
 
-The two forms agree in expectation (``E[B] = E[L_noobj]`` for a frame of the modelled scene) and
-differ in what they do with the frame's own noise ``n``: the additive form keeps it whole under
-an object's shadow, the ratio form scales it with the shading, as the real-time compositor does
-(it multiplies ``B`` by its shading ratio, :mod:`ibl_dr.render.realtime`). Against the additive
-form a renderer exact in expectation still shows an error ``n·(1 − L_obj/L_noobj)`` — in a
-contact shadow nearly all of ``n``, whatever the renderer does. The evaluation measures against
-the ratio form and reports the additive one beside it (:mod:`ibl_dr.cli.evaluate`).
-
-**Sun and sky apart.** Mitsuba's ``sunsky`` emitter picks the sun or the sky per light sample
-in proportion to their power, so a sunlit pixel misses its sun term in a fraction of its
-samples: Bernoulli noise on the largest term. The light is linear in the emitter, so each pass
-renders the sun alone and the sky alone (``sun_scale``/``sky_scale`` 0) and adds them. Measured
-on the courtyard's object at noon, equal time: the per-pixel relative standard error 0.030 →
-0.015. The sampler is stratified (:data:`SAMPLER`); each pass's seed draws it anew, so the
-passes stay independent estimates.
-
-Both renders use the same sampler seed: a pixel none of whose paths meets an object gets the
-same samples twice, so ``L_obj − L_noobj`` is exactly 0 there (tested) and the difference is
-noisy only where the objects act. They are path-traced only inside the objects' *influence
-box*: the object pixels and the real pixels whose sun ray an object blocks (Mitsuba shadow rays,
-:func:`ibl_dr.render.mitsuba_check.reference_layer`), grown by ``margin`` pixels for the light
-the objects reflect nearby; outside it ``R = B`` (what the object reflects farther away is
-below the frames' noise). A crop a tenth of the frame affords ~10× the samples.
-
-Samples by convergence (:func:`render_pair`): passes of ``spp`` samples until the median over
-the object pixels of the per-pixel relative standard error — from the spread of the passes'
-luminance — is below ``rel_se``, or ``max_passes``. Noise left in the reference raises any
-per-pixel error measured against it; the evaluation reports that floor.
+Each pass renders the sun alone and the sky alone (``sun_scale``/``sky_scale`` 0) and adds them,
+with a stratified sampler (:data:`SAMPLER`); both renders of a pair use the same seed, so
+``L_obj − L_noobj`` is exactly 0 where no path meets an object. They are path-traced only inside
+the objects' influence box (the object pixels and the real pixels whose sun ray an object blocks,
+grown by ``margin`` pixels); outside it ``R = B``. Passes are added until the median relative
+standard error over the object pixels is below ``rel_se``, or ``max_passes``
+(:func:`render_pair`). Images ``(H, W, 3)``: linear radiance in the frame's unit. The reasons and
+the measurements: docs/EVALUATE.md.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@ reference task and its on-disk cache."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,8 +15,8 @@ from ibl_dr.evaluate import differential as DF
 from ibl_dr.evaluate.frames import true_lighting
 from ibl_dr.evaluate.metrics import delta_e2000, region_mean
 from ibl_dr.offline.folder import cache_key
+from ibl_dr.render.frame import Lighting
 from ibl_dr.render.mitsuba_check import reference_layer
-from ibl_dr.render.realtime import Lighting
 from ibl_dr.scene.spec import load_scene
 
 FRAME_SPP = 128
@@ -74,14 +75,14 @@ def dr_sync() -> None:
     dr.sync_thread()
 
 
-@dataclass
+@dataclass(frozen=True)
 class Reference:
     """The converged reference composite ``R`` ``(H, W, 3)`` of a frame (the ratio form,
-    :data:`ibl_dr.cli.evaluate.FORM`) and ``R_additive`` (Debevec's form), with the masks the
-    regions need (:class:`~ibl_dr.render.mitsuba_check.ReferenceLayer` fields ``virtual``,
+    :data:`FORM`) and ``R_additive`` (Debevec's form), with the masks the regions need
+    (:class:`~ibl_dr.render.mitsuba_check.ReferenceLayer` fields ``virtual``,
     ``shadow_on_real``, ``labels``), its ``spp``, relative standard error ``rel_se``, and the
     two halves' composites ``R_half`` ``(2, H, W, 3)`` (its noise floor,
-    :func:`ibl_dr.cli.evaluate.reference_noise`; ``(0, H, W, 3)`` for a one-pass reference)."""
+    :func:`reference_noise`; ``(0, H, W, 3)`` for a one-pass reference)."""
 
     R: np.ndarray
     R_additive: np.ndarray
@@ -92,12 +93,23 @@ class Reference:
     spp: int
     rel_se: float
 
+    @classmethod
+    def from_pair(cls, layer, pair, B) -> Reference:
+        """The reference of a :func:`reference_task` result ``(layer, pair)`` over the frame
+        ``B`` (the composites in float64, as :func:`ibl_dr.evaluate.differential.composite`
+        makes them)."""
+        half = half_composites(pair, B)
+        half = np.zeros((0, *B.shape)) if half is None else half
+        return cls(
+            DF.composite(pair, B, form=FORM), DF.composite(pair, B, form="additive"), half,
+            layer.virtual, layer.shadow_on_real, layer.labels, pair.spp, pair.rel_se,
+        )  # fmt: skip
+
 
 def cached_reference(scene, state, B, *, spp, max_passes, cache) -> Reference:
-    """The reference of ``state`` over the frame ``B`` (:func:`ibl_dr.cli.evaluate.
-    reference_task`: ``spp`` per pass up to ``max_passes`` passes), kept in ``cache`` (a
-    folder) under a digest of the scene's files and the package version, the state, the
-    sampling and the frame's pixels."""
+    """The reference of ``state`` over the frame ``B`` (:func:`reference_task`: ``spp`` per
+    pass up to ``max_passes`` passes), kept in ``cache`` (a folder) under a digest of the
+    scene's files and the package version, the state, the sampling and the frame's pixels."""
     import hashlib
     import io
 
@@ -115,12 +127,8 @@ def cached_reference(scene, state, B, *, spp, max_passes, cache) -> Reference:
     layer, pair = reference_task(
         state, scene_path=str(scene.file), quick=False, spp=spp, passes=max_passes
     )
-    half = half_composites(pair, B)
-    half = np.zeros((0, *B.shape), np.float32) if half is None else half.astype(np.float32)
-    ref = Reference(
-        DF.composite(pair, B, form=FORM), DF.composite(pair, B, form="additive"), half,
-        layer.virtual, layer.shadow_on_real, layer.labels, pair.spp, pair.rel_se,
-    )  # fmt: skip
+    ref = Reference.from_pair(layer, pair, B)
+    ref = dataclasses.replace(ref, R_half=ref.R_half.astype(np.float32))
     buf = io.BytesIO()
     np.savez_compressed(buf, **{k: np.asarray(v) for k, v in vars(ref).items()})
     f.parent.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,7 @@ Three kinds, one interface (``l``, ``sun_scale``, ``sky_scale``, :meth:`emitter`
 * :class:`ibl_dr.evaluate.frames.SkyState` — Mitsuba's Hosek–Wilkie ``sunsky`` (Hosek & Wilkie
 2012). * :class:`HdriSky` — a real captured HDR sky from a file: its sun found
   (:func:`ibl_dr.offline.capture_sun.detect_sun`) and taken out
-  (:func:`ibl_dr.offline.capture_sun.remove_sun`), the rest (above the horizon) an
+  (:func:`ibl_dr.offline.sun_removal.remove_sun`), the rest (above the horizon) an
   importance-sampled ``envmap`` rotated by ``heading_deg``, and the sun a disc emitter of irradiance
   ``sun_irradiance`` at the solar-model direction ``l``. * :class:`CieSky` — the CIE standard
   general sky (CIE S 011/E:2003 = ISO 15469:2004; Darula & Kittler 2002), 15 relative luminance
@@ -36,9 +36,10 @@ from ibl_dr.core.envmap import rotate_azimuth
 from ibl_dr.core.exr import read_exr_with_report
 from ibl_dr.evaluate.frames import SkyState, true_lighting
 from ibl_dr.mitsuba import wrappers as R
-from ibl_dr.offline.capture_sun import detect_sun, remove_sun
+from ibl_dr.offline.capture_sun import detect_sun
 from ibl_dr.offline.cie import CIE_HEIGHT, CIE_TYPES, cie_sky_map
 from ibl_dr.offline.sky import horizontal_sky_irradiance
+from ibl_dr.offline.sun_removal import remove_sun
 from ibl_dr.scene.sun import sun_position
 from ibl_dr.scene.weather import direct_to_diffuse
 

@@ -66,3 +66,17 @@ STATES = {
         LightingState("overcast", "17:09", 0.0, 0.8, CITY_OVERCAST),
     ],
 }
+
+#: The states a ``quick`` run takes of each scene's (noon and the cloud for the sunsky scenes).
+QUICK = (1, 3)
+
+
+def states_of(scene, *, quick: bool = False, who: str = "evaluate") -> list[LightingState]:
+    """The lighting states of ``scene`` (:data:`STATES`; ``quick``: :data:`QUICK` of them);
+    a ValueError naming ``who`` for a scene without states."""
+    if scene.name not in STATES:
+        raise ValueError(
+            f"{who}: no lighting states for scene {scene.name!r}; known: {list(STATES)}"
+        )
+    states = STATES[scene.name]
+    return [states[i] for i in QUICK] if quick else list(states)

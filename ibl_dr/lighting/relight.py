@@ -30,6 +30,7 @@ from ibl_dr.core.kernels import relight as relight_kernel
 from ibl_dr.offline import transport as O
 from ibl_dr.offline.cie import cie_sky_map
 from ibl_dr.offline.filters import EdgeAwareFilter
+from ibl_dr.offline.folder import read_offline
 from ibl_dr.offline.sky import SkyShapeSource, load_sky_source
 from ibl_dr.offline.transport import normalised_sky, uniform_sky
 
@@ -203,8 +204,6 @@ def load_envmaps(offline_dir: str | Path, *, sky_carry: str = "ratio") -> EnvMap
     """Read the env maps written by ``ibl-dr offline`` into ``offline_dir``; a missing file is a
     ``FileNotFoundError`` naming it and the command that makes it. ``sky_carry``: how the
     measured sky is carried to other suns (:data:`ibl_dr.offline.sky.CARRY_METHODS`)."""
-    import json
-
     d = Path(offline_dir)
 
     def m(name: str) -> np.ndarray:
@@ -219,10 +218,7 @@ def load_envmaps(offline_dir: str | Path, *, sky_carry: str = "ratio") -> EnvMap
         x = m(name)
         return x if x.ndim == 2 else x[..., 0]
 
-    rep_file = d / "offline.json"
-    if not rep_file.is_file():
-        raise FileNotFoundError(f"{rep_file}: missing; run `ibl-dr offline SCENE --out {d}`")
-    rep = json.loads(rep_file.read_text())
+    rep = read_offline(d).require("sun", "albedo")
     sid = np.round(m1("envmap_surface_id")).astype(int)
     L_sky = m("sky_completed")
     shape, _ = normalised_sky(L_sky)
@@ -239,8 +235,8 @@ def load_envmaps(offline_dir: str | Path, *, sky_carry: str = "ratio") -> EnvMap
         s=m1("envmap_shadow_footprint"),
         b=m("sun_bounce"),
         distance=m1("envmap_distance"),
-        l_capture=np.asarray(rep["sun"]["model_direction"], dtype=np.float64),
-        surface_albedo=rep["albedo"]["inverse_gi"]["surface_mean"],
+        l_capture=np.asarray(rep.sun.l, dtype=np.float64),
+        surface_albedo=rep.albedo.surface_mean,
         sky=load_sky_source(d, rep, method=sky_carry),
     )
 

@@ -1,39 +1,21 @@
-"""Irradiance volume on a linear lighting basis.
+"""Irradiance volume on a linear lighting basis: probes on a grid gather the relit env map along
+directions traced offline, keep the SH order-2 projection of their incident radiance, and are
+interpolated trilinearly at points.
 
 References: G. Greger, P. Shirley, P. M. Hubbard and D. P. Greenberg, "The irradiance volume",
-IEEE CG&A 1998 — irradiance stored at the points of a grid and interpolated; T. Jensen et al.,
-GRAPP 2006 — the volume fed by the relit env map: offline, each probe's directions are traced
-against the real-scene model to find which env-map texel (or sky direction) it sees; per frame,
-every probe re-gathers the relit map. R. Ramamoorthi and P. Hanrahan, "An efficient
-representation for irradiance environment maps", SIGGRAPH 2001 — each probe stores the real SH
-order-2 projection ``L_lm`` ``(9, 3)`` of its incident radiance; irradiance for a normal is
-``E(n) = Σ Â_l L_lm Y_lm(n)`` (:func:`ibl_dr.core.envmap.sh9_irradiance`).
+IEEE CG&A 1998 — irradiance stored at grid points and interpolated; T. Jensen et al., GRAPP 2006
+— the volume fed by the relit env map; R. Ramamoorthi and P. Hanrahan, "An efficient
+representation for irradiance environment maps", SIGGRAPH 2001 — each probe's real SH ``L_lm``
+``(9, 3)``, ``E(n) = Σ Â_l L_lm Y_lm(n)`` (:func:`ibl_dr.core.envmap.sh9_irradiance`).
 
-Only secondary light goes into the probes — the sky and the sun and sky reflected by the real
-scene; the direct sun is a separate directional term of the renderer (the SH9 of a
-sun-dominated map errs by up to ~9 % of its peak).
-
-Gather (:class:`ProbeLayout`): ``M`` fixed directions ``ω_j`` (a spherical Fibonacci set, equal
-weights ``4π/M``) from every probe. A ray that escapes sees the sky shape in its direction; one
-that hits a surface point ``y`` sees the relit texel through which the capture point sees ``y``
-or, where ``y`` is hidden from the capture point (or that texel shows another surface), the
-mean relit radiance of ``y``'s surface.
-Each probe's gather is thus an index table ``(M,)`` into a per-frame source vector
-``[relit texels | sky texels | surface means]``, and
-
-    L_lm(probe) = 4π/M · Σ_j Y_lm(ω_j) · source[idx_j]
-
-Linear basis (ours, beyond the paper): the relit map is ``a·Pa + d·Pd``
-(:mod:`ibl_dr.lighting.relight`), so every probe's coefficients are ``A·Pa + B(l)·Pd`` per channel,
-with ``A``, ``B`` the gathers of the two bases: computed when the sun moves, after which a frame's
-update is ``O(probes)`` instead of ``O(probes × M)``. The paper's path (relight, then re-gather) is
-kept (:meth:`IrradianceVolume.regather`); the two agree to the float32 rounding of the relit map it
-re-gathers (≤ 2⁻²³ of ``L_00`` per coefficient).
-
-Probes inside geometry (most of their rays hit the back of a surface) are flagged and left out
-of interpolation. Lookup: trilinear over the 8 probes of the cell around a point, weights of the
-flagged probes set to 0 and the rest renormalised; a cell with no valid probe takes the nearest
-valid probe; points outside the region are clamped to it (their count is reported).
+Gather (:class:`ProbeLayout`): ``M`` spherical-Fibonacci directions ``ω_j`` (weights ``4π/M``)
+per probe, each an index into a per-frame source vector ``[relit texels | sky texels | surface
+means]``, and ``L_lm(probe) = 4π/M · Σ_j Y_lm(ω_j) · source[idx_j]``. Only secondary light goes
+into the probes; the direct sun is the renderer's own term. Linear basis (ours): the probes are
+``A·Pa + B(l)·Pd`` per channel, gathered when the sun moves, so a frame's update is
+``O(probes)`` (:meth:`IrradianceVolume.update`); the paper's relight-then-re-gather path is
+:meth:`IrradianceVolume.regather`. Probes inside geometry are flagged and never read. The rules
+and the numbers: docs/PERFRAME.md §3–4.
 
 Units: positions in metres (world frame, docs/CONVENTIONS.md); coefficients in radiance units
 (the capture's); irradiance in the capture's unit · sr.

@@ -28,7 +28,8 @@ def mi():
     return backend.mitsuba()
 
 
-def _dr():
+def drjit():
+    """The ``drjit`` module, after the process's Mitsuba variant is set."""
     backend.mitsuba()
     import drjit as dr
 
@@ -76,7 +77,7 @@ def envmap_emitter_dict(L: np.ndarray, *, scale: float = 1.0) -> dict:
 
 def _register_equirect_sensor() -> None:
     m = mi()
-    dr = _dr()
+    dr = drjit()
     if getattr(m, "_ibl_dr_equirect_registered", None) == backend.active_variant():
         return
 
@@ -161,7 +162,7 @@ def render(
     if seed < 0:
         raise ValueError(f"render: seed must be ≥ 0, got {seed}")
     m = mi()
-    dr = _dr()
+    dr = drjit()
     acc = None
     for k in range(passes):
         img = m.render(scene, sensor=sensor, spp=spp or 0, seed=(seed * 7919 + k) % 2**32)
@@ -240,7 +241,7 @@ def emitter_irradiance(
 
     This samples the sun and the sky (unlike the ``irradiancemeter``, which misses the sun)."""
     m = mi()
-    dr = _dr()
+    dr = drjit()
     pts = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     N = pts.shape[0]
@@ -307,7 +308,7 @@ def hemisphere_irradiance(
     hits them). ``max_depth`` counts the hemisphere ray's vertex as 1.
     """
     m = mi()
-    dr = _dr()
+    dr = drjit()
     pts = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     integrator = m.load_dict({"type": "path", "max_depth": int(max_depth)})

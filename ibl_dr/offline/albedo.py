@@ -76,95 +76,105 @@ def naive_albedo(
 # --------------------------------------------------------------------------- the Dr.Jit model
 
 
-def _register_bsdf():
-    mi = R.mi()
-    import drjit as dr
+class _EnvmapAlbedoMethods:
+    """One-sided Lambertian BSDF whose albedo is texel ``p`` of an albedo env map, ``p`` the
+    texel (nearest, in our equirect layout) through which the capture point sees ``si.p``.
 
+    Where ``si.p`` lies behind what that texel shows (hidden from the capture point: farther
+    than the farthest hit over the texel's footprint, ``dist``), the albedo of the point's
+    own surface (``shape_fallbacks``: ``(ShapePtr, colour)`` pairs) or, for a surface with
+    no fitted texel, the global ``fallback``. One instance is shared by every shape.
+
+    The methods of ``EnvmapAlbedoBSDF``: a Python ``mi.BSDF`` subclass must derive from the
+    ``mi.BSDF`` of the variant chosen at run time, and nanobind types take no mixin base, so
+    :func:`_register_bsdf` makes the subclass from this namespace once per variant."""
+
+    def __init__(self, props):
+        mi = R.mi()
+        dr = R.drjit()
+        mi.BSDF.__init__(self, props)
+        flags = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+        self.m_components = [flags]
+        self.m_flags = flags
+        self.H = int(props["height"])
+        self.W = int(props["width"])
+        self.origin = mi.Point3f(props["origin"])
+        self.data = mi.TensorXf(dr.full(mi.Float, 0.5, self.H * self.W * 3), (self.H, self.W, 3))
+        self.dist = dr.full(mi.Float, -1.0, self.H * self.W)
+        self.fallback = mi.Color3f(0.5)
+        self.shape_fallbacks = []  # [(ShapePtr, Color3f)]: a hidden point's own surface
+
+    def albedo(self, si, active):
+        mi, dr = R.mi(), R.drjit()
+        v = si.p - self.origin
+        r = dr.norm(v)
+        u = dr.atan2(v.x, -v.z) * dr.inv_two_pi
+        u = u - dr.floor(u)
+        th = dr.safe_acos(v.y / r) * dr.inv_pi
+        col = mi.UInt32(dr.clip(dr.floor(u * self.W), 0, self.W - 1))
+        row = mi.UInt32(dr.clip(dr.round(th * (self.H - 1)), 0, self.H - 1))
+        idx = row * self.W + col
+        # Seen from the capture point through this texel (not hidden behind what it
+        # shows)? ``dist`` is the farthest hit over the texel's footprint.
+        seen = r <= dr.gather(mi.Float, self.dist, idx, active) * 1.01 + 0.01
+        rho = dr.gather(mi.Color3f, self.data.array, idx, active)
+        fb = self.fallback
+        for ptr, col in self.shape_fallbacks:
+            fb = dr.select(si.shape == ptr, col, fb)
+        return dr.select(seen, rho, fb)
+
+    def sample(self, ctx, si, sample1, sample2, active):
+        mi, dr = R.mi(), R.drjit()
+        cos_i = mi.Frame3f.cos_theta(si.wi)
+        active &= cos_i > 0
+        bs = mi.BSDFSample3f()
+        bs.wo = mi.warp.square_to_cosine_hemisphere(sample2)
+        bs.pdf = mi.warp.square_to_cosine_hemisphere_pdf(bs.wo)
+        bs.eta = 1.0
+        bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
+        bs.sampled_component = 0
+        value = self.albedo(si, active)
+        return bs, dr.select(active & (bs.pdf > 0), value, mi.Color3f(0))
+
+    def eval(self, ctx, si, wo, active):
+        mi, dr = R.mi(), R.drjit()
+        cos_i = mi.Frame3f.cos_theta(si.wi)
+        cos_o = mi.Frame3f.cos_theta(wo)
+        value = self.albedo(si, active) * dr.inv_pi * cos_o
+        return dr.select((cos_i > 0) & (cos_o > 0), value, mi.Color3f(0))
+
+    def pdf(self, ctx, si, wo, active):
+        mi, dr = R.mi(), R.drjit()
+        cos_i = mi.Frame3f.cos_theta(si.wi)
+        cos_o = mi.Frame3f.cos_theta(wo)
+        pdf = mi.warp.square_to_cosine_hemisphere_pdf(wo)
+        return dr.select((cos_i > 0) & (cos_o > 0), pdf, 0.0)
+
+    def eval_pdf(self, ctx, si, wo, active):
+        return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
+
+    def eval_diffuse_reflectance(self, si, active):
+        return self.albedo(si, active)
+
+    def traverse(self, callback):
+        callback.put("data", self.data, R.mi().ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys):
+        pass
+
+    def to_string(self):
+        return f"EnvmapAlbedoBSDF[{self.W}x{self.H}]"
+
+
+def _register_bsdf():
+    """Register ``ibl_dr_envmap_albedo`` (``EnvmapAlbedoBSDF``) for the active variant."""
+    mi = R.mi()
     if getattr(mi, "_ibl_dr_envmap_albedo", None) == mi.variant():
         return
-
-    class EnvmapAlbedoBSDF(mi.BSDF):
-        """One-sided Lambertian BSDF whose albedo is texel ``p`` of an albedo env map, ``p`` the
-        texel (nearest, in our equirect layout) through which the capture point sees ``si.p``.
-
-        Where ``si.p`` lies behind what that texel shows (hidden from the capture point: farther
-        than the farthest hit over the texel's footprint, ``dist``), the albedo of the point's
-        own surface (``shape_fallbacks``: ``(ShapePtr, colour)`` pairs) or, for a surface with
-        no fitted texel, the global ``fallback``. One instance is shared by every shape."""
-
-        def __init__(self, props):
-            super().__init__(props)
-            flags = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
-            self.m_components = [flags]
-            self.m_flags = flags
-            self.H = int(props["height"])
-            self.W = int(props["width"])
-            self.origin = mi.Point3f(props["origin"])
-            self.data = mi.TensorXf(
-                dr.full(mi.Float, 0.5, self.H * self.W * 3), (self.H, self.W, 3)
-            )
-            self.dist = dr.full(mi.Float, -1.0, self.H * self.W)
-            self.fallback = mi.Color3f(0.5)
-            self.shape_fallbacks = []  # [(ShapePtr, Color3f)]: a hidden point's own surface
-
-        def albedo(self, si, active):
-            v = si.p - self.origin
-            r = dr.norm(v)
-            u = dr.atan2(v.x, -v.z) * dr.inv_two_pi
-            u = u - dr.floor(u)
-            th = dr.safe_acos(v.y / r) * dr.inv_pi
-            col = mi.UInt32(dr.clip(dr.floor(u * self.W), 0, self.W - 1))
-            row = mi.UInt32(dr.clip(dr.round(th * (self.H - 1)), 0, self.H - 1))
-            idx = row * self.W + col
-            # Seen from the capture point through this texel (not hidden behind what it
-            # shows)? ``dist`` is the farthest hit over the texel's footprint.
-            seen = r <= dr.gather(mi.Float, self.dist, idx, active) * 1.01 + 0.01
-            rho = dr.gather(mi.Color3f, self.data.array, idx, active)
-            fb = self.fallback
-            for ptr, col in self.shape_fallbacks:
-                fb = dr.select(si.shape == ptr, col, fb)
-            return dr.select(seen, rho, fb)
-
-        def sample(self, ctx, si, sample1, sample2, active):
-            cos_i = mi.Frame3f.cos_theta(si.wi)
-            active &= cos_i > 0
-            bs = mi.BSDFSample3f()
-            bs.wo = mi.warp.square_to_cosine_hemisphere(sample2)
-            bs.pdf = mi.warp.square_to_cosine_hemisphere_pdf(bs.wo)
-            bs.eta = 1.0
-            bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
-            bs.sampled_component = 0
-            value = self.albedo(si, active)
-            return bs, dr.select(active & (bs.pdf > 0), value, mi.Color3f(0))
-
-        def eval(self, ctx, si, wo, active):
-            cos_i = mi.Frame3f.cos_theta(si.wi)
-            cos_o = mi.Frame3f.cos_theta(wo)
-            value = self.albedo(si, active) * dr.inv_pi * cos_o
-            return dr.select((cos_i > 0) & (cos_o > 0), value, mi.Color3f(0))
-
-        def pdf(self, ctx, si, wo, active):
-            cos_i = mi.Frame3f.cos_theta(si.wi)
-            cos_o = mi.Frame3f.cos_theta(wo)
-            pdf = mi.warp.square_to_cosine_hemisphere_pdf(wo)
-            return dr.select((cos_i > 0) & (cos_o > 0), pdf, 0.0)
-
-        def eval_pdf(self, ctx, si, wo, active):
-            return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
-
-        def eval_diffuse_reflectance(self, si, active):
-            return self.albedo(si, active)
-
-        def traverse(self, callback):
-            callback.put("data", self.data, mi.ParamFlags.Differentiable)
-
-        def parameters_changed(self, keys):
-            pass
-
-        def to_string(self):
-            return f"EnvmapAlbedoBSDF[surface {self.surface}, {self.W}x{self.H}]"
-
-    mi.register_bsdf("ibl_dr_envmap_albedo", lambda props: EnvmapAlbedoBSDF(props))
+    skip = ("__dict__", "__weakref__", "__module__")
+    ns = {k: v for k, v in vars(_EnvmapAlbedoMethods).items() if k not in skip}
+    cls = type("EnvmapAlbedoBSDF", (mi.BSDF,), ns)
+    mi.register_bsdf("ibl_dr_envmap_albedo", lambda props: cls(props))
     mi._ibl_dr_envmap_albedo = mi.variant()
 
 
@@ -330,6 +340,163 @@ def _mare(rho, truth, mask):
     return float(np.mean(np.abs(rho[mask] - truth[mask]) / np.maximum(truth[mask], 1e-3)))
 
 
+class _History:
+    """The per-iteration record of a fit (:attr:`InverseGIResult.history`) and its clock."""
+
+    def __init__(self, rho, fit_mask, *, truth, score_mask, progress, budget_s):
+        self.t0 = time.perf_counter()
+        self.rows: list = []
+        self.prev = rho
+        self.fit_mask, self.truth, self.progress, self.budget_s = (
+            fit_mask,
+            truth,
+            progress,
+            budget_s,
+        )
+        self.score_mask = score_mask if score_mask is not None else fit_mask
+
+    def record(self, it: int, rho: np.ndarray, **extra) -> None:
+        m = self.fit_mask
+        h = {"iteration": it, "seconds": round(time.perf_counter() - self.t0, 3), **extra}
+        h["mean_abs_change"] = float(np.abs(rho - self.prev)[m].mean()) if m.any() else 0.0
+        self.prev = rho
+        if self.truth is not None:
+            h["mean_abs_rel_error"] = _mare(rho, self.truth, self.score_mask)
+        self.rows.append(h)
+        if self.progress:
+            self.progress(h)
+
+    def out_of_time(self) -> bool:
+        return self.budget_s is not None and time.perf_counter() - self.t0 > self.budget_s
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """What both fitting methods share: the scenes with their shared BSDF, the capture
+    ``target`` on the fitted texels, the sampling settings."""
+
+    scene: object
+    gbuffer: object
+    fit_mask: np.ndarray
+    target: np.ndarray
+    mscenes: list
+    bsdf: object
+    spp: int
+    max_depth: int
+    seed: int
+
+    def set_fallbacks(self, rho: np.ndarray) -> None:
+        _set_fallbacks(
+            self.bsdf, self.mscenes, self.scene, rho, self.fit_mask, self.gbuffer.surface_id
+        )
+
+    def set_rho(self, rho: np.ndarray) -> None:
+        self.bsdf.data = R.mi().TensorXf(np.ascontiguousarray(rho, dtype=np.float32))
+        self.set_fallbacks(rho)
+
+
+def _fit_ratio(pb: _Problem, rho, hist: _History, iterations: int, smooth):
+    """The inverse-radiosity fixed point; ``(rho, clipped, unlit)``.
+
+    Each render gives, per texel, I = ρ·Ē/π exactly in ρ of that texel (nearest lookup), so
+    Ē/π ≈ I/ρ. Averaging those irradiance estimates over iterations (weight k: later ones see
+    a better albedo for the bounces) lets the noise average out, which a plain ρ ← ρ·L/I update
+    would not."""
+    mi = R.mi()
+    integrator = mi.load_dict({"type": "path", "max_depth": pb.max_depth})
+    fit_mask, target = pb.fit_mask, pb.target
+    clipped = unlit = 0
+    E_sum = np.zeros_like(rho)
+    w_sum = 0.0
+    for it in range(1, iterations + 1):
+        img = sum(
+            np.array(
+                mi.render(ms, integrator=integrator, spp=pb.spp, seed=pb.seed + it),
+                dtype=np.float64,
+            )[..., :3]
+            for ms in pb.mscenes
+        )
+        ok = fit_mask[..., None] & (rho > 1e-4)
+        # weight k − 1 after the first step: the first render's bounces saw the start value
+        w = 1.0 if it == 1 else float(it - 1)
+        if it == 2:
+            E_sum[:], w_sum = 0.0, 0.0
+        E_sum += w * np.where(ok, img / np.maximum(rho, 1e-4), 0.0)
+        w_sum += w
+        E_bar = E_sum / w_sum
+        if smooth is not None:
+            E_bar = smooth(E_bar)
+        lit = E_bar > 1e-10  # no light reaches these texels: they carry no information
+        wanted = target / np.where(lit, E_bar, 1.0)
+        fit = fit_mask[..., None] & lit
+        clipped = int(np.count_nonzero(np.any(fit & (wanted > 1.0), axis=-1)))
+        unlit = int(np.count_nonzero(np.any(fit_mask[..., None] & ~lit & (target > 0), -1)))
+        rho = np.where(fit, np.clip(wanted, 0.0, 1.0), rho)
+        pb.set_rho(rho)
+        hist.record(it, rho)
+        if hist.out_of_time():
+            break
+    return rho, clipped, unlit
+
+
+def _fit_adam(pb: _Problem, rho, hist: _History, iterations: int, lr: float):
+    """Adam on the log-albedo θ (ρ = clamp(e^θ, 0, 1)): its steps are relative, so shadowed
+    texels that start far too bright (naive division) come down as fast as lit ones;
+    ``(rho, clipped)``."""
+    mi, dr = R.mi(), R.drjit()
+    integrator = mi.load_dict({"type": "prb", "max_depth": pb.max_depth})
+    params = [mi.traverse(ms) for ms in pb.mscenes]
+    key = next(k for k in params[0].keys() if k.endswith("bsdf.data"))
+    clipped = 0
+    opt = mi.ad.Adam(lr=lr)
+    opt["theta"] = mi.TensorXf(np.log(np.clip(rho, 1e-3, 1.0)).astype(np.float32))
+    m3 = np.repeat(pb.fit_mask[..., None], 3, axis=2)
+    w = np.where(m3, 1.0 / np.maximum(pb.target, 1e-4), 0.0) / max(int(m3.sum()), 1)
+    ref = mi.TensorXf(pb.target.astype(np.float32))
+    wt = mi.TensorXf(np.sqrt(w).astype(np.float32))
+    for it in range(1, iterations + 1):
+        rho_t = dr.clip(dr.exp(opt["theta"]), 0.0, 1.0)
+        for p in params:
+            p[key] = rho_t
+            p.update()
+        img = sum(
+            mi.render(
+                ms,
+                p,
+                integrator=integrator,
+                spp=pb.spp,
+                seed=pb.seed + it,
+                seed_grad=pb.seed + 7919 * it,
+            )
+            for ms, p in zip(pb.mscenes, params, strict=True)
+        )
+        loss = dr.sum(dr.square((img[..., :3] - ref) * wt), axis=None)
+        dr.backward(loss)
+        opt.step()
+        opt["theta"] = dr.minimum(opt["theta"], 0.0)  # ρ ≤ 1
+        theta = np.array(opt["theta"], dtype=np.float64)
+        rho = np.clip(np.exp(theta), 0.0, 1.0)
+        clipped = int(np.count_nonzero(np.any(m3 & (theta >= 0.0), axis=-1)))
+        pb.set_fallbacks(rho)
+        hist.record(it, rho, loss=float(np.array(loss).ravel()[0]))
+        if hist.out_of_time():
+            break
+    return rho, clipped
+
+
+def _surface_medians(scene, gbuffer, fit_mask, rho) -> tuple[dict, list]:
+    """``({surface: RGB median over its fitted texels, or its prior}, unseen surface names)``."""
+    means, unseen = {}, []
+    for k, srf in enumerate(scene.surfaces):
+        sel = fit_mask & (gbuffer.surface_id == k)
+        if sel.any():
+            means[srf.name] = np.median(rho[sel], axis=0).tolist()
+        else:
+            unseen.append(srf.name)
+            means[srf.name] = list(srf.albedo_prior) if srf.albedo_prior else None
+    return means, unseen
+
+
 def inverse_gi(
     scene,
     L: np.ndarray,
@@ -361,9 +528,6 @@ def inverse_gi(
     emitter with the sun removed from ``L_sky`` — far less noise than a one-texel sun in the
     env map. ``truth`` and ``score_mask`` only score the iterations (the error curve); they
     never steer the fit."""
-    mi = R.mi()
-    import drjit as dr
-
     check_equirect_shape(*L.shape[:2], name="capture")
     if method not in ("ratio", "adam"):
         raise ValueError(f"inverse_gi: method must be 'ratio' or 'adam', got {method!r}")
@@ -373,130 +537,31 @@ def inverse_gi(
         L_sky = sky_emitter_map(L, gbuffer.sky)
     mscenes, bsdf = build_inverse_scenes(scene, gbuffer, L_sky, spp=spp, sun=sun)
     target = np.where(fit_mask[..., None], L, 0.0)
-    hist: list = []
-    t0 = time.perf_counter()
-
-    def set_rho(value):
-        bsdf.data = mi.TensorXf(np.ascontiguousarray(value, dtype=np.float32))
-        _set_fallbacks(bsdf, mscenes, scene, value, fit_mask, gbuffer.surface_id)
-
-    prev = [rho]
-
-    def record(it, **extra):
-        h = {"iteration": it, "seconds": round(time.perf_counter() - t0, 3), **extra}
-        h["mean_abs_change"] = (
-            float(np.abs(rho - prev[0])[fit_mask].mean()) if fit_mask.any() else 0.0
-        )
-        prev[0] = rho
-        if truth is not None:
-            m = score_mask if score_mask is not None else fit_mask
-            h["mean_abs_rel_error"] = _mare(rho, truth, m)
-        hist.append(h)
-        if progress:
-            progress(h)
-
-    def out_of_time():
-        return time_budget_s is not None and time.perf_counter() - t0 > time_budget_s
-
-    set_rho(rho)
-    record(0)
+    pb = _Problem(scene, gbuffer, fit_mask, target, mscenes, bsdf, spp, max_depth, seed)
+    hist = _History(
+        rho, fit_mask, truth=truth, score_mask=score_mask, progress=progress,
+        budget_s=time_budget_s,
+    )  # fmt: skip
+    pb.set_rho(rho)
+    hist.record(0, rho)
+    unlit = 0
     if method == "ratio":
-        # Each render gives, per texel, I = ρ·Ē/π exactly in ρ of that texel (nearest lookup),
-        # so Ē/π ≈ I/ρ. Averaging those irradiance estimates over iterations (weight k: later
-        # ones see a better albedo for the bounces) lets the noise average out, which a plain
-        # ρ ← ρ·L/I update would not.
-        integrator = mi.load_dict({"type": "path", "max_depth": max_depth})
-        clipped = unlit = 0
-        E_sum = np.zeros_like(rho)
-        w_sum = 0.0
         smooth = None
         if smooth_radius > 0:
             smooth = EdgeAwareFilter.for_gbuffer(
                 gbuffer, s=sun_visibility, mask=fit_mask, radius=smooth_radius
             )
-        for it in range(1, iterations + 1):
-            img = sum(
-                np.array(
-                    mi.render(ms, integrator=integrator, spp=spp, seed=seed + it), dtype=np.float64
-                )[..., :3]
-                for ms in mscenes
-            )
-            ok = fit_mask[..., None] & (rho > 1e-4)
-            # weight k − 1 after the first step: the first render's bounces saw the start value
-            w = 1.0 if it == 1 else float(it - 1)
-            if it == 2:
-                E_sum[:], w_sum = 0.0, 0.0
-            E_sum += w * np.where(ok, img / np.maximum(rho, 1e-4), 0.0)
-            w_sum += w
-            E_bar = E_sum / w_sum
-            if smooth is not None:
-                E_bar = smooth(E_bar)
-            lit = E_bar > 1e-10  # no light reaches these texels: they carry no information
-            wanted = target / np.where(lit, E_bar, 1.0)
-            fit = fit_mask[..., None] & lit
-            clipped = int(np.count_nonzero(np.any(fit & (wanted > 1.0), axis=-1)))
-            unlit = int(np.count_nonzero(np.any(fit_mask[..., None] & ~lit & (target > 0), -1)))
-            rho = np.where(fit, np.clip(wanted, 0.0, 1.0), rho)
-            set_rho(rho)
-            record(it)
-            if out_of_time():
-                break
+        rho, clipped, unlit = _fit_ratio(pb, rho, hist, iterations, smooth)
     else:
-        # Adam on the log-albedo θ (ρ = clamp(e^θ, 0, 1)): its steps are relative, so shadowed
-        # texels that start far too bright (naive division) come down as fast as lit ones.
-        integrator = mi.load_dict({"type": "prb", "max_depth": max_depth})
-        params = [mi.traverse(ms) for ms in mscenes]
-        key = next(k for k in params[0].keys() if k.endswith("bsdf.data"))
-        clipped = unlit = 0
-        opt = mi.ad.Adam(lr=lr)
-        opt["theta"] = mi.TensorXf(np.log(np.clip(rho, 1e-3, 1.0)).astype(np.float32))
-        m3 = np.repeat(fit_mask[..., None], 3, axis=2)
-        w = np.where(m3, 1.0 / np.maximum(target, 1e-4), 0.0) / max(int(m3.sum()), 1)
-        ref = mi.TensorXf(target.astype(np.float32))
-        wt = mi.TensorXf(np.sqrt(w).astype(np.float32))
-        for it in range(1, iterations + 1):
-            rho_t = dr.clip(dr.exp(opt["theta"]), 0.0, 1.0)
-            for p in params:
-                p[key] = rho_t
-                p.update()
-            img = sum(
-                mi.render(
-                    ms,
-                    p,
-                    integrator=integrator,
-                    spp=spp,
-                    seed=seed + it,
-                    seed_grad=seed + 7919 * it,
-                )
-                for ms, p in zip(mscenes, params, strict=True)
-            )
-            loss = dr.sum(dr.square((img[..., :3] - ref) * wt), axis=None)
-            dr.backward(loss)
-            opt.step()
-            opt["theta"] = dr.minimum(opt["theta"], 0.0)  # ρ ≤ 1
-            theta = np.array(opt["theta"], dtype=np.float64)
-            rho = np.clip(np.exp(theta), 0.0, 1.0)
-            clipped = int(np.count_nonzero(np.any(m3 & (theta >= 0.0), axis=-1)))
-            _set_fallbacks(bsdf, mscenes, scene, rho, fit_mask, gbuffer.surface_id)
-            record(it, loss=float(np.array(loss).ravel()[0]))
-            if out_of_time():
-                break
-    out = np.where(fit_mask[..., None], rho, np.nan)
-    means, unseen = {}, []
-    for k, srf in enumerate(scene.surfaces):
-        sel = fit_mask & (gbuffer.surface_id == k)
-        if sel.any():
-            means[srf.name] = np.median(rho[sel], axis=0).tolist()
-        else:
-            unseen.append(srf.name)
-            means[srf.name] = list(srf.albedo_prior) if srf.albedo_prior else None
+        rho, clipped = _fit_adam(pb, rho, hist, iterations, lr)
+    means, unseen = _surface_medians(scene, gbuffer, fit_mask, rho)
     return InverseGIResult(
-        rho=out,
+        rho=np.where(fit_mask[..., None], rho, np.nan),
         surface_mean=means,
         unseen=unseen,
-        history=hist,
-        seconds=time.perf_counter() - t0,
-        iterations=hist[-1]["iteration"],
+        history=hist.rows,
+        seconds=time.perf_counter() - hist.t0,
+        iterations=hist.rows[-1]["iteration"],
         method=method,
         clipped_at_1=clipped,
         unlit=unlit,

@@ -1,98 +1,23 @@
-"""Find the sun in an HDR equirect capture, measure it, and take it out of the map.
+"""Find the sun in an HDR equirect capture and measure it.
 
-The paper's model lights a point with the sky irradiance ``Pa`` and the sun's ``Pd`` along the
-sun vector ``l`` (docs/CONVENTIONS.md). A captured environment map holds both: this module finds
-``l`` and the sun's normal irradiance in the map, says whether the capture's sun can be measured
-at all (clipped sensors), and gives the map with the sun replaced by the sky around it.
+The paper's model (Jensen, Andersen & Madsen 2006) lights a point with the sky irradiance ``Pa``
+and the sun's ``Pd`` along the sun vector ``l`` (docs/CONVENTIONS.md). A captured environment
+map holds both: this module finds ``l`` and the sun's normal irradiance in the map, says whether
+the capture's sun can be measured at all (clipped sensors); :mod:`ibl_dr.offline.sun_removal`
+gives the map with the sun replaced by the sky around it.
 
 All maps are ``(H, W, 3)`` linear radiance in the equirect layout of :mod:`ibl_dr.core.conventions`
 (rows 0 and H − 1 on the poles, ``W = 2H``); texel directions and solid angles come from there.
 Luminance is Rec.709 ``Y = 0.2126 R + 0.7152 G + 0.0722 B``. Everything inherits the capture's
 unit; only ratios decide.
 
-Method (aperture photometry on the sphere; every region is a spherical cap, so the ``u = 0/1``
-seam and the poles need no special case)
-----------------------------------------------------------------------------------------------
-1. Candidate: the brightest texel (luminance) at or above the horizon (elevation ≥ −½ texel).
-   Nothing outdoors is brighter per texel than a visible sun (a reflection of it is dimmer by
-   the reflectance), so a visible sun holds the brightest texel. The caps below are centred on
-   the middle of the texels within 2 % of it (a saturated top has no single brightest texel).
-2. Local sky: per-channel solid-angle-weighted median of the ring ``[r_s, 2 r_s]`` (its part
-   above the horizon: the sky behind a low sun, not the ground below it),
-   ``r_s = max(4°, 5 texels)``: the sun's disc (0.27°) plus camera blur/bloom fits inside 4°,
-   and the median of a ring is the sky gradient's value at its centre and ignores small
-   bright things in it.
-3. Core: texels within ``r_s`` whose luminance excess over that sky is ≥ ½ the peak's (the
-   half-maximum region). ``angular_radius_deg = √(Ω_core/π)`` (for a sun smaller than a texel
-   this is the texel's size, an upper bound). A core that reaches the last texel of ``r_s`` is
-   an *extended* source (a window, a lit wall, a cloud, the sky), not a disc.
-4. Direction: the unit-vector mean of the texel directions within one texel of the core,
-   weighted by the positive luminance excess times ΔΩ (partly covered edge texels count with
-   their coverage).
-5. Irradiance: ``E = Σ (L − b) ΔΩ`` per channel over the cap of radius
-   ``R_int = R_core + 2 texels`` (widened over negative texels within 4 texels of it that reach
-   −5 % of the peak: lossy-compression ringing, which belongs to the source), ``b`` the
-   per-channel median of the ring ``[R_int + 1 texel, max(2 R_int, R_int + 5 texels)]``. This
-   is ``Pd`` (normal incidence) in the capture's unit, or ``None`` when the source is clipped.
-
-Decision rules (and why)
-------------------------
-* **Direct-to-diffuse ratio** ``q = E_Y / E_sky`` (``E_sky``: the horizontal irradiance of the
-  rest of the upper hemisphere, i.e. the paper's ``Pd/Pa``, meteorology's DNI/DHI). A sun must
-  give ``q ≥ 0.05``: below that a surface facing it gains < 5 % over the sky light, its shadows
-  have < 5 % contrast and ``Pd`` is lost in ``Pa``. Clear skies give 3–10 (the two Hosek–Wilkie
-  captures: 5.6, 5.7), thin cloud 0.1–1, an overcast sky with the sun's position just
-  discernible ~0.001–0.01 (city.exr: 0.002); a moon or a lamp in a daylight sky is orders of
-  magnitude below. For a clipped source ``q`` is a lower bound; a clipped compact core that
-  fails it is still taken as an over-exposed sun when it sits in a circumsolar glow (see
-  "Aureole").
-* **Above the horizon**: the centroid's elevation ≥ −½ texel. A source below it is a lamp, a
-  reflection or a glint, never the sun.
-* **Outdoors**: up/down irradiance ratio ``E(+Y)/E(−Y) ≥ 1.5`` (sun included). Energy
-  conservation on an open ground of albedo ρ gives ``E(−Y) = ρ E(+Y)``, so the ratio is ``1/ρ``
-  ≥ 1.5 for every ground but fresh snow/ice (ρ > 0.67); indoors walls, floor and ceiling
-  exchange light and the ratio is near 1 (apartment.exr: 1.17; the outdoor captures 3.2–18).
-  Needed for every sun except an unclipped one with ``q ≥ 1`` (more direct light than all the
-  diffuse light together is what a clear sun gives; this keeps sunny snow scenes).
-  ``outdoor=`` overrides the test.
-* **Compact**: the half-maximum core lies inside ``r_s`` (see 3).
-* **Aureole** (sun behind thin cloud or haze, no measurable disc): when no disc passes in an
-  outdoor scene, the map is smoothed with a 2° Gaussian; its brightest point above the horizon
-  must be ≥ 2.5× the sky's 75th-percentile radiance (solid-angle weighted, upper hemisphere).
-  That is twice the structure of a CIE standard overcast sky (its zenith maximum is 1.2× its
-  75th percentile, with no azimuthal peak); the overcast city.exr gives 1.8, the dusk glow of
-  venice.exr 4.2 (the clear Hosek–Wilkie skies with their discs removed: 1.9 and 4.1, so only
-  strong glows count). The direction is then that of the brightest texel within 10° of the
-  glow's peak (the thinnest cloud in front of the sun), measured as in 2–5, with
-  ``kind = "aureole"``; the irradiance is what that core adds over the glow around it (small).
-  A hidden sun's direction is uncertain by about ``angular_radius_deg`` or more. If that core
-  is compact and clipped, it is an over-exposed sun whose energy is unmeasurable:
-  ``kind = "disc"``, ``clipped = True``. The glow is computed from the upper hemisphere only
-  (a lamp on the ground makes no glow in the sky).
-
-Clipping (``clipped = True``, ``irradiance = None``): any of
-* a **plateau**: in some channel the core texels within 2 % of the core's maximum cover
-  ≥ 2.5 resolution elements (a texel's height squared, (π/(H − 1))², so that the thin texels
-  near the poles count by their solid angle) and ≥ 25 % of the core's solid angle. Flatness can
-  only show on a source wider than the resolution: an unclipped sun smaller than a texel covers
-  its few texels by different fractions and ≤ ~2 resolution elements in all, and a resolved
-  sun is limb-darkened (I(μ) ≈ 1 − 0.6 (1 − μ) in the visible: only ≈ 7 % of its disc lies
-  within 2 % of the centre). A clipped sun shows a plateau once its saturated blob (disc plus
-  the glare of an over-exposed lens) exceeds 2.5 resolution elements; one that saturates fewer
-  texels is caught only by its colour. A perfectly flat resolved disc is reported clipped;
-* **channel inconsistency**: per channel the ratio ``k = (core excess)/(sky around it)``. The
-  beam is the same sunlight as the sky's, but transmitted (exp(−m τ(λ)), τ falling with λ)
-  rather than scattered (efficiency rising toward blue), so ``k`` does not rise from R to G to
-  B; the test flags ``k_G > 2 k_R`` or ``k_B > 2 k_G`` (a blue or magenta core: saturated or
-  badly reconstructed channels, like park.exr's pure-blue sun). Ratios of the same texels'
-  channels cancel the white balance;
-* a peak at the half-float maximum 65504.
-
-Known limits: a moonlit night sky is photometrically a scaled sunny day (moonlight is sunlight)
-and is reported as a sun; only an absolute calibration separates them. A sun clipped so low that
-its measurable excess is < 5 % of the sky comes out as an aureole or not at all. A sunny snow
-scene with a clipped sun looks indoor (pass ``outdoor=True``). Bright sunlit clouds with the
-sun hidden elsewhere can pass the aureole test.
+Method: aperture photometry on the sphere (every region a spherical cap,
+:mod:`ibl_dr.offline.sphere`) — 1. candidate: the brightest texel at or above the horizon;
+2. local sky: a ring median; 3. core: the half-maximum region; 4. direction: the excess-weighted
+mean; 5. irradiance: the excess over a ring background. Then the decision rules (direct-to-diffuse
+ratio, above the horizon, outdoors, compact, aureole) and the clipping tests (plateau, channel
+inconsistency, half-float maximum). Each step, each threshold's reason and the known limits:
+docs/SKIES.md, section 5 ("Finding the sun in a capture").
 """
 
 from __future__ import annotations
@@ -103,12 +28,17 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
-from ibl_dr.core.conventions import pixel_directions, pixel_solid_angles
 from ibl_dr.core.envmap import check_radiance
 from ibl_dr.core.exr import HALF_MAX, read_exr_with_report
 from ibl_dr.core.io import json_safe
+from ibl_dr.offline.sphere import (
+    TexelGrid,
+    ring_median,
+    smooth_sphere,
+    unit_or_none,
+    weighted_quantile,
+)
 from ibl_dr.scene.sun import angles_from_direction
 
 __all__ = [
@@ -116,14 +46,13 @@ __all__ = [
     "SunDetection",
     "detect_sun",
     "detect_sun_file",
-    "remove_sun",
     "sun_command",
 ]
 
 #: Rec.709 luminance weights.
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
-#: Decision thresholds (module docstring gives the reasoning).
+#: Decision thresholds (docs/SKIES.md, section 5, gives the reasoning).
 MIN_DIRECT_TO_DIFFUSE = 0.05
 CLEAR_SUN_DIRECT_TO_DIFFUSE = 1.0
 MIN_UP_DOWN_RATIO = 1.5
@@ -243,73 +172,6 @@ def _t3(a) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
-@dataclass(frozen=True)
-class _Grid:
-    """Texel geometry of an (H, W) map: ``d`` (H, W, 3), ``dO`` (H, W) sr, ``texel`` rad."""
-
-    H: int
-    W: int
-    d: np.ndarray
-    dO: np.ndarray
-    texel: float
-
-    @classmethod
-    def of(cls, H: int, W: int) -> _Grid:
-        return cls(H, W, pixel_directions(H, W), pixel_solid_angles(H, W), math.pi / (H - 1))
-
-    def angle(self, c: np.ndarray) -> np.ndarray:
-        """Angle (rad) of every texel from unit direction ``c``, (H, W)."""
-        return np.arccos(np.clip(self.d @ c, -1.0, 1.0))
-
-
-def _wquantile(v: np.ndarray, w: np.ndarray, q: float) -> float:
-    """Weighted ``q``-quantile of values ``v`` (N,) with weights ``w`` (N,) ≥ 0."""
-    if v.size == 0:
-        return float("nan")
-    order = np.argsort(v, kind="stable")
-    cw = np.cumsum(w[order])
-    k = int(np.searchsorted(cw, q * cw[-1]))
-    return float(v[order][min(k, v.size - 1)])
-
-
-def _ring_median(
-    L: np.ndarray, g: _Grid, ang: np.ndarray, r0: float, r1: float, sky_only: bool
-) -> np.ndarray:
-    """Per-channel ΔΩ-weighted median of ``L`` (H, W, 3) over ``r0 ≤ ang < r1`` → (3,).
-
-    ``sky_only``: use the ring's texels above the horizon when there are ≥ 8 of them (the sky
-    behind a low sun, not the ground under it)."""
-    m = (ang >= r0) & (ang < r1)
-    if sky_only and np.count_nonzero(m & (g.d[..., 1] > 0)) >= 8:
-        m &= g.d[..., 1] > 0
-    if not m.any():
-        return np.zeros(3)
-    w = g.dO[m]
-    return np.array([_wquantile(L[m, c], w, 0.5) for c in range(3)])
-
-
-def _unit(v: np.ndarray) -> np.ndarray | None:
-    n = float(np.linalg.norm(v))
-    return v / n if n > 0 and np.isfinite(n) else None
-
-
-def _smooth_sphere(Y: np.ndarray, g: _Grid, sigma_deg: float) -> np.ndarray:
-    """Approximate Gaussian blur of an (H, W) map on the sphere (σ in degrees): per row along
-    the longitude with σ/sin θ (wrapping the seam), then along the latitude."""
-    sigma = math.radians(sigma_deg)
-    theta = np.arange(g.H) * g.texel
-    col = 2.0 * math.pi / g.W
-    out = np.empty_like(Y)
-    for i in range(g.H):
-        s = math.sin(theta[i])
-        sc = sigma / (col * s) if s > 1e-9 else np.inf
-        if sc > g.W:
-            out[i] = Y[i].mean()
-        else:
-            out[i] = gaussian_filter1d(Y[i], sc, mode="wrap")
-    return gaussian_filter1d(out, sigma / g.texel, axis=0, mode="nearest")
-
-
 # --------------------------------------------------------------------------- photometry
 
 
@@ -331,17 +193,17 @@ class _Source:
     clipping: tuple[str, ...]
 
 
-def _measure(L: np.ndarray, Y: np.ndarray, g: _Grid, p0: tuple[int, int]) -> _Source | None:
-    """Aperture photometry of the source whose brightest texel is ``p0`` (steps 2–5 of the
-    module docstring), or ``None`` when it does not rise above its ring."""
+def _measure(L: np.ndarray, Y: np.ndarray, g: TexelGrid, p0: tuple[int, int]) -> _Source | None:
+    """Aperture photometry of the source whose brightest texel is ``p0`` (steps 2–5 of
+    docs/SKIES.md, section 5), or ``None`` when it does not rise above its ring."""
     r_s = max(math.radians(CORE_SEARCH_DEG), 5 * g.texel)
     # Centre: the brightest texel, or the middle of the texels within 2 % of it (a flat,
     # saturated top has no single brightest texel).
     top = (g.angle(g.d[p0]) <= r_s) & (Y >= (1.0 - PLATEAU_NEAR) * Y[p0])
-    c0 = _unit((g.dO[top][:, None] * g.d[top]).sum(axis=0))
+    c0 = unit_or_none((g.dO[top][:, None] * g.d[top]).sum(axis=0))
     ang0 = g.angle(g.d[p0] if c0 is None else c0)
     above = bool(g.d[p0][1] > 0)
-    b0 = _ring_median(L, g, ang0, r_s, 2 * r_s, above)
+    b0 = ring_median(L, g, ang0, r_s, 2 * r_s, above)
     e = Y - float(b0 @ LUMA)
     e_peak = float(e[p0])
     if not (e_peak > 0):
@@ -352,7 +214,7 @@ def _measure(L: np.ndarray, Y: np.ndarray, g: _Grid, p0: tuple[int, int]) -> _So
     r_core = reach + 0.5 * g.texel
     support = (ang0 <= r_core + g.texel) & (e > 0)
     w = e[support] * g.dO[support]
-    c = _unit((w[:, None] * g.d[support]).sum(axis=0))
+    c = unit_or_none((w[:, None] * g.d[support]).sum(axis=0))
     if c is None:
         return None
     ang = g.angle(c)
@@ -362,7 +224,7 @@ def _measure(L: np.ndarray, Y: np.ndarray, g: _Grid, p0: tuple[int, int]) -> _So
     if neg.any():
         r_int = max(r_int, float(ang[neg].max()) + 0.5 * g.texel)
     region = ang <= r_int
-    b = _ring_median(L, g, ang, r_int + g.texel, max(2 * r_int, r_int + 5 * g.texel), above)
+    b = ring_median(L, g, ang, r_int + g.texel, max(2 * r_int, r_int + 5 * g.texel), above)
     excess = ((L[region] - b) * g.dO[region][:, None]).sum(axis=0)
     pos = (np.maximum(L[region], 0) * g.dO[region][:, None]).sum()
     negf = float(-(np.minimum(L[region], 0) * g.dO[region][:, None]).sum() / pos) if pos else 0.0
@@ -388,9 +250,9 @@ def _measure(L: np.ndarray, Y: np.ndarray, g: _Grid, p0: tuple[int, int]) -> _So
 
 
 def _clipping(
-    L: np.ndarray, core: np.ndarray, ratios: np.ndarray | None, g: _Grid
+    L: np.ndarray, core: np.ndarray, ratios: np.ndarray | None, g: TexelGrid
 ) -> tuple[str, ...]:
-    """Which saturation tests fire on the core (module docstring, "Clipping")."""
+    """Which saturation tests fire on the core (docs/SKIES.md, section 5, "Clipping")."""
     ev = []
     om_core = float(g.dO[core].sum())
     om_res = g.texel**2  # one resolution element: a texel's height squared
@@ -441,87 +303,59 @@ def _none(reason: str, outdoor: bool, **kw) -> SunDetection:
     )
 
 
-def detect_sun(
-    L: np.ndarray,
-    *,
-    outdoor: bool | None = None,
-    min_direct_to_diffuse: float = MIN_DIRECT_TO_DIFFUSE,
-    min_glow_contrast: float = MIN_GLOW_CONTRAST,
-    name: str = "L",
-) -> SunDetection:
-    """Detect and measure the sun in an equirect radiance map ``L`` (H, W, 3), W = 2H, finite
-    (negative values from lossy compression are allowed and treated as ringing).
-
-    ``outdoor``: ``None`` decides from the up/down irradiance ratio; ``True``/``False`` asserts
-    the scene kind. ``min_direct_to_diffuse``, ``min_glow_contrast``: the thresholds of the
-    module docstring. Raises ``ValueError`` naming ``name`` and the shape for a bad map."""
-    L = check_radiance(L, name=name)
-    H, W, _ = L.shape
-    g = _Grid.of(H, W)
-    Y = L @ LUMA
-    Yp = np.maximum(Y, 0.0)
+def _up_down(Yp: np.ndarray, g: TexelGrid) -> tuple[float, float]:
+    """``(E_up, E_up / E_down)``: the luminance irradiance of the upper hemisphere on a
+    horizontal surface facing up, and its ratio to that of the lower hemisphere."""
     cos_up = g.d[..., 1]
     w_up = g.dO * np.maximum(cos_up, 0.0)
     e_up = float((Yp * w_up).sum())
     e_dn = float((Yp * g.dO * np.maximum(-cos_up, 0.0)).sum())
     ratio = e_up / e_dn if e_dn > 0 else (float("inf") if e_up > 0 else float("nan"))
-    is_out = bool(ratio >= MIN_UP_DOWN_RATIO) if outdoor is None else bool(outdoor)
-    base = {"up_down_ratio": ratio, "shape": (H, W)}
-    if H < MIN_HEIGHT:
-        return _none(
-            f"map too coarse to resolve a sun: {H} rows (< {MIN_HEIGHT}, texels of "
-            f"{180 / (H - 1):.3g}°)",
-            is_out,
-            **base,
-        )
-    if not (e_up > 0 and Y.max() > 0):
-        return _none("no light from the upper hemisphere", is_out, **base)
+    return e_up, ratio
 
-    horizon = -math.sin(0.5 * g.texel)
-    search = cos_up >= horizon
-    upper = cos_up > 0
-    sky_p75 = _wquantile(Yp[upper], g.dO[upper], 0.75)
-    S = _smooth_sphere(np.where(search, Yp, 0.0), g, GLOW_SIGMA_DEG)  # no glow from the ground
+
+def _glow(Yp: np.ndarray, g: TexelGrid, search: np.ndarray):
+    """``(S, a0, contrast)``: the map blurred on the sphere (the ground masked), its brightest
+    texel ``a0`` at or above the horizon and that peak over the sky's 75th percentile."""
+    upper = g.d[..., 1] > 0
+    sky_p75 = weighted_quantile(Yp[upper], g.dO[upper], 0.75)
+    S = smooth_sphere(np.where(search, Yp, 0.0), g, GLOW_SIGMA_DEG)  # no glow from the ground
     a0 = np.unravel_index(np.argmax(np.where(search, S, -np.inf)), S.shape)
-    glow = float(S[a0]) / sky_p75 if sky_p75 > 0 else float("inf")
-    base["glow_contrast"] = glow
+    return S, a0, float(S[a0]) / sky_p75 if sky_p75 > 0 else float("inf")
 
-    p0 = np.unravel_index(np.argmax(np.where(search, Y, -np.inf)), Y.shape)
-    src = _measure(L, Y, g, p0)
-    kind, why = "none", "nothing rises above the sky around the brightest texel"
-    if src is not None:
-        kind, why = _disc_verdict(src, e_up, is_out, ratio, g, min_direct_to_diffuse)
 
-    if kind == "none" and is_out and glow >= min_glow_contrast and S[a0] > 0:
-        near = search & (g.angle(g.d[a0]) <= math.radians(GLOW_SEARCH_DEG))
-        p1 = np.unravel_index(np.argmax(np.where(near, Y, -np.inf)), Y.shape)
-        src1 = src if p1 == p0 else _measure(L, Y, g, p1)
-        if src1 is not None and src1.direction[1] >= horizon:
-            src = src1
-            if src.clipping and not src.extended:
-                kind = "disc"
-                why = (
-                    f"a saturated compact core in a circumsolar glow {glow:.3g}× the sky's 75th "
-                    f"percentile: an over-exposed sun ({why})"
-                )
-            else:
-                kind = "aureole"
-                why = (
-                    f"no compact disc ({why}), but a circumsolar glow {glow:.3g}× the sky's 75th "
-                    f"percentile (≥ {min_glow_contrast:g}): sun behind thin cloud or haze, "
-                    "direction from the glow's brightest core"
-                )
-    elif kind == "none":
-        if not is_out:
-            why += f"; indoor scene (up/down irradiance {ratio:.3g} < {MIN_UP_DOWN_RATIO:g})"
-        else:
-            why += f"; no circumsolar glow ({glow:.3g}× the sky, < {min_glow_contrast:g})"
-    why += _below_horizon_note(Y, g, p0, horizon)
+def _aureole(L, Y, g, search, a0, p0, src, why: str, glow: float, min_glow: float, horizon):
+    """``(src, kind, why)`` after the aureole rule: the brightest core within
+    ``GLOW_SEARCH_DEG`` of the glow's peak, measured; unchanged (``"none"``) without one."""
+    near = search & (g.angle(g.d[a0]) <= math.radians(GLOW_SEARCH_DEG))
+    p1 = np.unravel_index(np.argmax(np.where(near, Y, -np.inf)), Y.shape)
+    src1 = src if p1 == p0 else _measure(L, Y, g, p1)
+    if src1 is None or not src1.direction[1] >= horizon:
+        return src, "none", why
+    if src1.clipping and not src1.extended:
+        return (
+            src1,
+            "disc",
+            (
+                f"a saturated compact core in a circumsolar glow {glow:.3g}× the sky's 75th "
+                f"percentile: an over-exposed sun ({why})"
+            ),
+        )
+    return (
+        src1,
+        "aureole",
+        (
+            f"no compact disc ({why}), but a circumsolar glow {glow:.3g}× the sky's 75th "
+            f"percentile (≥ {min_glow:g}): sun behind thin cloud or haze, "
+            "direction from the glow's brightest core"
+        ),
+    )
 
-    if src is None:
-        return _none(why, is_out, **base)
+
+def _diagnostics(src: _Source, base: dict, e_up: float) -> dict:
+    """The :class:`SunDetection` diagnostics of a measured source."""
     q, e_sky = _direct_to_diffuse(src, e_up)
-    diag = dict(
+    return dict(
         base,
         candidate_direction=src.direction.copy(),
         peak_radiance=_t3(src.peak_rgb),
@@ -537,8 +371,10 @@ def detect_sun(
         core_extended=src.extended,
         negative_fraction=src.negative_fraction,
     )
-    if kind == "none":
-        return _none(why, is_out, **diag)
+
+
+def _visible(src: _Source, kind: str, why: str, is_out: bool, diag: dict) -> SunDetection:
+    """The :class:`SunDetection` of a sun found (``kind`` ``"disc"`` or ``"aureole"``)."""
     clipped = bool(src.clipping)
     if clipped:
         why += "; clipped: irradiance not measurable"
@@ -562,12 +398,71 @@ def detect_sun(
     )
 
 
+def detect_sun(
+    L: np.ndarray,
+    *,
+    outdoor: bool | None = None,
+    min_direct_to_diffuse: float = MIN_DIRECT_TO_DIFFUSE,
+    min_glow_contrast: float = MIN_GLOW_CONTRAST,
+    name: str = "L",
+) -> SunDetection:
+    """Detect and measure the sun in an equirect radiance map ``L`` (H, W, 3), W = 2H, finite
+    (negative values from lossy compression are allowed and treated as ringing).
+
+    ``outdoor``: ``None`` decides from the up/down irradiance ratio; ``True``/``False`` asserts
+    the scene kind. ``min_direct_to_diffuse``, ``min_glow_contrast``: the thresholds of
+    docs/SKIES.md, section 5. Raises ``ValueError`` naming ``name`` and the shape for a bad map."""
+    L = check_radiance(L, name=name)
+    H, W, _ = L.shape
+    g = TexelGrid.of(H, W)
+    Y = L @ LUMA
+    Yp = np.maximum(Y, 0.0)
+    e_up, ratio = _up_down(Yp, g)
+    is_out = bool(ratio >= MIN_UP_DOWN_RATIO) if outdoor is None else bool(outdoor)
+    base = {"up_down_ratio": ratio, "shape": (H, W)}
+    if H < MIN_HEIGHT:
+        return _none(
+            f"map too coarse to resolve a sun: {H} rows (< {MIN_HEIGHT}, texels of "
+            f"{180 / (H - 1):.3g}°)",
+            is_out,
+            **base,
+        )
+    if not (e_up > 0 and Y.max() > 0):
+        return _none("no light from the upper hemisphere", is_out, **base)
+
+    horizon = -math.sin(0.5 * g.texel)
+    search = g.d[..., 1] >= horizon
+    S, a0, glow = _glow(Yp, g, search)
+    base["glow_contrast"] = glow
+    p0 = np.unravel_index(np.argmax(np.where(search, Y, -np.inf)), Y.shape)
+    src = _measure(L, Y, g, p0)
+    kind, why = "none", "nothing rises above the sky around the brightest texel"
+    if src is not None:
+        kind, why = _disc_verdict(src, e_up, is_out, ratio, g, min_direct_to_diffuse)
+    if kind == "none" and is_out and glow >= min_glow_contrast and S[a0] > 0:
+        src, kind, why = _aureole(
+            L, Y, g, search, a0, p0, src, why, glow, min_glow_contrast, horizon
+        )
+    elif kind == "none":
+        if not is_out:
+            why += f"; indoor scene (up/down irradiance {ratio:.3g} < {MIN_UP_DOWN_RATIO:g})"
+        else:
+            why += f"; no circumsolar glow ({glow:.3g}× the sky, < {min_glow_contrast:g})"
+    why += _below_horizon_note(Y, g, p0, horizon)
+    if src is None:
+        return _none(why, is_out, **base)
+    diag = _diagnostics(src, base, e_up)
+    if kind == "none":
+        return _none(why, is_out, **diag)
+    return _visible(src, kind, why, is_out, diag)
+
+
 def _disc_verdict(
     src: _Source,
     e_up: float,
     is_out: bool,
     ratio: float,
-    g: _Grid,
+    g: TexelGrid,
     q_min: float,
 ) -> tuple[str, str]:
     """``("disc", why)`` when the measured source passes the disc rules, else ``("none", why)``."""
@@ -596,7 +491,7 @@ def _disc_verdict(
     return "disc", f"compact source, direct/diffuse {q:.3g}{bound}, peak/sky {src.contrast:.3g}"
 
 
-def _below_horizon_note(Y: np.ndarray, g: _Grid, p0, horizon: float) -> str:
+def _below_horizon_note(Y: np.ndarray, g: TexelGrid, p0, horizon: float) -> str:
     """A note when the map's brightest texel lies below the horizon (and was ignored)."""
     pa = np.unravel_index(np.argmax(Y), Y.shape)
     if g.d[pa][1] >= horizon or not Y[pa] > Y[p0]:
@@ -616,77 +511,6 @@ def _direct_to_diffuse(src: _Source, e_up: float) -> tuple[float, float]:
     e_sky = e_up - max(e_src, 0.0) * sin_el
     q = e_src / e_sky if e_sky > 0 else (float("inf") if e_src > 0 else 0.0)
     return q, max(e_sky, 0.0)
-
-
-# --------------------------------------------------------------------------- removal
-
-
-def remove_sun(L: np.ndarray, detection: SunDetection, *, name: str = "L") -> np.ndarray:
-    """The sky without the sun, ``(H, W, 3)`` float32: ``L`` with the detection's region (the
-    cap of radius ``region_radius_deg`` around ``direction``) replaced by a smooth surface
-    fitted to the ring ``[R + 1 texel, 2R + 2 texels]`` around it — per channel, weighted least
-    squares (weights ΔΩ) of a quadratic in the cap's tangent-plane coordinates (a plane, or the
-    ring's median, when the ring has few texels), with 3-MAD outliers dropped twice — clamped to
-    the ring's range, so never negative or NaN. Texels outside the region are returned unchanged;
-    without a visible sun the result is a copy of ``L``.
-
-    Raises ``ValueError`` when ``L``'s shape differs from the detected map's."""
-    L = check_radiance(L, name=name)
-    H, W, _ = L.shape
-    if detection.shape is not None and tuple(detection.shape) != (H, W):
-        raise ValueError(
-            f"{name}: shape {(H, W)} differs from the detection's map {tuple(detection.shape)}"
-        )
-    out = L.astype(np.float32)
-    if not detection.sun_visible or detection.direction is None:
-        return out
-    g = _Grid.of(H, W)
-    c = np.asarray(detection.direction, dtype=np.float64)
-    ang = g.angle(c)
-    R = math.radians(detection.region_radius_deg)
-    region = ang <= R
-    ring = (ang >= R + g.texel) & (ang < 2 * R + 2 * g.texel)
-    if ring.sum() < 6:
-        ring = ~region
-    t1 = _unit(np.cross(c, [0.0, 1.0, 0.0]) if abs(c[1]) < 0.9 else np.cross(c, [1.0, 0.0, 0.0]))
-    t2 = np.cross(c, t1)
-    X = _design(g.d[ring] @ t1, g.d[ring] @ t2, int(ring.sum()))
-    Xr = _design(g.d[region] @ t1, g.d[region] @ t2, int(ring.sum()))
-    w = np.sqrt(g.dO[ring])
-    for ch in range(3):
-        y = np.maximum(L[ring, ch], 0.0)
-        out[region, ch] = _robust_fill(X, y, w, Xr).astype(np.float32)
-    return out
-
-
-def _design(x: np.ndarray, y: np.ndarray, n_fit: int) -> np.ndarray:
-    """Polynomial features of tangent-plane coordinates: quadratic with ≥ 30 fitting texels,
-    a plane with ≥ 6, else a constant."""
-    cols = [np.ones_like(x)]
-    if n_fit >= 6:
-        cols += [x, y]
-    if n_fit >= 30:
-        cols += [x * x, x * y, y * y]
-    return np.stack(cols, axis=1)
-
-
-def _robust_fill(X: np.ndarray, y: np.ndarray, w: np.ndarray, Xr: np.ndarray) -> np.ndarray:
-    """Weighted least-squares fit of ``y ≈ X β`` dropping 3-MAD outliers (twice), evaluated at
-    ``Xr`` and clamped to ``[min y, max y]``; zeros when there is nothing to fit."""
-    if y.size == 0:
-        return np.zeros(Xr.shape[0])
-    keep = np.ones(y.size, dtype=bool)
-    beta = np.zeros(X.shape[1])
-    beta[0] = float(np.median(y))
-    for _ in range(3):
-        if keep.sum() < X.shape[1]:
-            break
-        beta, *_ = np.linalg.lstsq(X[keep] * w[keep, None], y[keep] * w[keep], rcond=None)
-        res = np.abs(y - X @ beta)
-        keep = res <= 3.0 * 1.4826 * float(np.median(res[keep])) + 1e-12 * float(y.max())
-    fill = Xr @ beta
-    fill = np.where(np.isfinite(fill), fill, float(np.median(y)))
-    return np.clip(fill, float(y.min()), float(y.max()))
 
 
 # --------------------------------------------------------------------------- files and CLI

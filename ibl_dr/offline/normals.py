@@ -15,16 +15,11 @@ face the viewer (``n ← −n`` when ``n·(x − eye) > 0``): the convention of 
 (:func:`ibl_dr.offline.transport.envmap_gbuffer`), where surfaces are two-sided.
 
 The six 90° cube faces (default ``W/2`` texels square: ≤ 0.35° a texel) are rendered from the
-capture position and resampled to our equirect layout (:mod:`ibl_dr.core.conventions`: texel (i, j)
-at ``u = (j + ½)/W``, ``θ = π·i/(H − 1)``) by **crease-guarded bilinear** interpolation: the
-4 cube texels around a direction are blended only where all 4 are covered and their normals
-agree within :data:`CREASE_DEG` (30°); elsewhere the nearest texel is taken. A normal map is
-piecewise smooth: plain bilinear would average normals across creases (two faces of a box) and
-blend surfaces with the zero of the sky at silhouettes, giving normals no surface has; plain
-nearest is exact on flat faces but offsets the direction by up to half a cube texel, which on a
-curved surface seen small (the parking scene's lamp post, normal turning ~20° per cube texel)
-gave a 1.5° mean error against the ray-cast normals, against 0.04° with the guarded bilinear.
-``sampling="nearest"`` is available. Sky/coverage always comes from the nearest texel.
+capture position and resampled to our equirect layout (:mod:`ibl_dr.core.conventions`) by
+**crease-guarded bilinear** interpolation: the 4 cube texels around a direction are blended only
+where all 4 are covered and their normals agree within :data:`CREASE_DEG` (30°); elsewhere the
+nearest texel is taken (``sampling="nearest"`` throughout; why and how much: docs/RENDER.md).
+Sky/coverage always comes from the nearest texel.
 
 Sky is where no fragment was drawn in either pass (alpha stays at the cleared 0; every fragment
 writes alpha 1); its normal is 0.
@@ -39,6 +34,7 @@ import numpy as np
 
 from ibl_dr.core import gl as G
 from ibl_dr.core.conventions import check_equirect_shape, look_at, pixel_directions
+from ibl_dr.core.gl_draw import WORLD_VERTEX_SHADER, MeshBuffers, ShaderProgram
 from ibl_dr.scene.spec import Scene, surface_mesh
 
 #: Lights of the two passes: (unit direction toward the light, RGB colour), per channel.
@@ -50,7 +46,7 @@ NEAR_M = 0.01
 #: Bilinear resampling blends 4 cube texels only if their normals agree within this (degrees).
 CREASE_DEG = 30.0
 
-VERTEX_SHADER = G.WORLD_VERTEX_SHADER
+VERTEX_SHADER = WORLD_VERTEX_SHADER
 
 FRAGMENT_SHADER = """#version 330 core
 in vec3 v_world;
@@ -275,8 +271,8 @@ def two_pass_normal_envmap(
 def _render_two_passes(meshes, eye, near, far, face_size):
     """Both passes' cube faces, ``((6, S, S, 4), (6, S, S, 4))``, in the current context."""
     GL = G.GL
-    program = G.ShaderProgram(VERTEX_SHADER, FRAGMENT_SHADER, name="normal env map")
-    buffers = [G.MeshBuffers.from_mesh(m) for m in meshes]
+    program = ShaderProgram(VERTEX_SHADER, FRAGMENT_SHADER, name="normal env map")
+    buffers = [MeshBuffers.from_mesh(m) for m in meshes]
     fbo = G.FloatFramebuffer(face_size, face_size)
     try:
         GL.glEnable(GL.GL_DEPTH_TEST)

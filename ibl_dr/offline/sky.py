@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from ibl_dr.core.envmap import rotate_azimuth
 from ibl_dr.core.exr import read_exr
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.offline.folder import OfflineReport
 
 TURBIDITIES = (1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0)
 
@@ -273,19 +275,18 @@ def seen_sky_fraction(sky: np.ndarray, L_sky: np.ndarray) -> float:
     return float(np.sum(Es) / np.sum(E))
 
 
-def load_sky_source(offline_dir, rep: dict, *, method: str = "ratio") -> SkyShapeSource:
-    """The :class:`SkyShapeSource` of an ``ibl-dr offline`` folder (``sky_completed.exr`` and
-    ``offline.json`` ``rep``: ``sky.fit_*``, ``sky.seen_fraction``, ``sun.model_direction``)."""
-    from pathlib import Path
-
-    s = rep["sky"]
+def load_sky_source(offline_dir, rep: OfflineReport, *, method: str = "ratio") -> SkyShapeSource:
+    """The :class:`SkyShapeSource` of an ``ibl-dr offline`` folder: its ``sky_completed.exr``
+    and the sky fit and sun of its ``offline.json`` (``rep``, :func:`read_offline`); a
+    :class:`KeyError` names a section the file lacks."""
+    rep.require("sky", "sun")
     L = read_exr(Path(offline_dir) / "sky_completed.exr", negative="keep").astype(np.float64)
     return SkyShapeSource(
         L_measured=L,
-        l_capture=np.asarray(rep["sun"]["model_direction"], dtype=np.float64),
-        turbidity=float(s["fit_turbidity"]),
-        scale=np.asarray(s["fit_scale"], dtype=np.float64),
-        log_rms=float(s["completion_log_rms"]),
-        seen_fraction=float(s["seen_fraction"]),
+        l_capture=np.asarray(rep.sun.l, dtype=np.float64),
+        turbidity=rep.sky.turbidity,
+        scale=np.asarray(rep.sky.scale, dtype=np.float64),
+        log_rms=rep.sky.completion_log_rms,
+        seen_fraction=rep.sky.seen_fraction,
         method=method,
     )

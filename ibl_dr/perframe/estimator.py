@@ -34,16 +34,10 @@ from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline.cie import cie_sky_map
 from ibl_dr.offline.folder import check_offline_dir, run_offline_hint
 from ibl_dr.offline.transport import SunMapCache, footprint_distance_range
-from ibl_dr.perframe.estimate import (
-    MODELS,
-    PACK_ROWS,
-    Estimate,
-    cluster_jackknife,
-    columns_valid,
-    estimate,
-    estimate_packed,
-)
+from ibl_dr.perframe.checks import columns_valid
+from ibl_dr.perframe.estimate import MODELS, Estimate, estimate, estimate_packed
 from ibl_dr.perframe.frame_io import Frame
+from ibl_dr.perframe.pack import PACK, PACK_ROWS, columns_of, pack_columns
 from ibl_dr.perframe.samples import (
     CameraMaps,
     FootprintGroups,
@@ -55,6 +49,7 @@ from ibl_dr.perframe.samples import (
     sample_basis,
     sky_weight_at,
 )
+from ibl_dr.perframe.uncertainty import cluster_jackknife
 from ibl_dr.scene.spec import Scene, load_scene
 from ibl_dr.scene.sun import SunPosition, sun_position
 
@@ -244,7 +239,7 @@ class FrameEstimator:
         offline step read from the file (``offline.json`` ``capture.shape``)."""
         if self.scene.capture.resolution:
             return tuple(self.scene.capture.resolution)
-        shape = (self.report.get("capture") or {}).get("shape")
+        shape = self.report.capture_shape
         if not shape:
             raise ValueError(
                 f"{self.offline_dir / 'offline.json'}: no capture.shape entry; "
@@ -315,16 +310,15 @@ class FrameEstimator:
 
     def _inputs(self, sun: SunPosition):
         """Model inputs at every candidate packed channel-first in one ``(17, K)`` array
-        (:data:`ibl_dr.perframe.estimate.PACK_ROWS`: ``ρ`` 0:3, ``c`` 3:6, ``s`` 6, ``n·l`` 7, ``b``
-        8:11, ``var c`` 11:14, ``var b`` 14:17; one gather per frame), whether every column
-        passes the estimate's checks (:func:`ibl_dr.perframe.estimate.columns_valid`, once per
+        (:data:`ibl_dr.perframe.pack.PACK`; one gather per frame), whether every column
+        passes the estimate's checks (:func:`ibl_dr.perframe.checks.columns_valid`, once per
         pack), and ``(l, recomputed, sky)``; at night the uniform-dome ``c``, no sun terms and no
         variances."""
         if not sun.above_horizon:
             if self._night is None:
                 r, q = self.rows, self.cols
                 X = np.zeros((PACK_ROWS, len(r)))
-                X[0:3], X[3:6] = self.maps.albedo[r, q].T, self.maps.c_uniform[r, q].T
+                X[PACK.rho], X[PACK.c] = self.maps.albedo[r, q].T, self.maps.c_uniform[r, q].T
                 self._night = (X, columns_valid(X))
             return (*self._night, None, False, "uniform")
         B, recomputed = self.basis(sun.direction)
@@ -333,9 +327,7 @@ class FrameEstimator:
             zero = np.zeros_like(B.b)
             c_var = B.c_shape_var if self.sky == "shape" and B.c_shape_var is not None else zero
             b_var = B.b_var if B.b_var is not None else zero
-            X = np.ascontiguousarray(
-                np.column_stack([B.rho, c, B.s, B.n_dot_l, B.b, c_var, b_var]).T
-            )
+            X = pack_columns(B.rho, c, B.s, B.n_dot_l, B.b, c_var, b_var)
             self._packed = (B, X, columns_valid(X))
         return self._packed[1], self._packed[2], B.l.copy(), recomputed, self.sky
 
@@ -352,11 +344,8 @@ class FrameEstimator:
                 I_k, Xk, model=self.model, sun_above_horizon=sun_up, c_var=use_c_var,
                 b_var=use_b_var,
             )  # fmt: skip
-        return estimate(
-            I_k, Xk[0:3].T, Xk[3:6].T, Xk[6], Xk[7], Xk[8:11].T if three else None,
-            model=self.model, sun_above_horizon=sun_up, saturated=sat_k,
-            c_var=Xk[11:14].T if use_c_var else None, b_var=Xk[14:17].T if use_b_var else None,
-        )  # fmt: skip
+        cols = columns_of(Xk, b=three, c_var=use_c_var, b_var=use_b_var)
+        return estimate(I_k, **cols, model=self.model, sun_above_horizon=sun_up, saturated=sat_k)
 
     def overcast_sky_weight(self) -> tuple[np.ndarray, np.ndarray]:
         """``(c, var c)`` ``(K, 3)`` at the candidates for the CIE standard overcast sky (type 1,
@@ -385,7 +374,7 @@ class FrameEstimator:
             return est, Xk, "measured"
         c, c_var = self.overcast_sky_weight()
         Xo = Xk.copy()
-        Xo[3:6], Xo[11:14] = c[k].T, c_var[k].T
+        Xo[PACK.c], Xo[PACK.c_var] = c[k].T, c_var[k].T
         own = est if est.sun_visible else self._fit_sky_only(I_k, Xk)
         with_sun = self._fit(I_k, Xo, sun, "shape", False, np.zeros(len(k), bool))
         cands = [(own, "measured", Xk), (with_sun, "overcast (CIE 1)", Xo)]
@@ -413,7 +402,7 @@ class FrameEstimator:
 
     def _model_sigmas(self, est, I_k, Xk, k, sun: SunPosition):
         """``(σ_Pa, σ_Pd, clusters)`` of the model's error between the samples' surfaces ×
-        lit/shadowed (:meth:`ibl_dr.perframe.estimate.ClusterSpread.model_sigmas`)."""
+        lit/shadowed (:meth:`ibl_dr.perframe.uncertainty.ClusterSpread.model_sigmas`)."""
 
         if self._last_model_sigmas is not None and self._last_model_sigmas[0] is est:
             return self._last_model_sigmas[1]  # the same fit, asked by the sky choice first
@@ -427,18 +416,16 @@ class FrameEstimator:
 
     def _fit_sky_only(self, I_k, Xk):
         """``Pa`` alone (``Pd = 0``) on the drawn samples (every column checked)."""
-        return estimate(
-            I_k, Xk[0:3].T, Xk[3:6].T, Xk[6], Xk[7], Xk[8:11].T, model=self.model,
-            sun_above_horizon=False, c_var=Xk[11:14].T,
-        )  # fmt: skip
+        cols = columns_of(Xk, c_var=True)
+        return estimate(I_k, **cols, model=self.model, sun_above_horizon=False)
 
     def _with_model_error(self, est, I_k, Xk, k, sun: SunPosition, sky: str, src: dict):
         """``est`` with the sigmas of the model's own error added to the samples' noise:
 
         * ``clusters``: the spread beyond the noise of the leave-one-surface-out jackknife over
           the samples' surfaces × lit / shadowed
-          (:func:`ibl_dr.perframe.estimate.cluster_jackknife`): a wrong sky shape (or any model
-          error shared by one surface's samples) makes the surfaces disagree;
+          (:func:`ibl_dr.perframe.uncertainty.cluster_jackknife`): a wrong sky shape (or any
+          model error shared by one surface's samples) makes the surfaces disagree;
         * ``hidden sky``: the sky the capture point did not see (its share ``1 − seen`` of
           ``Pa``) comes from the fitted model, whose error there is taken as its typical
           error on the seen sky, ``e^{log_rms} − 1`` (a scale error of ``c`` that no frame
@@ -476,14 +463,14 @@ class FrameEstimator:
 
     def _clusters(self, sun: SunPosition) -> np.ndarray:
         """Cluster label per candidate ``(K,)`` for the model's error
-        (:func:`ibl_dr.perframe.estimate.cluster_jackknife`): its surface × directly sunlit or not —
-        the level at which a sky shape's error is shared (patches of one surface share it
-        too, and would hide it). Made once per packed basis."""
+        (:func:`ibl_dr.perframe.uncertainty.cluster_jackknife`): its surface × directly sunlit
+        or not — the level at which a sky shape's error is shared (patches of one surface share
+        it too, and would hide it). Made once per packed basis."""
         key = None if not sun.above_horizon or self._packed is None else self._packed[1]
         if self._cluster_labels is None or self._cluster_labels[0] is not key:
             lab = self.maps.surface_id[self.rows, self.cols].astype(np.int64) * 2
             if key is not None:
-                lab = lab + (key[6] * np.maximum(key[7], 0.0) > 0)
+                lab = lab + (key[PACK.s] * np.maximum(key[PACK.n_dot_l], 0.0) > 0)
             self._cluster_labels = (key, lab)
         return self._cluster_labels[1]
 

@@ -21,6 +21,7 @@ from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.mitsuba.build import sun_emitter_dict
 from ibl_dr.offline.albedo import AlbedoEnv
+from ibl_dr.offline.folder import read_offline
 from ibl_dr.offline.sky import SkyShapeSource, load_sky_source
 from ibl_dr.offline.transport import texel_of_points
 
@@ -48,10 +49,8 @@ def load_camera_maps(offline_dir: Path, *, far: np.ndarray, sky_carry: str = "ra
     map with its surface ids and the measured sky; ``far`` ``(H_env, W_env)`` the footprint's
     farthest hit (:func:`ibl_dr.offline.transport.footprint_distance_range`); ``sky_carry`` how the
     sky is carried to other suns (:data:`ibl_dr.offline.sky.CARRY_METHODS`)."""
-    import json
-
     d = Path(offline_dir)
-    rep = json.loads((d / "offline.json").read_text())
+    rep = read_offline(d).require("albedo")
 
     def m(name):
         return read_exr(d / f"{name}.exr", negative="keep").astype(np.float64)
@@ -66,7 +65,7 @@ def load_camera_maps(offline_dir: Path, *, far: np.ndarray, sky_carry: str = "ra
         diffuse=m("camera_diffuse") > 0.5,
         albedo=m("camera_albedo"),
         c_uniform=m("camera_sky_weight"),
-        surface_albedo=rep["albedo"]["inverse_gi"]["surface_mean"],
+        surface_albedo=rep.albedo.surface_mean,
         sky=load_sky_source(d, rep, method=sky_carry),
         albedo_env=AlbedoEnv(rho=m("albedo_inverse_gi"), far=far, surface_id=sid_env),
     )

@@ -1,9 +1,15 @@
-"""Real-time (OpenGL) rendering, headless on EGL.
+"""Real-time (OpenGL) rendering of the virtual objects into a camera frame, headless on EGL
+(Jensen, Andersen & Madsen 2006), on the GL layer :mod:`ibl_dr.core.gl`.
 
-* :mod:`ibl_dr.core.gl` — the GL layer: an offscreen context made through pyrender's EGL
-  platform (:class:`~ibl_dr.core.gl.GLContext`), float framebuffers with a depth–stencil
-  buffer, shader programs and mesh vertex arrays, in plain PyOpenGL.
-* :mod:`ibl_dr.offline.normals` — the paper's two-pass normal env map (Jensen et al. 2006).
+* :mod:`~ibl_dr.render.frame` — a frame's :class:`~ibl_dr.render.frame.Lighting`, the camera's
+  projection, the sun's disc; :mod:`~ibl_dr.render.composite` — the rendered layer, its
+  supersampling resolve and composite over the frame.
+* :mod:`~ibl_dr.render.realtime` — :class:`~ibl_dr.render.realtime.RealtimeRenderer`, whose
+  passes are :mod:`~ibl_dr.render.passes` (depth, ambient, shadow volumes, sun) and
+  :mod:`~ibl_dr.render.darkening` (real surfaces), on the GPU resources of
+  :mod:`~ibl_dr.render.gpu_resources`; GLSL in ``shaders/*.glsl`` (:mod:`~ibl_dr.render.glsl`).
+* :mod:`~ibl_dr.render.shadow_volume` — casters, repair, shadow volumes;
+  :mod:`~ibl_dr.render.mitsuba_check` — the same lighting model ray-traced, for the checks.
 
 Nothing is imported here, so ``import ibl_dr.render`` does not load OpenGL; import the
 submodules (after ``ibl_dr``, which selects EGL when headless — automatic, since it is the

@@ -28,7 +28,7 @@ from ibl_dr.scene.spec import virtual_mesh
 
 @dataclass(frozen=True)
 class ReferenceLayer:
-    """``layer`` ``(H, W, 4)`` in the encoding of :class:`~ibl_dr.render.realtime.RenderResult`;
+    """``layer`` ``(H, W, 4)`` in the encoding of :class:`~ibl_dr.render.composite.RenderResult`;
     ``virtual`` ``(H, W)`` bool: the first hit is a virtual object; ``lit`` ``(H, W)`` bool:
     virtual and sunlit (``s = 1``, ``n·l > 0``); ``shadow_on_real``, ``real_on_virtual``
     ``(H, W)`` bool: the two shadow masks; ``labels`` ``(H, W)`` int: the shape index hit (−1:
@@ -67,7 +67,7 @@ def darkening_factor(Pa, Pd, c, n_dot_l, mode: str) -> np.ndarray:
 
 def reference_layer(scene, layout, lighting, *, darkening: str = "normal", sky_weight=None):
     """The :class:`ReferenceLayer` of ``scene``'s camera for ``lighting``
-    (:class:`~ibl_dr.render.realtime.Lighting`, its ``coeffs`` on the probes of ``layout``,
+    (:class:`~ibl_dr.render.frame.Lighting`, its ``coeffs`` on the probes of ``layout``,
     a :class:`~ibl_dr.lighting.volume.ProbeLayout`; ``layout=None``: no ambient on the objects, for
     callers that need only the masks); ``sky_weight`` ``(H, W, 3)`` the camera G-buffer's
     ``c`` (1 when None)."""

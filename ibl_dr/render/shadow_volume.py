@@ -156,3 +156,55 @@ def finite_volume_mesh(caster: Caster, l: np.ndarray, length: float):
     tri = _volume_triangles(caster, l)
     v = np.concatenate([caster.vertices, caster.vertices - length * l])
     return trimesh.Trimesh(v, tri, process=False)
+
+
+def is_backdrop_plane(mesh, camera_pos: np.ndarray, region_pts: np.ndarray) -> bool:
+    """A planar surface with the camera and the whole probe region on its front side casts no
+    shadow anything visible could receive (the ground)."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    n = n[np.linalg.norm(n, axis=1) > 0]
+    if len(n) == 0:
+        return False
+    n0 = n[0] / np.linalg.norm(n[0])
+    if np.max(np.abs((v - v[0]) @ n0)) > 1e-6 * (1 + np.ptp(v, axis=0).max()):
+        return False
+    side = np.concatenate([camera_pos[None], region_pts]) - v[0]
+    return bool(np.all(side @ n0 > 0) or np.all(side @ n0 < 0))
+
+
+@dataclass(frozen=True)
+class CasterSets:
+    """The paper's two caster sets (``"real"``, ``"virtual"``) sorted by how they cast:
+    ``volumes`` the closed casters (shadow volumes), ``mapped`` ``(buffer, vertices (V, 3))`` of
+    the others (a shadow map each set), ``log`` one line per caster saying which and why."""
+
+    volumes: dict[str, list[Caster]]
+    mapped: dict[str, list[tuple[object, np.ndarray]]]
+    log: list[str]
+
+
+def sort_casters(sets: dict, camera_pos: np.ndarray, region_pts: np.ndarray) -> CasterSets:
+    """Sort ``sets`` ``{"real" | "virtual": [(name, mesh, buffer), …]}`` (``buffer``: the mesh's
+    GL buffers, kept for the shadow map) into :class:`CasterSets`; a real backdrop plane
+    (:func:`is_backdrop_plane`, ``region_pts`` ``(8, 3)`` the probe region's corners) casts
+    nothing."""
+    volumes: dict[str, list[Caster]] = {"real": [], "virtual": []}
+    mapped: dict[str, list] = {"real": [], "virtual": []}
+    lines: list[str] = []
+    for kind in ("real", "virtual"):
+        for name, mesh, buf in sets[kind]:
+            if kind == "real" and is_backdrop_plane(mesh, camera_pos, region_pts):
+                lines.append(f"{kind} {name}: backdrop plane, casts nothing visible")
+                continue
+            c = prepare_caster(name, mesh)
+            if c.closed:
+                volumes[kind].append(c)
+                how = f"shadow volume ({c.repaired})" if c.repaired else "shadow volume"
+            else:
+                mapped[kind].append((buf, c.vertices))
+                how = f"shadow map: {c.why}"
+            lines.append(f"{kind} {name}: {how}")
+    return CasterSets(volumes=volumes, mapped=mapped, log=lines)

@@ -10,7 +10,6 @@ misspelt or unit-less key never silently falls back to a default.
 
 from __future__ import annotations
 
-import difflib
 import logging
 import tomllib
 from dataclasses import dataclass, field
@@ -19,19 +18,30 @@ from typing import Any
 
 import numpy as np
 
-from ibl_dr.core.conventions import check_rigid, look_at
+from ibl_dr.core.conventions import look_at
 from ibl_dr.core.geometry import TriangleMesh, box, cylinder, pose_matrix, quad
 from ibl_dr.core.mesh_io import load_mesh
+from ibl_dr.scene.fields import (
+    SceneError,
+    Table,
+    boolean,
+    file_path,
+    int_vector,
+    integer,
+    list_of_tables,
+    matrix4,
+    number,
+    raw,
+    rgb,
+    string,
+    vector,
+)
 from ibl_dr.scene.sun import Site, parse_time
 
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 PRIMITIVES = ("box", "quad", "cylinder")
-
-
-class SceneError(ValueError):
-    """A scene file is missing, malformed or inconsistent; the message names file and key."""
 
 
 # --------------------------------------------------------------------------- dataclasses
@@ -179,147 +189,15 @@ class Scene:
         raise KeyError(f"{self.file}: no surface named {name!r}")
 
 
-# --------------------------------------------------------------------------- validation core
-
-
-class _Table:
-    """A TOML table being validated: records which keys were read, then rejects the rest."""
-
-    def __init__(self, data: Any, where: str, file: Path):
-        self.file, self.where = file, where
-        if not isinstance(data, dict):
-            self.fail(f"expected a table, got {type(data).__name__}")
-        self.data = data
-        self.used: set[str] = set()
-
-    def fail(self, msg: str, key: str | None = None):
-        path = f"{self.where}.{key}" if key and self.where else (key or self.where or "<top>")
-        raise SceneError(f"{self.file}: {path}: {msg}")
-
-    def allow(self, *keys: str) -> _Table:
-        """Declare every key this table may hold; reject unknown ones now, before any check that
-        an unknown (misspelt) key would make confusing."""
-        known = set(keys)
-        for key in self.data:
-            if key not in known:
-                self.used |= known
-                self._unknown(key)
-        return self
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def get(self, key: str, kind, default=..., **kw):
-        self.used.add(key)
-        if key not in self.data:
-            if default is ...:
-                self.fail("missing required key", key)
-            return default
-        return kind(self, key, self.data[key], **kw)
-
-    def sub(self, key: str, default=...) -> _Table | None:
-        self.used.add(key)
-        if key not in self.data:
-            if default is ...:
-                self.fail("missing required table", key)
-            return None
-        return _Table(self.data[key], f"{self.where}.{key}" if self.where else key, self.file)
-
-    def _unknown(self, key: str):
-        hint = difflib.get_close_matches(key, sorted(self.used), n=1)
-        extra = f" (did you mean {hint[0]!r}?)" if hint else ""
-        for unit, what in (("_m", "lengths in metres"), ("_deg", "angles in degrees")):
-            if key + unit in self.used:
-                extra = f" (units are part of the name: {key}{unit}, {what})"
-        self.fail(f"unknown key{extra}; known keys: {', '.join(sorted(self.used))}", key)
-
-    def finish(self) -> None:
-        for key in self.data:
-            if key not in self.used:
-                self._unknown(key)
-
-
-def _num(t, key, v, *, lo=-np.inf, hi=np.inf, lo_open=False):
-    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-        t.fail(f"expected a finite number, got {v!r}", key)
-    if v < lo or v > hi or (lo_open and v == lo):
-        t.fail(f"{v!r} out of range {'(' if lo_open else '['}{lo}, {hi}]", key)
-    return float(v)
-
-
-def _int(t, key, v, *, lo=None):
-    if isinstance(v, bool) or not isinstance(v, int):
-        t.fail(f"expected an integer, got {v!r}", key)
-    if lo is not None and v < lo:
-        t.fail(f"{v} must be ≥ {lo}", key)
-    return int(v)
-
-
-def _vec(t, key, v, *, n=3, lo=-np.inf, hi=np.inf, lo_open=False, unit=""):
-    if not isinstance(v, list) or len(v) != n:
-        t.fail(f"expected {n} numbers{unit}, got {v!r}", key)
-    return tuple(_num(t, key, x, lo=lo, hi=hi, lo_open=lo_open) for x in v)
-
-
-def _ivec(t, key, v, *, n=2, lo=1, unit=""):
-    if not isinstance(v, list) or len(v) != n:
-        t.fail(f"expected {n} integers{unit}, got {v!r}", key)
-    return tuple(_int(t, key, x, lo=lo) for x in v)
-
-
-def _rgb(t, key, v):
-    if isinstance(v, int | float) and not isinstance(v, bool):
-        v = [v, v, v]
-    return _vec(t, key, v, n=3, lo=0.0, hi=1.0, unit=" (linear RGB albedo in [0, 1])")
-
-
-def _str(t, key, v, *, choices=None):
-    if not isinstance(v, str) or not v:
-        t.fail(f"expected a non-empty string, got {v!r}", key)
-    if choices and v not in choices:
-        t.fail(f"{v!r} is not one of {', '.join(choices)}", key)
-    return v
-
-
-def _bool(t, key, v):
-    if not isinstance(v, bool):
-        t.fail(f"expected true or false, got {v!r}", key)
-    return v
-
-
-def _file(t, key, v, *, root: Path, must_exist: bool = True):
-    s = _str(t, key, v)
-    p = (root / s).resolve()
-    if must_exist and not p.is_file():
-        t.fail(f"file {s!r} not found (looked for {p})", key)
-    return p
-
-
-def _matrix4(t, key, v):
-    if not (
-        isinstance(v, list) and len(v) == 4 and all(isinstance(r, list) and len(r) == 4 for r in v)
-    ):
-        t.fail("expected a 4×4 matrix (a list of 4 rows of 4 numbers)", key)
-    m = np.array([[_num(t, key, x) for x in r] for r in v])
-    try:
-        return check_rigid(m, name="matrix")
-    except ValueError as e:
-        t.fail(str(e), key)
-
-
-def _any(t, key, v):
-    return v
-
-
 # --------------------------------------------------------------------------- sections
 
 
-def _site(t: _Table) -> Site:
+def _site(t: Table) -> Site:
     t.allow("latitude_deg", "longitude_deg", "altitude_m", "timezone")
-    lat = t.get("latitude_deg", _num, lo=-90, hi=90)
-    lon = t.get("longitude_deg", _num, lo=-180, hi=180)
-    alt = t.get("altitude_m", _num, 0.0, lo=-500, hi=9000)
-    tz = t.get("timezone", _str, "UTC")
+    lat = t.get("latitude_deg", number, lo=-90, hi=90)
+    lon = t.get("longitude_deg", number, lo=-180, hi=180)
+    alt = t.get("altitude_m", number, 0.0, lo=-500, hi=9000)
+    tz = t.get("timezone", string, "UTC")
     t.finish()
     try:
         return Site(latitude_deg=lat, longitude_deg=lon, altitude_m=alt, timezone=tz)
@@ -327,53 +205,53 @@ def _site(t: _Table) -> Site:
         t.fail(str(e), "timezone")
 
 
-def _capture(t: _Table, root: Path, site: Site, require_file: bool) -> Capture:
+def _capture(t: Table, root: Path, site: Site, require_file: bool) -> Capture:
     t.allow("file", "position_m", "time", "resolution", "truth")
-    file = t.get("file", _file, root=root, must_exist=require_file)
-    pos = t.get("position_m", _vec, unit=" (metres)")
-    raw_time = t.get("time", _any)
+    file = t.get("file", file_path, root=root, must_exist=require_file)
+    pos = t.get("position_m", vector, unit=" (metres)")
+    raw_time = t.get("time", raw)
     try:
         time = parse_time(raw_time, site)
     except (ValueError, TypeError) as e:
         t.fail(f"not an ISO-8601 time: {e}", "time")
-    res = t.get("resolution", _ivec, None, lo=2, unit=" (width, height in pixels)")
+    res = t.get("resolution", int_vector, None, lo=2, unit=" (width, height in pixels)")
     if res is not None:
         if res[0] != 2 * res[1]:
             t.fail(f"equirect capture must be 2:1 (width = 2·height), got {res}", "resolution")
-    truth = t.get("truth", _any, {})
+    truth = t.get("truth", raw, {})
     if not isinstance(truth, dict):
         t.fail("expected a table", "truth")
     t.finish()
     return Capture(file=file, position_m=pos, time=time, resolution=res, truth=dict(truth))
 
 
-def _camera(t: _Table) -> Camera:
+def _camera(t: Table) -> Camera:
     t.allow("resolution", "vfov_deg", "intrinsics", "world_from_camera", "look_at")
-    w, h = t.get("resolution", _ivec, unit=" (width, height in pixels)")
+    w, h = t.get("resolution", int_vector, unit=" (width, height in pixels)")
     has_fov, has_k = t.has("vfov_deg"), t.has("intrinsics")
     if has_fov == has_k:
         t.fail("give exactly one of vfov_deg or intrinsics", "vfov_deg")
     if has_fov:
-        vfov = t.get("vfov_deg", _num, lo=1.0, hi=170.0)
+        vfov = t.get("vfov_deg", number, lo=1.0, hi=170.0)
         fy = h / (2 * np.tan(np.radians(vfov) / 2))
         fx, cx, cy = fy, w / 2, h / 2
     else:
         k = t.sub("intrinsics").allow("fx", "fy", "cx", "cy")
-        fx = k.get("fx", _num, lo=0, lo_open=True)
-        fy = k.get("fy", _num, lo=0, lo_open=True)
-        cx = k.get("cx", _num, w / 2, lo=0, hi=w)
-        cy = k.get("cy", _num, h / 2, lo=0, hi=h)
+        fx = k.get("fx", number, lo=0, lo_open=True)
+        fy = k.get("fy", number, lo=0, lo_open=True)
+        cx = k.get("cx", number, w / 2, lo=0, hi=w)
+        cy = k.get("cy", number, h / 2, lo=0, hi=h)
         k.finish()
     has_m, has_la = t.has("world_from_camera"), t.has("look_at")
     if has_m == has_la:
         t.fail("give exactly one of world_from_camera or look_at", "world_from_camera")
     if has_m:
-        wfc = t.get("world_from_camera", _matrix4)
+        wfc = t.get("world_from_camera", matrix4)
     else:
         la = t.sub("look_at").allow("eye_m", "target_m", "up")
-        eye = la.get("eye_m", _vec, unit=" (metres)")
-        target = la.get("target_m", _vec, unit=" (metres)")
-        up = la.get("up", _vec, (0.0, 1.0, 0.0))
+        eye = la.get("eye_m", vector, unit=" (metres)")
+        target = la.get("target_m", vector, unit=" (metres)")
+        up = la.get("up", vector, (0.0, 1.0, 0.0))
         la.finish()
         try:
             wfc = look_at(eye, target, up)
@@ -383,21 +261,21 @@ def _camera(t: _Table) -> Camera:
     return Camera(resolution=(w, h), fx=fx, fy=fy, cx=cx, cy=cy, world_from_camera=wfc)
 
 
-def _pose(t: _Table | None) -> Pose:
+def _pose(t: Table | None) -> Pose:
     if t is None:
         return Pose()
     t.allow("translation_m", "rotation_deg", "scale")
     pose = Pose(
-        translation_m=t.get("translation_m", _vec, (0.0, 0.0, 0.0), unit=" (metres)"),
-        rotation_deg=t.get("rotation_deg", _vec, (0.0, 0.0, 0.0), unit=" (degrees)"),
-        scale=t.get("scale", _num, 1.0, lo=0, lo_open=True),
+        translation_m=t.get("translation_m", vector, (0.0, 0.0, 0.0), unit=" (metres)"),
+        rotation_deg=t.get("rotation_deg", vector, (0.0, 0.0, 0.0), unit=" (degrees)"),
+        scale=t.get("scale", number, 1.0, lo=0, lo_open=True),
     )
     t.finish()
     return pose
 
 
-def _primitive(t: _Table) -> Primitive:
-    kind = t.get("type", _str, choices=PRIMITIVES)
+def _primitive(t: Table) -> Primitive:
+    kind = t.get("type", string, choices=PRIMITIVES)
     t.allow(
         "type",
         *{
@@ -409,62 +287,62 @@ def _primitive(t: _Table) -> Primitive:
     pos = {"lo": 0, "lo_open": True}
     if kind == "box":
         p = dict(
-            center_m=t.get("center_m", _vec, unit=" (metres)"),
-            size_m=t.get("size_m", _vec, unit=" (metres)", **pos),
-            yaw_deg=t.get("yaw_deg", _num, 0.0),
-            bottom=t.get("bottom", _bool, True),
+            center_m=t.get("center_m", vector, unit=" (metres)"),
+            size_m=t.get("size_m", vector, unit=" (metres)", **pos),
+            yaw_deg=t.get("yaw_deg", number, 0.0),
+            bottom=t.get("bottom", boolean, True),
         )
     elif kind == "quad":
         p = dict(
-            center_m=t.get("center_m", _vec, unit=" (metres)"),
-            size_m=t.get("size_m", _vec, n=2, unit=" (metres)", **pos),
-            normal=t.get("normal", _vec, (0.0, 1.0, 0.0)),
-            yaw_deg=t.get("yaw_deg", _num, 0.0),
+            center_m=t.get("center_m", vector, unit=" (metres)"),
+            size_m=t.get("size_m", vector, n=2, unit=" (metres)", **pos),
+            normal=t.get("normal", vector, (0.0, 1.0, 0.0)),
+            yaw_deg=t.get("yaw_deg", number, 0.0),
         )
         if np.linalg.norm(p["normal"]) < 1e-9:
             t.fail("normal must not be zero", "normal")
     else:
         p = dict(
-            base_center_m=t.get("base_center_m", _vec, unit=" (metres)"),
-            radius_m=t.get("radius_m", _num, **pos),
-            height_m=t.get("height_m", _num, **pos),
-            segments=t.get("segments", _int, 24, lo=3),
-            caps=t.get("caps", _bool, True),
+            base_center_m=t.get("base_center_m", vector, unit=" (metres)"),
+            radius_m=t.get("radius_m", number, **pos),
+            height_m=t.get("height_m", number, **pos),
+            segments=t.get("segments", integer, 24, lo=3),
+            caps=t.get("caps", boolean, True),
         )
     t.finish()
     return Primitive(kind, p)
 
 
-def _albedo(t: _Table, root: Path) -> Albedo:
+def _albedo(t: Table, root: Path) -> Albedo:
     t.allow("value", "texture", "texture_size_m")
     has_v, has_t = t.has("value"), t.has("texture")
     if has_v == has_t:
         t.fail("give exactly one of value or texture", "value")
-    value = t.get("value", _rgb, None)
-    tex = t.get("texture", _file, None, root=root)
+    value = t.get("value", rgb, None)
+    tex = t.get("texture", file_path, None, root=root)
     if tex is not None and tex.suffix.lower() not in (".png", ".exr"):
         t.fail(f"texture must be .png (linear 8-bit) or .exr, got {tex.name!r}", "texture")
-    size = t.get("texture_size_m", _vec, (1.0, 1.0), n=2, lo=0, lo_open=True, unit=" (metres)")
+    size = t.get("texture_size_m", vector, (1.0, 1.0), n=2, lo=0, lo_open=True, unit=" (metres)")
     t.finish()
     return Albedo(value=value, texture=tex, texture_size_m=size)
 
 
-def _surface(t: _Table, root: Path) -> Surface:
+def _surface(t: Table, root: Path) -> Surface:
     t.allow(
         "name", "primitive", "mesh", "pose", "diffuse", "albedo_truth", "albedo_prior", "caster"
     )
-    name = t.get("name", _str)
+    name = t.get("name", string)
     has_p, has_m = t.has("primitive"), t.has("mesh")
     if has_p == has_m:
         t.fail("give exactly one of primitive or mesh", "primitive")
     prim = _primitive(t.sub("primitive")) if has_p else None
-    mesh = t.get("mesh", _file, None, root=root)
+    mesh = t.get("mesh", file_path, None, root=root)
     pose = _pose(t.sub("pose", None))
-    diffuse = t.get("diffuse", _bool, True)
+    diffuse = t.get("diffuse", boolean, True)
     at = t.sub("albedo_truth", None)
     truth = _albedo(at, root) if at else None
-    prior = t.get("albedo_prior", _rgb, None)
-    caster = t.get("caster", _bool, True)
+    prior = t.get("albedo_prior", rgb, None)
+    caster = t.get("caster", boolean, True)
     t.finish()
     return Surface(
         name=name,
@@ -478,41 +356,29 @@ def _surface(t: _Table, root: Path) -> Surface:
     )
 
 
-def _virtual(t: _Table, root: Path) -> VirtualObject:
+def _virtual(t: Table, root: Path) -> VirtualObject:
     t.allow("name", "mesh", "pose", "anchor", "albedo")
-    name = t.get("name", _str)
-    mesh = t.get("mesh", _file, root=root)
+    name = t.get("name", string)
+    mesh = t.get("mesh", file_path, root=root)
     pose = _pose(t.sub("pose", None))
-    anchor = t.get("anchor", _str, "origin", choices=("origin", "base"))
-    albedo = t.get("albedo", _rgb, (0.6, 0.6, 0.6))
+    anchor = t.get("anchor", string, "origin", choices=("origin", "base"))
+    albedo = t.get("albedo", rgb, (0.6, 0.6, 0.6))
     t.finish()
     return VirtualObject(name=name, mesh_file=mesh, pose=pose, anchor=anchor, albedo=albedo)
 
 
-def _probes(t: _Table) -> ProbeRegion:
+def _probes(t: Table) -> ProbeRegion:
     t.allow("min_m", "max_m", "spacing_m")
-    lo = t.get("min_m", _vec, unit=" (metres)")
-    hi = t.get("max_m", _vec, unit=" (metres)")
-    sp = t.get("spacing_m", _any)
+    lo = t.get("min_m", vector, unit=" (metres)")
+    hi = t.get("max_m", vector, unit=" (metres)")
+    sp = t.get("spacing_m", raw)
     if isinstance(sp, int | float) and not isinstance(sp, bool):
         sp = [sp, sp, sp]
-    sp = _vec(t, "spacing_m", sp, lo=0, lo_open=True, unit=" (metres)")
+    sp = vector(t, "spacing_m", sp, lo=0, lo_open=True, unit=" (metres)")
     if any(b <= a for a, b in zip(lo, hi, strict=True)):
         t.fail(f"max_m {list(hi)} must exceed min_m {list(lo)} on every axis", "max_m")
     t.finish()
     return ProbeRegion(min_m=lo, max_m=hi, spacing_m=sp)
-
-
-def _list_of_tables(top: _Table, key: str, required: bool) -> list[_Table]:
-    top.used.add(key)
-    items = top.data.get(key)
-    if items is None:
-        if required:
-            top.fail("missing required list of tables", key)
-        return []
-    if not isinstance(items, list) or not items:
-        top.fail("expected a non-empty list of tables ([[" + key + "]])", key)
-    return [_Table(x, f"{key}[{i}]", top.file) for i, x in enumerate(items)]
 
 
 def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
@@ -529,7 +395,7 @@ def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SceneError(f"{file}: not valid TOML: {e}") from e
     root = file.parent.resolve()
-    top = _Table(data, "", file).allow(
+    top = Table(data, "", file).allow(
         "format",
         "name",
         "description",
@@ -540,20 +406,20 @@ def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
         "virtual_objects",
         "probes",
     )
-    fmt = top.get("format", _int, FORMAT_VERSION)
+    fmt = top.get("format", integer, FORMAT_VERSION)
     if fmt != FORMAT_VERSION:
         top.fail(f"unsupported scene format {fmt} (this version reads {FORMAT_VERSION})", "format")
-    name = top.get("name", _str)
-    desc = top.get("description", _str, "")
+    name = top.get("name", string)
+    desc = top.get("description", string, "")
     site = _site(top.sub("site"))
     capture = _capture(top.sub("capture"), root, site, require_capture)
     camera = _camera(top.sub("camera"))
-    surfaces = tuple(_surface(t, root) for t in _list_of_tables(top, "surfaces", True))
+    surfaces = tuple(_surface(t, root) for t in list_of_tables(top, "surfaces", True))
     names = [s.name for s in surfaces]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         top.fail(f"duplicate surface names {dup}", "surfaces")
-    virtuals = tuple(_virtual(t, root) for t in _list_of_tables(top, "virtual_objects", False))
+    virtuals = tuple(_virtual(t, root) for t in list_of_tables(top, "virtual_objects", False))
     probes = _probes(top.sub("probes"))
     top.finish()
     return Scene(

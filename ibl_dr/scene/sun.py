@@ -1,87 +1,24 @@
 """Solar position for a site and time, in the project's world frame, and Mitsuba ``sunsky`` frames.
 
-World frame (see DESIGN.md): right-handed, metres, **+Y up, +X east, −Z north**. The sun vector
-points from the scene *to* the sun. Azimuth follows pvlib: degrees clockwise from north
-(north 0°, east 90°, south 180°, west 270°). A direction with elevation ``el`` and azimuth ``az``
-is ::
+World frame (docs/CONVENTIONS.md): right-handed, metres, **+Y up, +X east, −Z north**. The sun
+vector points from the scene *to* the sun. Azimuth follows pvlib: degrees clockwise from north
+(east 90°). A direction with elevation ``el`` and azimuth ``az`` is ::
 
     d = (cos el · sin az,  sin el,  −cos el · cos az)
 
-Solar position comes from pvlib's NREL SPA (``method='nrel_numpy'``): I. Reda and A. Andreas,
-"Solar position algorithm for solar radiation applications", *Solar Energy* 76(5), 577–589
-(2004), doi:10.1016/j.solener.2003.12.003 (NREL/TP-560-34302). SPA states ±0.0003° over
-−2000…6000; pvlib's defaults are used for ΔT, for the pressure (from the site altitude) and for
-the temperature (12 °C) of its refraction correction.
+Solar position: pvlib's NREL SPA (Reda & Andreas, *Solar Energy* 76(5), 2004), pvlib's defaults
+for ΔT, pressure and temperature. ``elevation_deg`` is SPA's true (unrefracted) elevation: the
+direction is built from it and it decides ``above_horizon`` (so ``above_horizon ⇔ direction[1] >
+0``, as Mitsuba's ``sunsky`` goes black below it); ``apparent_elevation_deg`` adds refraction
+(≈ +0.5° at the horizon), what a camera sees (``apparent_above_horizon``).
 
-Which elevation is which
-------------------------
-* ``elevation_deg`` — SPA's topocentric elevation *without* atmospheric refraction (the "true"
-  elevation). :attr:`SunPosition.direction` is built from it, and it decides
-  :attr:`SunPosition.above_horizon` (``elevation_deg > 0``).
-* ``apparent_elevation_deg`` — with SPA's refraction correction (≈ +0.1° at 9°, ≈ +0.5° at the
-  horizon). It is what a camera sees: the sun's centre is on the horizon when the true elevation
-  is ≈ −0.5°. :attr:`SunPosition.apparent_above_horizon` reports it.
-
-Why the true elevation decides ``above_horizon``: it keeps one invariant for every consumer —
-``above_horizon ⇔ direction[1] > 0`` — so :func:`sun_direction` never hands out a "visible" sun
-vector that points below the horizon, and it agrees with Mitsuba: the ``sunsky`` emitter computes
-the same unrefracted elevation (measured below) and returns zero radiance, sky *and* sun, for
-every direction once the sun's local elevation is negative. In the band where the two differ
-(true elevation in ≈ (−0.6°, 0°)), the direct sun on a horizontal surface is negligible anyway
-(air mass ≈ 38 and more). A caller that asks "is the sun's disc visible in the photograph" should
-use ``apparent_above_horizon`` instead.
-
-Mitsuba ``sunsky`` (3.9.1) frames — measured here, not read from its docs
--------------------------------------------------------------------------
-The emitter's local frame is Z up. Everything below was measured with ``llvm_ad_rgb`` by
-evaluating ``scene.environment().eval(si)`` on grids of world directions (``tests/test_sun.py``
-repeats these measurements):
-
-1. ``sun_direction`` mode. Mitsuba 3.9.1 takes ``sun_direction`` in **world** coordinates and
-   applies ``to_world⁻¹`` itself: the rendered sun disc is centred on ``sun_direction``
-   (≤ 0.001° on a 0.02° grid, four directions from 3° to 63° elevation) whatever ``to_world``
-   is. ``to_world`` only orients the sky: with :data:`SUNSKY_TO_WORLD` (rotation about +X by
-   −90°; local Z → world +Y up, local X → +X east, local Y → −Z north) the zenith is world +Y
-   and every direction with ``y < 0`` is black. So, to render the sun at
-   ``d = sun_direction(site, t)``, pass ``sun_direction=d`` unchanged with
-   ``to_world=SUNSKY_TO_WORLD``. Passing :func:`sunsky_local_from_world` ``(d)`` instead puts
-   the sun at world ``(dx, −dz, dy)``: below the horizon — a black sky — whenever the real sun
-   is in the southern half of the sky (``dz > 0``), and in the wrong place otherwise.
-   :func:`sunsky_local_from_world` gives the sun's coordinates *in the emitter's local frame*
-   (its local elevation is ``asin(z)``), e.g. to compare with time mode.
-2. Time mode (``latitude``, ``longitude``, ``timezone``, ``year`` … ``second``). ``hour`` … are
-   local clock time and ``timezone`` the UTC offset in hours: Mitsuba uses
-   ``UT = hour − timezone`` (the same instant given as UTC with ``timezone=0`` or as local time
-   with offset +3 or −5 gave identical directions). East longitude is positive. Mitsuba uses the
-   PSA algorithm (Blanco-Muriel et al., *Solar Energy* 70(5), 2001) with parallax, without
-   refraction. With the default (identity) ``to_world``, ``mi.traverse(emitter)['sun_direction']``
-   is the local direction and it is ::
-
-       d_local = (−cos el · cos az,  −cos el · sin az,  sin el)      (el, az: pvlib, true el)
-
-   i.e. local atan2(y, x) = az − 180°: local **X = south, Y = west, Z = up**, a *left-handed*
-   frame relative to geography (south × west = down). Hence:
-
-   * :func:`mitsuba_time_mode_sun_to_world` maps it to our frame:
-     ``d_world = (−y, z, x)`` (matrix :data:`TIME_MODE_LOCAL_TO_WORLD`, determinant −1).
-   * No rotation can make a time-mode emitter render the sun where it is in the sky. With
-     ``to_world=SUNSKY_TO_WORLD`` the rendered sun is mirrored in the vertical plane through
-     south-east, ``(x, y, z) ↦ (z, y, x)`` (20–66° off on the Aalborg dates tried; exact only
-     for suns due south-east or north-west). The reflection :data:`SUNSKY_TIME_MODE_TO_WORLD`
-     (= :data:`TIME_MODE_LOCAL_TO_WORLD` as a 4×4) does render it at the geographic direction
-     (disc centre ≤ 0.011° from our SPA direction); the Hosek–Wilkie sky depends only on
-     zenith and sun angles, so the reflection changes nothing else. With a non-identity
-     ``to_world``, the traversed ``sun_direction`` is ``to_world · d_local`` (world), not
-     ``d_local``.
-
-   Compared with pvlib's *true* elevation: on the 14 test cases (Aalborg 57.05 N 9.92 E,
-   Sydney 33.87 S 151.21 E, Ushuaia 54.8 S 68.3 W; low suns 0.3–3.3°, nights, DST days) the
-   direction differed by ≤ 0.038° and the elevation by ≤ 0.034°; on 360 random instants
-   2000–2049 at six sites (both hemispheres, equator, 64 N) by ≤ 0.048° (elevation ≤ 0.044°).
-   Against pvlib's *apparent* elevation it is off by the refraction (0.44° in the test cases).
-
-Recommended use for rendering: compute the direction here (SPA, more accurate than PSA, any
-year) and give the emitter ``sun_direction=d`` with ``to_world=SUNSKY_TO_WORLD``.
+Mitsuba ``sunsky`` (3.9.1, measured; ``tests/test_sun.py``): ``sun_direction`` is taken in world
+coordinates, and :data:`SUNSKY_TO_WORLD` only orients the sky (local Z → world +Y). Its time
+mode's local frame is X south, Y west, Z up (left-handed): :func:`mitsuba_time_mode_sun_to_world`
+and :data:`SUNSKY_TIME_MODE_TO_WORLD` map it; its elevation is within 0.05° of SPA's true one.
+Render with ``sun_direction=d`` from here and ``to_world=SUNSKY_TO_WORLD``. The measurements,
+and why the true elevation decides: docs/CONVENTIONS.md, "Sun: which elevation, and Mitsuba
+``sunsky``'s frames".
 """
 
 from __future__ import annotations

@@ -1,27 +1,19 @@
 """``ibl-dr replay``: a sequence augmented frame by frame, as the live system would run it.
 
-Per frame (Jensen et al., GRAPP 2006, the per-frame loop): read the frame; estimate ``Pa``,
-``Pd`` (folded into a :class:`~ibl_dr.perframe.estimate.TemporalFilter` unless ``filter=False``);
-the effect planner decides what runs; the per-sun maps are rebuilt only when the sun moved; the
-probes near the objects are updated; the objects are rendered and composited
-(:class:`ibl_dr.augment.augmenter.Augmenter`).
+Per frame (Jensen, Andersen & Madsen 2006, the per-frame loop): read the frame; estimate ``Pa``,
+``Pd`` (folded into a :class:`~ibl_dr.perframe.temporal.TemporalFilter` unless
+:attr:`ReplayOptions.filter` is off); the effect planner decides what runs; the per-sun maps are
+rebuilt only when the sun moved; the probes near the objects are updated; the objects are
+rendered and composited (:class:`ibl_dr.augment.augmenter.Augmenter`).
 
-Outputs in ``OUT``, all streamed so a sequence of any length runs in flat memory:
-
-- ``replay.csv``: one row per frame (:data:`CSV_COLUMNS`): time, sun, ``Pa``/``Pd`` with their
-  standard deviations, ``sun_visible``, the effects that ran, ms per stage, and — when the
-  sequence has ``truth.csv`` — the true ``Pa``/``Pd`` and the errors. Written and flushed row
-  by row: an interrupted run leaves every finished row.
-- ``replay.mp4`` (H.264 through imageio-ffmpeg): a *fragmented* MP4 (``frag_keyframe+
-  empty_moov``), playable up to its last fragment even if the run is killed.
-- ``frames/NNNNNN.png`` every ``every`` frames (atomic writes), one exposure for the sequence.
-- ``replay.json``: the summary (fps, dropped and skipped frames, ms per stage, error medians),
-  written atomically at the end, also after Ctrl-C (``"interrupted": true``).
-
-A frame that cannot be read (missing, corrupt, wrong size, NaN) is reported (``status``), skipped,
-and the replay goes on. ``realtime``: frames are paced to their timestamps (``speed`` sequence
-seconds per wall second); a frame whose successor is already due is dropped, and the achieved
-fps and dropped frames are reported. ``show``: a live window when a display exists.
+Outputs in ``OUT``, streamed so a sequence of any length runs in flat memory: ``replay.csv`` (one
+flushed row per frame, :data:`CSV_COLUMNS`), ``replay.mp4`` (fragmented H.264, playable up to its
+last fragment), ``frames/NNNNNN.png`` every ``every`` frames (one exposure for the sequence),
+``replay.json`` (the summary, written atomically at the end, also after Ctrl-C) and
+``eval/NNNNNN/`` (the evaluated frames' images). A frame that cannot be read is reported and
+skipped; a real-time replay paces the frames to their timestamps and drops those it cannot keep
+up with. Times in UTC, durations in ms, ``Pa``/``Pd`` in the frame's unit. Details and
+measurements: docs/SEQUENCE.md.
 """
 
 from __future__ import annotations
@@ -33,19 +25,21 @@ import os
 import signal
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.augment.augmenter import Augmenter, AugmentOptions
 from ibl_dr.core.display import auto_exposure, to_display
 from ibl_dr.core.io import json_safe, write_json_atomic, write_png
 from ibl_dr.core.machine import one_line
 from ibl_dr.core.paths import cache_dir, default_offline_dir
-from ibl_dr.evaluate.metrics import delta_e2000, heat_map, region_metrics, regions_of
+from ibl_dr.evaluate.metrics import regions_of
 from ibl_dr.evaluate.references import cached_reference
+from ibl_dr.evaluate.score import score_frame, write_score_images
 from ibl_dr.evaluate.skies import sky_state
-from ibl_dr.perframe.estimate import TemporalFilter
+from ibl_dr.perframe.temporal import TemporalFilter
 from ibl_dr.scene.spec import load_scene
 from ibl_dr.sequence.folder import read_or_error, read_sequence, truth_of
 
@@ -264,175 +258,228 @@ class _Stats:
             c[key] = k if c.get(key) is None else pick(c[key], k)
 
 
-def replay(scene_path, seq_path, out, *, offline=None, every: int = 10, realtime: bool = False,
-           speed: float | None = None, filter: bool = True, video: bool = True,
-           fps: float = 8.0, sun_threshold_deg: float = 0.5, max_frames: int | None = None,
-           show: bool = False, progress: bool = True, cloud_threshold: float = 0.3,
-           evaluate_at=(), reference_spp: int = 128, reference_passes: int = 2,
-           options: dict | None = None, on_frame=None) -> dict:  # fmt: skip
-    """Replay the sequence at ``seq_path`` on the scene at ``scene_path`` into ``out`` (module
-    docstring); returns the summary (also ``out/replay.json``). ``options``: more
-    :class:`~ibl_dr.augment.augmenter.Augmenter` options. ``evaluate_at``: frame indices whose
-    augmented frame is compared with a path-traced reference (:func:`evaluate_frame`, EXR sequences
-    with ``truth.csv``; the time it takes is not counted in the fps). ``on_frame``: called with
-    each CSV row (a dict) once it is written."""
-    from tqdm import tqdm
+@dataclass(frozen=True)
+class ReplayOptions:
+    """How :func:`replay` runs. ``every``: a PNG every that many frames; ``realtime``: pace the
+    frames to their timestamps, ``speed`` sequence seconds per wall second; ``filter``: fold the
+    estimates into a :class:`~ibl_dr.perframe.temporal.TemporalFilter`; ``video``: write
+    ``replay.mp4`` at ``fps``; ``max_frames``: at most that many frames; ``show``: a live window
+    when a display exists; ``cloud_threshold``: the true ``sun_scale`` below which a frame counts
+    as cloudy (no ``Pd`` error); ``evaluate_at``: frame indices compared with a path-traced
+    reference (:func:`evaluate_frame`) of ``reference_spp`` per pass and at most
+    ``reference_passes`` passes; ``augment``: the augmenter's options (its
+    ``sun_threshold_deg``: how far the sun moves before the per-sun maps are rebuilt)."""
 
-    if every < 1:
-        raise ValueError(f"every must be ≥ 1, got {every}")
-    if realtime and not (speed and speed > 0):
-        raise ValueError(f"realtime replay needs speed > 0 (sequence s per wall s), got {speed}")
+    every: int = 10
+    realtime: bool = False
+    speed: float | None = None
+    filter: bool = True
+    video: bool = True
+    fps: float = 8.0
+    max_frames: int | None = None
+    show: bool = False
+    cloud_threshold: float = 0.3
+    evaluate_at: frozenset = frozenset()
+    reference_spp: int = 128
+    reference_passes: int = 2
+    augment: AugmentOptions = field(default_factory=AugmentOptions)
+
+    def __post_init__(self):
+        if self.every < 1:
+            raise ValueError(f"every must be ≥ 1, got {self.every}")
+        if self.realtime and not (self.speed and self.speed > 0):
+            raise ValueError(
+                f"realtime replay needs speed > 0 (sequence s per wall s), got {self.speed}"
+            )
+        object.__setattr__(self, "evaluate_at", frozenset(int(i) for i in self.evaluate_at))
+
+
+def replay(scene_path, seq_path, out, options: ReplayOptions | None = None, *, offline=None,
+           progress: bool = True, on_frame=None) -> dict:  # fmt: skip
+    """Replay the sequence at ``seq_path`` on the scene at ``scene_path`` into ``out`` (module
+    docstring) with ``options`` (default :class:`ReplayOptions`'s) and the offline maps in
+    ``offline`` (default the scene's); returns the summary (also ``out/replay.json``).
+    ``on_frame``: called with each CSV row (a dict) once it is written. The evaluated frames
+    (EXR sequences with ``truth.csv``) are not counted in the fps."""
+
+    options = options or ReplayOptions()
     scene = load_scene(scene_path)
     seq = read_sequence(seq_path, scene=scene)
-    evaluate_at = {int(i) for i in evaluate_at}
-    if evaluate_at and (seq.encoding != "exr" or not seq.truth):
+    if options.evaluate_at and (seq.encoding != "exr" or not seq.truth):
         raise ValueError(
             f"{seq.root}: evaluation needs an EXR sequence with truth.csv (ibl-dr sequence)"
         )
     offline = Path(offline) if offline else default_offline_dir(scene.name)
     out = Path(out)
     _clear_outputs(out)
-    W, H = scene.camera.resolution
-    stats = _Stats()
-    temporal = TemporalFilter() if filter else None
-    # one display exposure for the whole replay (PNG frames are already relative to their
-    # clipping level; an EXR sequence's unit is arbitrary): the first frame's log-average
-    exposure = None
-    n_total = len(seq) if max_frames is None else min(len(seq), int(max_frames))
-    interrupted = False
-    evaluations, eval_s = [], 0.0
-    prev_t = None
-    t_setup = time.perf_counter()
-    t_wall0 = t_setup
-    t_seq0 = seq.frames[0].time
-    rows = vid = win = None
-    bar = tqdm(total=n_total, disable=not progress, desc="replay", unit="frame")
-    stop = _StopOnSigint()
-    try:
-        stop.install()
-        if show:
-            if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
-                win = _Window()
-            else:
-                log.warning("replay: no display ($DISPLAY unset): no live window")
-        rows = _RowWriter(out / "replay.csv")
-        vid = _Video(out / "replay.mp4", (W, H), fps) if video else None
-        with Augmenter(scene, offline, sun_threshold_deg=sun_threshold_deg,
-                       **(options or {})) as aug:  # fmt: skip
-            if realtime:  # pre-roll: the first frame's sun maps, before the clock starts
-                _warm(aug, seq, (H, W))
-            t_wall0 = time.perf_counter()
-
-            t_clock0 = [t_wall0]  # the pacing clock: moved on by the evaluations' time
-
-            def _due(seq, k):  # wall-clock time frame k is due at
-                return t_clock0[0] + (seq.frames[k].time - t_seq0).total_seconds() / speed
-
-            for k in range(n_total):
-                if stop.requested:
-                    raise KeyboardInterrupt
-                entry = seq.frames[k]
-                if realtime:
-                    late = k + 1 < len(seq) and time.perf_counter() > _due(seq, k + 1)
-                    if late:  # the next frame is already due: drop this one unread
-                        stats.dropped += 1
-                        rows.write({"index": entry.index, "time_utc": entry.time.isoformat(),
-                                    "status": "dropped"})  # fmt: skip
-                        bar.update()
-                        continue
-                    if (wait := _due(seq, k) - time.perf_counter()) > 0:
-                        time.sleep(wait)
-                t0 = t_frame = time.perf_counter()
-                frame = read_or_error(entry, (H, W))
-                ms_read = 1e3 * (time.perf_counter() - t0)
-                if isinstance(frame, Exception):
-                    msg = f"skipped: {frame}"
-                    log.warning("replay: frame %d: %s", entry.index, msg)
-                    stats.skipped.append({"index": entry.index, "reason": str(frame)})
-                    rows.write({"index": entry.index, "time_utc": entry.time.isoformat(),
-                                "status": msg})  # fmt: skip
-                    bar.update()
-                    continue
-                dt = 0.0 if prev_t is None else (entry.time - prev_t).total_seconds()
-                smooth0 = _smooth_misses(aug)
-                a = aug.frame(frame, entry.time, temporal=temporal, dt_s=dt)
-                smooth = _smooth_misses(aug)
-                prev_t = entry.time
-                if exposure is None:
-                    exposure = auto_exposure(frame.I)
-                shown = vid is not None or win is not None or k % every == 0
-                rgb8 = to_display(a.hdr, exposure=exposure) if shown else None  # only if used
-                row = _row_for(entry, a, truth_of(seq, entry.index), ms_read, cloud_threshold)
-                row["smooth_maps_rebuilt"] = smooth > smooth0
-                rows.write(row)
-                stats.add(row, cloud_threshold)
-                if on_frame is not None:
-                    on_frame(row)
-                if vid is not None:
-                    vid.write(rgb8)
-                if k % every == 0:
-                    write_png(out / "frames" / f"{entry.index:06d}.png", rgb8)
-                if entry.index in evaluate_at:
-                    t_ev = time.perf_counter()
-                    evaluations.append(
-                        evaluate_frame(scene, seq, entry, frame, a, out / "eval",
-                                       spp=reference_spp, passes=reference_passes)
-                    )  # fmt: skip
-                    dt_ev = time.perf_counter() - t_ev
-                    eval_s += dt_ev
-                    t_clock0[0] += dt_ev  # frames due meanwhile are not dropped for it
-                if win is not None:
-                    win.show(
-                        rgb8, f"{entry.time.isoformat()}  Pa {np.round(a.result.estimate.Pa, 3)}"
-                    )
-                stats.frame_wall(row, 1e3 * (time.perf_counter() - t_frame))
-                bar.update()
-    except KeyboardInterrupt:
-        interrupted = True
-        log.warning("replay: interrupted; the outputs so far are complete")
-    finally:
-        stop.restore()
-        bar.close()
-        if rows is not None:
-            rows.close()
-        if vid is not None:
-            vid.close()
-        if win is not None:
-            win.close()
-    wall = time.perf_counter() - t_wall0 - eval_s
-    summary = {
-        "scene": scene.name,
-        "sequence": str(Path(seq_path)),
-        "machine": one_line(),
-        "frames": n_total,
-        "processed": stats.processed,
-        "skipped": stats.skipped,
-        "dropped": stats.dropped,
-        "interrupted": interrupted,
-        "realtime": realtime,
-        "speed": speed if realtime else None,
-        "sun_map_rebuilds": stats.rebuilds,
-        "filter": filter,
-        "seconds": wall,
-        "setup_seconds": t_wall0 - t_setup,
-        "fps": stats.processed / wall if wall > 0 else None,
-        "fps_steady": 1e3 / _median(stats.steady_ms) if stats.steady_ms else None,
-        "ms_median": {k: _median(v) for k, v in stats.ms.items()},
-        "Pa_rel_error_median": _median(stats.err["Pa"]),
-        "Pa_rel_error_p95": _percentile(stats.err["Pa"], 95),
-        "Pd_rel_error_median": _median(stats.err["Pd"]),
-        "Pd_rel_error_p95": _percentile(stats.err["Pd"], 95),
-        "Pa_raw_rel_error_median": _median(stats.err["Pa_raw"]),
-        "Pd_raw_rel_error_median": _median(stats.err["Pd_raw"]),
-        "cloud_frames": stats.cloud,
-        "cloud_threshold": cloud_threshold,
-        "video_frames": None if vid is None else vid.frames,
-        "evaluation": evaluations,
-        "evaluation_seconds": eval_s,
-    }
-    summary = json_safe(summary)
+    run = _Replay(scene, seq, out, options, on_frame)
+    summary = json_safe(run.run(offline, progress, sequence=str(Path(seq_path))))
     write_json_atomic(out / "replay.json", summary)
     return summary
+
+
+class _Replay:
+    """One replay's outputs, counters and clocks (:func:`replay`)."""
+
+    def __init__(self, scene, seq, out: Path, options: ReplayOptions, on_frame):
+        self.scene, self.seq, self.out, self.o, self.on_frame = scene, seq, out, options, on_frame
+        W, H = scene.camera.resolution
+        self.hw = (H, W)
+        self.stats = _Stats()
+        self.temporal = TemporalFilter() if options.filter else None
+        # one display exposure for the whole replay (PNG frames are already relative to their
+        # clipping level; an EXR sequence's unit is arbitrary): the first frame's log-average
+        self.exposure = None
+        n = len(seq)
+        self.n_total = n if options.max_frames is None else min(n, int(options.max_frames))
+        self.evaluations, self.eval_s = [], 0.0
+        self.prev_t = None
+        self.t_seq0 = seq.frames[0].time
+        self.t_clock0 = None  # the pacing clock: moved on by the evaluations' time
+        self.rows = self.vid = self.win = None
+
+    def run(self, offline: Path, progress: bool, *, sequence: str) -> dict:
+        """Replay every frame (Ctrl-C stops between two frames); returns the summary."""
+        from tqdm import tqdm
+
+        t_setup = t_wall0 = time.perf_counter()
+        interrupted = False
+        bar = tqdm(total=self.n_total, disable=not progress, desc="replay", unit="frame")
+        stop = _StopOnSigint()
+        try:
+            stop.install()
+            self._open_outputs()
+            with Augmenter(self.scene, offline, self.o.augment) as aug:
+                if self.o.realtime:  # pre-roll: the first frame's sun maps, before the clock
+                    _warm(aug, self.seq, self.hw)
+                t_wall0 = self.t_clock0 = time.perf_counter()
+                for k in range(self.n_total):
+                    if stop.requested:
+                        raise KeyboardInterrupt
+                    self._step(aug, k)
+                    bar.update()
+        except KeyboardInterrupt:
+            interrupted = True
+            log.warning("replay: interrupted; the outputs so far are complete")
+        finally:
+            stop.restore()
+            bar.close()
+            self._close_outputs()
+        wall = time.perf_counter() - t_wall0 - self.eval_s
+        return self._summary(sequence, interrupted, wall, t_wall0 - t_setup)
+
+    def _open_outputs(self) -> None:
+        if self.o.show:
+            if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+                self.win = _Window()
+            else:
+                log.warning("replay: no display ($DISPLAY unset): no live window")
+        self.rows = _RowWriter(self.out / "replay.csv")
+        if self.o.video:
+            self.vid = _Video(self.out / "replay.mp4", self.hw[::-1], self.o.fps)
+
+    def _close_outputs(self) -> None:
+        for f in (self.rows, self.vid, self.win):
+            if f is not None:
+                f.close()
+
+    def _due(self, k: int) -> float:
+        """The wall-clock time frame ``k`` is due at."""
+        return (
+            self.t_clock0 + (self.seq.frames[k].time - self.t_seq0).total_seconds() / self.o.speed
+        )
+
+    def _step(self, aug, k: int) -> None:
+        """Frame ``k``: dropped (late), skipped (unreadable) or augmented."""
+        entry = self.seq.frames[k]
+        if self.o.realtime:
+            late = k + 1 < len(self.seq) and time.perf_counter() > self._due(k + 1)
+            if late:  # the next frame is already due: drop this one unread
+                self.stats.dropped += 1
+                self.rows.write({"index": entry.index, "time_utc": entry.time.isoformat(),
+                                 "status": "dropped"})  # fmt: skip
+                return
+            if (wait := self._due(k) - time.perf_counter()) > 0:
+                time.sleep(wait)
+        t_frame = time.perf_counter()
+        frame = read_or_error(entry, self.hw)
+        ms_read = 1e3 * (time.perf_counter() - t_frame)
+        if isinstance(frame, Exception):
+            msg = f"skipped: {frame}"
+            log.warning("replay: frame %d: %s", entry.index, msg)
+            self.stats.skipped.append({"index": entry.index, "reason": str(frame)})
+            self.rows.write({"index": entry.index, "time_utc": entry.time.isoformat(),
+                             "status": msg})  # fmt: skip
+            return
+        self._augment(aug, k, entry, frame, ms_read, t_frame)
+
+    def _augment(self, aug, k, entry, frame, ms_read: float, t_frame: float) -> None:
+        """Augment a read frame, write its row, video frame and PNG, evaluate it if asked."""
+        o = self.o
+        dt = 0.0 if self.prev_t is None else (entry.time - self.prev_t).total_seconds()
+        smooth0 = _smooth_misses(aug)
+        a = aug.frame(frame, entry.time, temporal=self.temporal, dt_s=dt)
+        smooth = _smooth_misses(aug)
+        self.prev_t = entry.time
+        if self.exposure is None:
+            self.exposure = auto_exposure(frame.I)
+        shown = self.vid is not None or self.win is not None or k % o.every == 0
+        rgb8 = to_display(a.hdr, exposure=self.exposure) if shown else None  # only if used
+        row = _row_for(entry, a, truth_of(self.seq, entry.index), ms_read, o.cloud_threshold)
+        row["smooth_maps_rebuilt"] = smooth > smooth0
+        self.rows.write(row)
+        self.stats.add(row, o.cloud_threshold)
+        if self.on_frame is not None:
+            self.on_frame(row)
+        if self.vid is not None:
+            self.vid.write(rgb8)
+        if k % o.every == 0:
+            write_png(self.out / "frames" / f"{entry.index:06d}.png", rgb8)
+        if entry.index in o.evaluate_at:
+            t_ev = time.perf_counter()
+            self.evaluations.append(
+                evaluate_frame(self.scene, self.seq, entry, frame, a, self.out / "eval",
+                               spp=o.reference_spp, passes=o.reference_passes)
+            )  # fmt: skip
+            dt_ev = time.perf_counter() - t_ev
+            self.eval_s += dt_ev
+            self.t_clock0 += dt_ev  # frames due meanwhile are not dropped for it
+        if self.win is not None:
+            self.win.show(rgb8, f"{entry.time.isoformat()}  Pa {np.round(a.result.estimate.Pa, 3)}")
+        self.stats.frame_wall(row, 1e3 * (time.perf_counter() - t_frame))
+
+    def _summary(self, sequence: str, interrupted: bool, wall: float, setup_s: float) -> dict:
+        o, stats = self.o, self.stats
+        return {
+            "scene": self.scene.name,
+            "sequence": sequence,
+            "machine": one_line(),
+            "frames": self.n_total,
+            "processed": stats.processed,
+            "skipped": stats.skipped,
+            "dropped": stats.dropped,
+            "interrupted": interrupted,
+            "realtime": o.realtime,
+            "speed": o.speed if o.realtime else None,
+            "sun_map_rebuilds": stats.rebuilds,
+            "filter": o.filter,
+            "seconds": wall,
+            "setup_seconds": setup_s,
+            "fps": stats.processed / wall if wall > 0 else None,
+            "fps_steady": 1e3 / _median(stats.steady_ms) if stats.steady_ms else None,
+            "ms_median": {k: _median(v) for k, v in stats.ms.items()},
+            "Pa_rel_error_median": _median(stats.err["Pa"]),
+            "Pa_rel_error_p95": _percentile(stats.err["Pa"], 95),
+            "Pd_rel_error_median": _median(stats.err["Pd"]),
+            "Pd_rel_error_p95": _percentile(stats.err["Pd"], 95),
+            "Pa_raw_rel_error_median": _median(stats.err["Pa_raw"]),
+            "Pd_raw_rel_error_median": _median(stats.err["Pd_raw"]),
+            "cloud_frames": stats.cloud,
+            "cloud_threshold": o.cloud_threshold,
+            "video_frames": None if self.vid is None else self.vid.frames,
+            "evaluation": self.evaluations,
+            "evaluation_seconds": self.eval_s,
+        }
 
 
 def _smooth_misses(aug) -> int:
@@ -471,24 +518,18 @@ def _warm(aug, seq, hw) -> None:
 
 def evaluate_frame(scene, seq, entry, frame, a, out: Path, *, spp: int, passes: int) -> dict:
     """The replayed frame ``a`` against a reference by differential rendering under the frame's
-    true lighting (``truth.csv``): ΔE2000 over the object and its shadow
-    (:func:`ibl_dr.evaluate.metrics.regions_of`); writes ``augmented.png``, ``reference.png``,
-    ``delta_e.png`` into ``out/NNNNNN``."""
+    true lighting (``truth.csv``; :func:`ibl_dr.evaluate.score.score_frame`): ΔE2000 over the
+    object and its shadow; writes ``augmented.png``, ``reference.png``, ``delta_e.png`` into
+    ``out/NNNNNN``."""
 
     t = truth_of(seq, entry.index)
     state = sky_state(scene, t["l"], sun_scale=t["sun_scale"], sky_scale=t["sky_scale"])
     cache = cache_dir("references")
     ref = cached_reference(scene, state, frame.I, spp=spp, max_passes=passes, cache=cache)
     regions = regions_of(ref, a.layer, ref.R, frame.I)
-    k = auto_exposure(ref.R)
-    test8, ref8 = to_display(a.hdr, exposure=k), to_display(ref.R, exposure=k)
-    dE = delta_e2000(test8, ref8)
-    d = out / f"{entry.index:06d}"
-    d.mkdir(parents=True, exist_ok=True)
-    write_png(d / "augmented.png", test8)
-    write_png(d / "reference.png", ref8)
-    write_png(d / "delta_e.png", heat_map(dE, 5.0))
-    m = {name: region_metrics(a.hdr, ref.R, dE, regions[name]) for name in ("object", "shadow")}
+    score = score_frame(a.hdr, ref, regions, additive=False, noise=False)
+    write_score_images(out / f"{entry.index:06d}", score)
+    m = score.metrics
     return {
         "index": entry.index,
         "time_utc": entry.time.isoformat(),

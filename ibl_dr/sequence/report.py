@@ -157,46 +157,7 @@ def write_report(out: Path, *, replay_dir: Path, summary: dict, timings: dict, m
         "<h2>Timings</h2>",
         _table(["stage", "seconds"], [[k, f"{v:.1f}"] for k, v in timings.items()]),
         "<h2>Replay</h2>",
-        _table(
-            ["", "value"],
-            [
-                [
-                    "frames processed / skipped / dropped",
-                    f"{summary['processed']} / {len(summary['skipped'])} / {summary['dropped']}",
-                ],
-                ["frames per second (all, with the per-sun map rebuilds)", _num(summary["fps"])],
-                ["frames per second while the sun maps hold", _num(summary["fps_steady"])],
-                [
-                    "per-sun map rebuilds (sharp / smooth)",
-                    f"{summary['sun_map_rebuilds']['sharp']} / "
-                    f"{summary['sun_map_rebuilds']['smooth']}",
-                ],
-                [
-                    "Pa error, median / 95th percentile (filtered)",
-                    f"{_pct(summary['Pa_rel_error_median'])} / {_pct(summary['Pa_rel_error_p95'])}",
-                ],
-                [
-                    "Pd error, median / 95th percentile (filtered, sun out)",
-                    f"{_pct(summary['Pd_rel_error_median'])} / {_pct(summary['Pd_rel_error_p95'])}",
-                ],
-                [
-                    "Pa / Pd error, median, one frame alone",
-                    f"{_pct(summary['Pa_raw_rel_error_median'])} / "
-                    f"{_pct(summary['Pd_raw_rel_error_median'])}",
-                ],
-                [
-                    "cloud frames (truth sun_scale < 0.3) / flagged sun-hidden / agree",
-                    f"{summary['cloud_frames']['truth_cloudy']} / "
-                    f"{summary['cloud_frames']['flagged']} / {summary['cloud_frames']['agree']} of "
-                    f"{summary['cloud_frames']['frames']}",
-                ],
-                [
-                    "true sun_scale: largest flagged sun-hidden / smallest called sunny",
-                    f"{_num(summary['cloud_frames'].get('flagged_true_sun_scale_max'))} / "
-                    f"{_num(summary['cloud_frames'].get('visible_true_sun_scale_min'))}",
-                ],
-            ],
-        ),
+        _table(["", "value"], _replay_rows(summary)),
         "<h3>Median ms per frame and stage</h3>",
         _table(["stage", "ms"], [[k, _num(v, "{:.1f}")] for k, v in summary["ms_median"].items()]),
         "<h2>Lighting over the sequence</h2>",
@@ -206,8 +167,42 @@ def write_report(out: Path, *, replay_dir: Path, summary: dict, timings: dict, m
         "<p>Reference: differential rendering (Debevec 1998, ratio form) in Mitsuba under the "
         "frame's true lighting, composited over the same camera frame; ΔE2000 of the display "
         "images (heat map 0–5).</p>",
+        *_evaluation_parts(summary.get("evaluation", []), rel),
+        *_frame_parts(Path(replay_dir), rel),
+        "</body></html>\n",
     ]
-    ev = summary.get("evaluation", [])
+    f = out / "report.html"
+    write_text_atomic(f, "\n".join(parts))
+    return f
+
+
+def _replay_rows(summary: dict) -> list[list]:
+    """The replay table's rows: frames, fps, rebuilds, errors, cloud frames."""
+    s, c = summary, summary["cloud_frames"]
+    rebuilds = s["sun_map_rebuilds"]
+    return [
+        ["frames processed / skipped / dropped",
+         f"{s['processed']} / {len(s['skipped'])} / {s['dropped']}"],
+        ["frames per second (all, with the per-sun map rebuilds)", _num(s["fps"])],
+        ["frames per second while the sun maps hold", _num(s["fps_steady"])],
+        ["per-sun map rebuilds (sharp / smooth)", f"{rebuilds['sharp']} / {rebuilds['smooth']}"],
+        ["Pa error, median / 95th percentile (filtered)",
+         f"{_pct(s['Pa_rel_error_median'])} / {_pct(s['Pa_rel_error_p95'])}"],
+        ["Pd error, median / 95th percentile (filtered, sun out)",
+         f"{_pct(s['Pd_rel_error_median'])} / {_pct(s['Pd_rel_error_p95'])}"],
+        ["Pa / Pd error, median, one frame alone",
+         f"{_pct(s['Pa_raw_rel_error_median'])} / {_pct(s['Pd_raw_rel_error_median'])}"],
+        ["cloud frames (truth sun_scale < 0.3) / flagged sun-hidden / agree",
+         f"{c['truth_cloudy']} / {c['flagged']} / {c['agree']} of {c['frames']}"],
+        ["true sun_scale: largest flagged sun-hidden / smallest called sunny",
+         f"{_num(c.get('flagged_true_sun_scale_max'))} / "
+         f"{_num(c.get('visible_true_sun_scale_min'))}"],
+    ]  # fmt: skip
+
+
+def _evaluation_parts(ev: list[dict], rel: Path) -> list[str]:
+    """The evaluated frames' table and, per frame, its three images in a row."""
+    parts = []
     if ev:
         parts.append(_table(
             ["frame", "time (UTC)", "sun_scale", "ΔE2000 object", "ΔE2000 shadow",
@@ -222,7 +217,13 @@ def write_report(out: Path, *, replay_dir: Path, summary: dict, timings: dict, m
             for n in ("augmented", "reference", "delta_e")
         )
         parts.append(f"<div class='row'>{figs}</div>")
-    pngs = sorted((Path(replay_dir) / "frames").glob("*.png"))
+    return parts
+
+
+def _frame_parts(replay_dir: Path, rel: Path) -> list[str]:
+    """The strip of replayed frames and the link to the video."""
+    parts = []
+    pngs = sorted((replay_dir / "frames").glob("*.png"))
     if pngs:
         parts.append("<h2>Replayed frames</h2><div class='row'>")
         parts += [
@@ -231,11 +232,7 @@ def write_report(out: Path, *, replay_dir: Path, summary: dict, timings: dict, m
             for p in pngs
         ]
         parts.append("</div>")
-    video = Path(replay_dir) / "replay.mp4"
-    if video.is_file():
+    if (replay_dir / "replay.mp4").is_file():
         href = _src(rel / "replay.mp4")
         parts.append(f"<p>Video of the whole replay: <a href='{href}'>replay.mp4</a></p>")
-    parts.append("</body></html>\n")
-    f = out / "report.html"
-    write_text_atomic(f, "\n".join(parts))
-    return f
+    return parts
