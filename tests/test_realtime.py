@@ -24,6 +24,7 @@ from ibl_dr.core.conventions import SUN_RADIUS_DEG
 from ibl_dr.core.envmap import SH9_C, sh9_basis, sh9_irradiance
 from ibl_dr.core.exr import read_exr, write_exr
 from ibl_dr.core.geometry import TriangleMesh, box
+from ibl_dr.core.glsl import shader_names, shader_source
 from ibl_dr.lighting import volume as V
 from ibl_dr.lighting.occlusion import (
     multi_bounce,
@@ -38,7 +39,6 @@ from ibl_dr.offline import transport as O
 from ibl_dr.offline.transport import camera_rays, non_edge_mask
 from ibl_dr.render.composite import REAL_FLAG, composite, resolve_supersampled
 from ibl_dr.render.frame import Lighting, sun_disc_directions
-from ibl_dr.render.glsl import shader_names, shader_source
 from ibl_dr.render.mitsuba_check import iou, reference_layer
 from ibl_dr.render.realtime import FILL_THRESHOLD_DEG, RealtimeRenderer
 from ibl_dr.render.shadow_volume import finite_volume_mesh, prepare_caster
@@ -257,30 +257,32 @@ def test_object_outside_the_probe_region_is_clamped_and_logged(setups, caplog):
 
 
 def test_shaders_ship_as_package_data_with_their_includes_expanded():
-    """Every ``.glsl`` file matches the package-data glob of pyproject.toml (so a wheel holds
-    it) and expands to a whole GLSL 3.30 source: no include left, the shared pieces once."""
-    names = shader_names()
+    """Every ``.glsl`` file of the three packages that hold shaders matches their package-data
+    glob in pyproject.toml (so a wheel holds it) and expands to a whole GLSL 3.30 source: no
+    include left, the shared pieces once."""
     conf = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    globs = conf["tool"]["setuptools"]["package-data"]["ibl_dr.render"]
-    assert len(names) >= 11
-    assert all(any(fnmatch.fnmatch(f"shaders/{n}", g) for g in globs) for n in names)
-    for n in names:
-        src = shader_source(n)
-        assert "#include" not in src, n
-        assert src.startswith("#version 330 core\n") or n in (
-            "probe_irradiance.glsl",
-            "shadow_map.glsl",
-        ), n
-    obj = shader_source("object.frag.glsl")
+    data = conf["tool"]["setuptools"]["package-data"]
+    for package, least in (("ibl_dr.render", 11), ("ibl_dr.core", 1), ("ibl_dr.offline", 1)):
+        names = shader_names(package)
+        assert len(names) >= least, package
+        assert all(any(fnmatch.fnmatch(f"shaders/{n}", g) for g in data[package]) for n in names)
+        for n in names:
+            src = shader_source(n, package)
+            assert "#include" not in src, n
+            assert src.startswith("#version 330 core\n") or n in (
+                "probe_irradiance.glsl",
+                "shadow_map.glsl",
+            ), n
+    obj = shader_source("object.frag.glsl", "ibl_dr.render")
     assert obj.count("vec3 probe_irradiance(") == 1 and obj.count("float sm_lit(") == 1
     with pytest.raises(FileNotFoundError):
-        shader_source("no_such_shader.glsl")
+        shader_source("no_such_shader.glsl", "ibl_dr.render")
 
 
 def test_probe_shader_evaluates_the_sh9_polynomials_of_envmap():
     """One SH9 definition: the shader's basis polynomials, times :data:`SH9_C` (folded into the
     uploaded coefficients), are :func:`sh9_basis`."""
-    src = shader_source("probe_irradiance.glsl")
+    src = shader_source("probe_irradiance.glsl", "ibl_dr.render")
     poly = " ".join(src.split("float y[9] = float[9](", 1)[1].split(");", 1)[0].split())
     d = np.random.default_rng(0).normal(size=(50, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)

@@ -23,21 +23,6 @@ POSITION_LOCATION = 0
 NORMAL_LOCATION = 1
 EXTRA_LOCATION = 2
 
-#: Vertex shader passing world position and normal on (``v_world``, ``v_normal``) for meshes
-#: already in world space (:class:`MeshBuffers` locations); ``clip_from_world`` 4×4.
-WORLD_VERTEX_SHADER = """#version 330 core
-layout(location = 0) in vec3 position;
-layout(location = 1) in vec3 normal;
-uniform mat4 clip_from_world;
-out vec3 v_world;
-out vec3 v_normal;
-void main() {
-    v_world = position;
-    v_normal = normal;
-    gl_Position = clip_from_world * vec4(position, 1.0);
-}
-"""
-
 
 class ShaderError(RuntimeError):
     """A GLSL shader failed to compile or a program failed to link; the message holds the

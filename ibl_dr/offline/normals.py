@@ -34,7 +34,8 @@ import numpy as np
 
 from ibl_dr.core import gl as G
 from ibl_dr.core.conventions import check_equirect_shape, look_at, pixel_directions
-from ibl_dr.core.gl_draw import WORLD_VERTEX_SHADER, MeshBuffers, ShaderProgram
+from ibl_dr.core.gl_draw import MeshBuffers, ShaderProgram
+from ibl_dr.core.glsl import shader_source
 from ibl_dr.scene.spec import Scene, surface_mesh
 
 #: Lights of the two passes: (unit direction toward the light, RGB colour), per channel.
@@ -46,23 +47,6 @@ NEAR_M = 0.01
 #: Bilinear resampling blends 4 cube texels only if their normals agree within this (degrees).
 CREASE_DEG = 30.0
 
-VERTEX_SHADER = WORLD_VERTEX_SHADER
-
-FRAGMENT_SHADER = """#version 330 core
-in vec3 v_world;
-in vec3 v_normal;
-uniform vec3 eye;
-uniform vec3 light_dir[3];    // unit, toward the light
-uniform vec3 light_color[3];  // intensity 1 per channel
-out vec4 frag;
-void main() {
-    vec3 n = normalize(v_normal);
-    if (dot(n, v_world - eye) > 0.0) n = -n;  // two-sided: face the viewer
-    vec3 c = vec3(0.0);
-    for (int k = 0; k < 3; ++k) c += light_color[k] * max(dot(n, light_dir[k]), 0.0);
-    frag = vec4(c, 1.0);  // white Lambertian, no ambient; alpha 1 marks coverage
-}
-"""
 
 #: Cube faces: view axis and up vector (world) of each 90° camera, in this order.
 CUBE_FACES = (
@@ -271,7 +255,11 @@ def two_pass_normal_envmap(
 def _render_two_passes(meshes, eye, near, far, face_size):
     """Both passes' cube faces, ``((6, S, S, 4), (6, S, S, 4))``, in the current context."""
     GL = G.GL
-    program = ShaderProgram(VERTEX_SHADER, FRAGMENT_SHADER, name="normal env map")
+    program = ShaderProgram(
+        shader_source("world.vert.glsl", "ibl_dr.core"),
+        shader_source("normals.frag.glsl", "ibl_dr.offline"),
+        name="normal env map",
+    )
     buffers = [MeshBuffers.from_mesh(m) for m in meshes]
     fbo = G.FloatFramebuffer(face_size, face_size)
     try:

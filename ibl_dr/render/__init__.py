@@ -7,7 +7,7 @@
 * :mod:`~ibl_dr.render.realtime` — :class:`~ibl_dr.render.realtime.RealtimeRenderer`, whose
   passes are :mod:`~ibl_dr.render.passes` (depth, ambient, shadow volumes, sun) and
   :mod:`~ibl_dr.render.darkening` (real surfaces), on the GPU resources of
-  :mod:`~ibl_dr.render.gpu_resources`; GLSL in ``shaders/*.glsl`` (:mod:`~ibl_dr.render.glsl`).
+  :mod:`~ibl_dr.render.gpu_resources`; GLSL in ``shaders/*.glsl`` (:mod:`ibl_dr.core.glsl`).
 * :mod:`~ibl_dr.render.shadow_volume` — casters, repair, shadow volumes;
   :mod:`~ibl_dr.render.mitsuba_check` — the same lighting model ray-traced, for the checks.
 

@@ -15,19 +15,23 @@ from __future__ import annotations
 import numpy as np
 
 from ibl_dr.core import gl as G
-from ibl_dr.core.gl_draw import WORLD_VERTEX_SHADER, ShaderProgram
+from ibl_dr.core.gl_draw import ShaderProgram
+from ibl_dr.core.glsl import shader_source
 from ibl_dr.render.composite import REAL_FLAG, VIRTUAL_BITS
-from ibl_dr.render.glsl import shader_source
 
 
 class ScenePasses:
     """Passes 1–5 and the stencil and shadow-map helpers the darkening shares."""
 
     def _make_programs(self) -> None:
-        """Compile the renderer's GLSL programs (:mod:`ibl_dr.render.glsl`)."""
-        src = shader_source
+        """Compile the renderer's GLSL programs (``ibl_dr/render/shaders``, read by
+        :func:`ibl_dr.core.glsl.shader_source`)."""
+
+        def src(name: str) -> str:
+            return shader_source(name, "ibl_dr.render")
+
         null = src("depth.frag.glsl")  # no colour output: depth and stencil only
-        world = WORLD_VERTEX_SHADER
+        world = shader_source("world.vert.glsl", "ibl_dr.core")
         self.p_depth = ShaderProgram(src("depth.vert.glsl"), null, name="depth")
         self.p_object = ShaderProgram(
             src("object.vert.glsl"), src("object.frag.glsl"), name="object"

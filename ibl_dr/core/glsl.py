@@ -1,4 +1,6 @@
-"""The renderer's GLSL sources, read from the package data ``ibl_dr/render/shaders/*.glsl``.
+"""GLSL sources read from package data: ``<package>/shaders/*.glsl`` (the renderer's in
+``ibl_dr.render``, the normal map's in ``ibl_dr.offline``, the shared world-space vertex shader
+in ``ibl_dr.core``).
 
 The one piece of templating is explicit and line-based: a line ``#include "NAME.glsl"`` is
 replaced by that file's text (itself expanded; a file may include another once per use), so the
@@ -19,24 +21,25 @@ SHADER_DIR = "shaders"
 INCLUDE = re.compile(r'^#include "([A-Za-z0-9_.]+\.glsl)"\n', flags=re.M)
 
 
-def shader_names() -> list[str]:
-    """The ``.glsl`` files shipped with the renderer, sorted."""
-    folder = resources.files(__package__) / SHADER_DIR
+def shader_names(package: str) -> list[str]:
+    """The ``.glsl`` files shipped in ``package`` (e.g. ``"ibl_dr.render"``), sorted."""
+    folder = resources.files(package) / SHADER_DIR
     return sorted(p.name for p in folder.iterdir() if p.name.endswith(".glsl"))
 
 
 @functools.cache
-def shader_source(name: str) -> str:
-    """The text of shader file ``name`` (e.g. ``"object.frag.glsl"``) with its includes
-    expanded. Raises ``FileNotFoundError`` for a file that is not shipped."""
-    return _expand(name, ())
+def shader_source(name: str, package: str) -> str:
+    """The text of shader file ``name`` (e.g. ``"object.frag.glsl"``) of ``package`` with its
+    includes (from the same package) expanded. Raises ``FileNotFoundError`` for a file that is
+    not shipped."""
+    return _expand(name, package, ())
 
 
-def _expand(name: str, stack: tuple[str, ...]) -> str:
+def _expand(name: str, package: str, stack: tuple[str, ...]) -> str:
     if name in stack:
         raise ValueError(f"GLSL include cycle: {' → '.join((*stack, name))}")
-    path = resources.files(__package__) / SHADER_DIR / name
+    path = resources.files(package) / SHADER_DIR / name
     if not path.is_file():
-        raise FileNotFoundError(f"no shader {name!r} in ibl_dr.render/{SHADER_DIR}")
+        raise FileNotFoundError(f"no shader {name!r} in {package}/{SHADER_DIR}")
     text = path.read_text(encoding="utf-8")
-    return INCLUDE.sub(lambda m: _expand(m.group(1), (*stack, name)), text)
+    return INCLUDE.sub(lambda m: _expand(m.group(1), package, (*stack, name)), text)
