@@ -79,6 +79,32 @@ def _edit(old: str, new: str):
     return lambda s: s.replace(old, new)
 
 
+#: Drop the first surface's albedo_truth (the parking's tarmac).
+_NO_TRUTH = _edit(
+    'albedo_truth = { texture = "textures/tarmac.png", texture_size_m = [1.0, 1.0] }\n', ""
+)
+
+
+def _LATE_STATE(text: str) -> str:
+    return text + '[[evaluate.states]]\nlabel = "late"\ntime = "23:40"\n'
+
+
+def _evaluate_argv(t: Path, edit) -> list[str]:
+    return ["evaluate", str(_scene_copy(t, edit)), "--out", str(t / "ev")]
+
+
+def _depth_only_exr(t: Path) -> Path:
+    import OpenEXR
+
+    h = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, "name": "d"}
+    part = OpenEXR.Part(h, {"Z": OpenEXR.Channel(np.ones((8, 16), np.float32))})
+    h2 = dict(h, name="e")
+    OpenEXR.File(
+        [part, OpenEXR.Part(h2, {"Y": OpenEXR.Channel(np.ones((8, 16), np.float32))})]
+    ).write(str(t / "depth.exr"))
+    return t / "depth.exr"
+
+
 def _offline_argv(scene: Path, t: Path, *extra: str) -> list[str]:
     return ["offline", str(scene), "--out", str(t / "off"), "--quick", "--quiet", *extra]
 
@@ -391,53 +417,76 @@ CASES = [
     ),
     # ---- evaluation (ibl-dr evaluate)
     Case(
-        "evaluate: a scene without lighting states",
+        "evaluate: a surface without albedo_truth",
         "evaluate",
-        lambda t: [
-            "evaluate",
-            str(_scene_copy(t, lambda s: s.replace('name = "parking"', 'name = "elsewhere"'))),
-            "--out",
-            str(t / "ev"),
-        ],
+        lambda t: _evaluate_argv(t, _NO_TRUTH),
         "error",
-        ("elsewhere", "lighting states"),
+        ("scene.toml", "albedo_truth", "tarmac"),
+    ),
+    Case(
+        "evaluate: an [[evaluate.states]] entry with the sun below the horizon",
+        "evaluate",
+        lambda t: _evaluate_argv(t, _LATE_STATE),
+        "error",
+        ("scene.toml", "evaluate.states[0].time", "below the horizon"),
     ),
     Case(
         "evaluate: a real-sky capture.truth without its sky file",
         "evaluate",
-        lambda t: [
-            "evaluate",
-            str(_scene_copy(t, _edit('sky = "sunsky"', 'sky = "hdri"\nheading_deg = 10.0'))),
-            "--out",
-            str(t / "ev"),
-        ],
+        lambda t: _evaluate_argv(t, _edit('sky = "sunsky"', 'sky = "hdri"\nheading_deg = 10.0')),
         "error",
         ("scene.toml", "capture.truth.file", "missing"),
     ),
     Case(
         "evaluate: an unknown sky kind in capture.truth",
         "evaluate",
-        lambda t: [
-            "evaluate",
-            str(_scene_copy(t, _edit('sky = "sunsky"', 'sky = "clouds"'))),
-            "--out",
-            str(t / "ev"),
-        ],
+        lambda t: _evaluate_argv(t, _edit('sky = "sunsky"', 'sky = "clouds"')),
         "error",
         ("capture.truth.sky", "clouds"),
     ),
     Case(
-        "study: a scene without lighting states",
+        "study: a surface without albedo_truth",
         "study",
+        lambda t: ["study", "--scene", str(_scene_copy(t, _NO_TRUTH)), "--out", str(t / "st")],
+        "error",
+        ("scene.toml", "albedo_truth", "tarmac"),
+    ),
+    # ---- a user's own capture (ibl-dr init, the capture's heading and layers)
+    Case(
+        "init: a capture time at night",
+        "init",
         lambda t: [
-            "study",
-            "--scene",
-            str(_scene_copy(t, lambda s: s.replace('name = "parking"', 'name = "elsewhere"'))),
-            "--out",
-            str(t / "st"),
+            "init",
+            str(t / "new"),
+            "--capture",
+            "scenes/parking/capture.exr",
+            "--model",
+            "scenes/parking/models/bunny.glb",
+            "--site",
+            "57.05,9.92",
+            "--time",
+            "2026-06-21T23:50:00",
+            "--timezone",
+            "Europe/Copenhagen",
         ],
         "error",
-        ("elsewhere", "lighting states"),
+        ("--time", "below the horizon", "--timezone"),
+    ),
+    Case(
+        "capture: a multi-part EXR with no RGB layer",
+        "sun",
+        lambda t: ["sun", str(_depth_only_exr(t))],
+        "error",
+        ("depth.exr", "no RGB layer", "part 0: Z"),
+    ),
+    Case(
+        "capture: a heading the capture's sun contradicts",
+        "offline",
+        lambda t: _offline_argv(
+            _scene_copy(t, _edit("[capture]\n", "[capture]\nnorth_deg = 30\n")), t
+        ),
+        "error",
+        ("scene.toml", "north_deg = 30", "fits the sun"),
     ),
     # ---- meshes (ibl-dr info loads every virtual object's mesh)
     Case(
@@ -828,8 +877,8 @@ def test_bad_input(case: Case, tmp_path, capsys, request):
 
 def test_corpus_covers_every_entry_point_so_far():
     entries = {c.entry for c in CASES}
-    assert {"info", "sun", "solar", "offline", "estimate", "render", "evaluate", "study",
-            "sequence", "replay"} <= entries  # fmt: skip
+    assert {"init", "info", "sun", "solar", "offline", "estimate", "render", "evaluate",
+            "study", "sequence", "replay"} <= entries  # fmt: skip
     assert len(CASES) >= 30
 
 

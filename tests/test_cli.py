@@ -104,10 +104,11 @@ def _scene_copy(tmp_path: Path, capture: np.ndarray) -> Path:
     return tmp_path
 
 
-def test_capture_of_wrong_size_or_aspect_is_rejected(tmp_path):
-    s = load_scene(_scene_copy(tmp_path, np.ones((128, 256, 3), np.float32)))
-    with pytest.raises(SceneError, match=r"capture\.resolution \[512, 256\] does not match"):
-        read_capture(s)
+def test_capture_is_resampled_to_its_resolution_and_a_wrong_aspect_is_rejected(tmp_path):
+    s = load_scene(_scene_copy(tmp_path, np.full((128, 256, 3), 0.5, np.float32)))
+    cap = read_capture(s)  # capture.resolution [512, 256]: the file is resampled to it
+    assert cap.L.shape == (256, 512, 3) and cap.file_size == (256, 128)
+    np.testing.assert_allclose(cap.L, 0.5, rtol=1e-6)  # area averaging keeps a constant
     text = (tmp_path / "scene.toml").read_text().replace("resolution = [512, 256]\n", "", 1)
     (tmp_path / "scene.toml").write_text(text)
     write_exr(tmp_path / "capture.exr", np.ones((100, 300, 3), np.float32))
@@ -119,8 +120,8 @@ def test_capture_with_nan_is_rejected_and_negatives_repaired(tmp_path):
     L = np.ones((256, 512, 3), np.float32)
     L[3, 4, 1] = -0.25
     s = load_scene(_scene_copy(tmp_path, L))
-    got, report = read_capture(s)
-    assert report.n_negative == 1 and got.min() == 0.0
+    cap = read_capture(s)
+    assert cap.pixels.n_negative == 1 and cap.L.min() == 0.0
     L[5, 6, 0] = np.nan
     # write_exr refuses NaN, so write it through OpenEXR directly
     import OpenEXR

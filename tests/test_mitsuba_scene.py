@@ -101,7 +101,7 @@ def test_capture_sun_is_where_the_sun_model_puts_it(courtyard):
     """The embedded capture (path-traced by scripts/build_scenes.py) has its brightest texel
     within one texel of the solar position for the capture time."""
 
-    L, _ = read_capture(courtyard)
+    L = read_capture(courtyard).L
     H, W, _ = L.shape
     i, j = np.unravel_index(np.argmax(L.sum(-1)), (H, W))
     sp = sun_position(courtyard.site, courtyard.capture.time)

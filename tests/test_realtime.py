@@ -720,3 +720,68 @@ def test_soft_shares_are_rebuilt_when_the_sun_moves_and_keep_the_occlusion(setup
     occluded_lit = far & (ao > 0) & ~sets[0] & ~sets[1]
     assert occluded_shadow.sum() > 30 and occluded_lit.sum() > 300
     np.testing.assert_allclose(a.darkening[far], hard.darkening[far], atol=1e-5)
+
+
+# --------------------------------------------------------------------------- object materials
+
+
+def _material_scene(tmp_path: Path, kind: str):
+    """The courtyard with its statue's own colour taken from its mesh file (no ``albedo`` in
+    scene.toml): the bunny unwrapped by xatlas with a smooth base-colour texture (sRGB PNG in the
+    GLB, a factor of 0.9), or with vertex colours (glTF ``COLOR_0``)."""
+    import shutil
+
+    import PIL.Image
+    import trimesh
+    import xatlas
+
+    d = tmp_path / kind
+    shutil.copytree(ROOT / "scenes" / "courtyard", d)
+    m = trimesh.load(str(d / "models" / "bunny.glb"), force="mesh", process=False)
+    vmap, faces, uv = xatlas.parametrize(m.vertices.astype(np.float32), m.faces.astype(np.uint32))
+    v = np.asarray(m.vertices)[vmap]
+    if kind == "texture":
+        y, x = np.mgrid[0:64, 0:64] / 63.0
+        img = np.stack([0.3 + 0.6 * x, 0.3 + 0.5 * y, 0.8 - 0.5 * x * y], -1)
+        png = PIL.Image.fromarray(np.round(img * 255).astype(np.uint8))
+        mat = trimesh.visual.material.PBRMaterial(baseColorTexture=png,
+                                                  baseColorFactor=[230, 230, 230, 255])  # fmt: skip
+        visual = trimesh.visual.TextureVisuals(uv=uv, material=mat)
+    else:
+        t = (v - v.min(0)) / np.ptp(v, axis=0)
+        rgb = np.stack([0.2 + 0.7 * t[:, 0], 0.3 + 0.6 * t[:, 1], 0.9 - 0.6 * t[:, 2]], -1)
+        visual = trimesh.visual.ColorVisuals(vertex_colors=np.round(rgb * 255).astype(np.uint8))
+    out = trimesh.Trimesh(v, faces, visual=visual, process=False)
+    out.export(str(d / "models" / "bunny.glb"))
+    text = (d / "scene.toml").read_text()
+    assert "albedo = [" in text.split("[[virtual_objects]]")[1]
+    head, tail = text.split("[[virtual_objects]]")
+    tail = "\n".join(ln for ln in tail.splitlines() if not ln.startswith("albedo = ["))
+    (d / "scene.toml").write_text(head + "[[virtual_objects]]" + tail + "\n")
+    return load_scene(d)
+
+
+@pytest.mark.gl
+@pytest.mark.mitsuba
+@pytest.mark.parametrize("kind", ["texture", "vertex_colors"])
+def test_object_material_matches_mitsuba(setups, tmp_path, kind):
+    """An object keeps its own material — a base-colour texture or vertex colours — in the
+    real-time render and in Mitsuba alike: the lit pixels agree to 1 % as for a constant albedo
+    (the same criterion as :func:`test_render_matches_mitsuba`), and the colour does vary."""
+    scene = _material_scene(tmp_path, kind)
+    mat = scene.virtual_objects[0].material
+    assert mat is not None and (mat.texture is not None) == (kind == "texture")
+    _, lay, coeffs, c = setups["courtyard"]
+    lit = _lighting(scene, CASES[0][1], coeffs)
+    ref = reference_layer(scene, lay, lit, sky_weight=c)
+    with RealtimeRenderer(scene, lay, lookup="pixel", sky_weight=c) as r:
+        res = r.render(lit, keep_stencil=True)
+        amb = r.render(dataclasses.replace(lit, sun=False))
+    gl_lit = np.any(res.layer[..., :3] > amb.layer[..., :3] * (1 + 1e-4), axis=-1)
+    m = ref.lit & gl_lit & res.coverage & _interior(ref.labels)
+    assert m.sum() > 50
+    got, want = res.layer[..., :3][m], ref.layer[..., :3][m]
+    rel = np.abs(got - want) / want
+    assert rel.mean() <= 0.01, f"{kind}: mean relative error {rel.mean():.4%}"
+    chroma = want / want.sum(-1, keepdims=True)
+    assert np.ptp(chroma[:, 0]) > 0.1  # the material's colour varies over the object

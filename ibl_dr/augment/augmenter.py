@@ -177,6 +177,8 @@ class Augmenter:
         **changes,
     ):
         o = (options or AugmentOptions()).replace(**changes)
+        for section in ("camera", "probes"):
+            scene.require(section, "the augmented render")
         self.scene, self.offline_dir, self.options = scene, Path(offline_dir), o
         self.model, self.bounce_spp, self.ambient = o.model, o.bounce_spp, o.ambient
         self._parts = {}

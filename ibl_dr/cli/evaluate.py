@@ -176,6 +176,8 @@ def run_evaluate(scene_path, out, *, offline=None, quick: bool = False, progress
     from tqdm import tqdm
 
     scene = load_scene(scene_path)
+    for section in ("camera", "probes"):
+        scene.require(section, "ibl-dr evaluate")
     states = states_of(scene, quick=quick)
     offline = Path(offline) if offline else default_offline_dir(scene.name)
     out = Path(out)

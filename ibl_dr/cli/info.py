@@ -5,8 +5,9 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
-from ibl_dr.core.exr import exr_info
+from ibl_dr.core.hdr import hdr_size
 from ibl_dr.core.mesh_io import load_mesh, mesh_report
 from ibl_dr.offline.capture_sun import sun_command
 from ibl_dr.scene.spec import Scene, load_scene, probe_grid_coverage
@@ -15,19 +16,33 @@ from ibl_dr.scene.sun import Site, SunPosition, sun_position
 
 def info(args) -> int:
     """``ibl-dr info SCENE``: the scene validated (its capture's size included) and summarised."""
-    s = load_scene(args.scene)
-    sp = sun_position(s.site, s.capture.time)
-    cap = exr_info(s.capture.file)
-    out = _scene_summary(s, sp, cap)
-    for v, n_out in zip(out["virtual_objects"], probe_grid_coverage(s).values(), strict=True):
-        v["vertices_outside_probe_grid"] = n_out  # their ambient is clamped to the grid
-    if s.capture.resolution and tuple(s.capture.resolution) != (cap["width"], cap["height"]):
-        raise ValueError(
-            f"{s.file}: capture.resolution {list(s.capture.resolution)} does not "
-            f"match {s.capture.file.name} ({cap['width']}×{cap['height']})"
-        )
-    print(json.dumps(out, indent=2))
+    print(json.dumps(scene_summary(load_scene(args.scene)), indent=2))
     return 0
+
+
+def scene_summary(s: Scene) -> dict:
+    """``ibl-dr info``'s JSON of a loaded scene (its capture's header read and checked)."""
+    sp = sun_position(s.site, s.capture.time)
+    W, H = hdr_size(s.capture.file)
+    if W != 2 * H:
+        raise ValueError(f"{s.capture.file}: {W}×{H} is not a 2:1 equirect map")
+    cap = {"width": W, "height": H, "working_size": list(s.capture.resolution or (W, H))}
+    out = _scene_summary(s, sp, cap)
+    out["files_outside_folder"] = files_outside(s)
+    for v, n_out in zip(out["virtual_objects"], probe_grid_coverage(s).values(), strict=False):
+        v["vertices_outside_probe_grid"] = n_out  # their ambient is clamped to the grid
+    return out
+
+
+def files_outside(s: Scene) -> list[str]:
+    """The files ``s`` names that lie outside its folder (allowed), resolved."""
+    truth = [x.albedo_truth for x in s.surfaces if x.albedo_truth is not None]
+    named = [s.capture.file, *(x.mesh_file for x in s.surfaces if x.mesh_file is not None),
+             *(t.texture for t in truth if t.texture is not None),
+             *(v.mesh_file for v in s.virtual_objects)]  # fmt: skip
+    root = s.root.resolve()
+    return sorted({str(Path(p).resolve()) for p in named
+                   if not Path(p).resolve().is_relative_to(root)})  # fmt: skip
 
 
 def _scene_summary(s: Scene, sp: SunPosition, cap: dict) -> dict:
@@ -45,15 +60,16 @@ def _scene_summary(s: Scene, sp: SunPosition, cap: dict) -> dict:
             "file": str(s.capture.file),
             "width": cap["width"],
             "height": cap["height"],
+            "working_size": cap["working_size"],
+            "north_deg": "sun" if s.capture.north_deg is None else s.capture.north_deg,
             "time_utc": s.capture.time.isoformat(),
             "sun_elevation_deg": round(sp.elevation_deg, 3),
             "sun_azimuth_deg": round(sp.azimuth_deg, 3),
             "sun_above_horizon": sp.above_horizon,
         },
-        "camera": {
-            "resolution": list(s.camera.resolution),
-            "vfov_deg": round(s.camera.vfov_deg, 3),
-        },
+        "camera": None
+        if s.camera is None
+        else {"resolution": list(s.camera.resolution), "vfov_deg": round(s.camera.vfov_deg, 3)},
         "surfaces": [
             {
                 "name": x.name,
@@ -63,7 +79,7 @@ def _scene_summary(s: Scene, sp: SunPosition, cap: dict) -> dict:
             for x in s.surfaces
         ],
         "virtual_objects": [_mesh_summary(v.name, v.mesh_file) for v in s.virtual_objects],
-        "probe_grid": list(s.probes.grid_shape()),
+        "probe_grid": list(s.probes.grid_shape()) if s.probes is not None else None,
     }
 
 

@@ -2,7 +2,8 @@
 
     ibl-dr [--variant V] [--debug] COMMAND ...
 
-Commands: ``env`` (back ends in use), ``info SCENE`` (validate a scene and summarise it),
+Commands: ``init DIR`` (a scene folder from your own capture and model), ``env`` (back ends in
+use), ``info SCENE`` (validate a scene and summarise it),
 ``solar`` (sun position for a site and time), ``offline SCENE`` (the offline maps),
 ``estimate SCENE FRAME`` (Pa, Pd of one camera frame), ``sun HDRI`` (the sun in a capture),
 ``preview SCENE --out DIR`` (G-buffers of the env map and the camera, a path-traced view of the
@@ -31,6 +32,7 @@ log = logging.getLogger("ibl_dr")
 #: returns the exit status. A handler's module is imported only when its command runs (the
 #: command modules load Mitsuba, OpenGL, numba, pandas), so ``ibl-dr --help`` loads none of them.
 COMMANDS = {
+    "init": "ibl_dr.cli.init:command",
     "env": "ibl_dr.cli.env:command",
     "info": "ibl_dr.cli.info:info",
     "solar": "ibl_dr.cli.info:solar",
@@ -92,6 +94,39 @@ def _add_quiet(sp, help: str = "no progress bar") -> None:
 
 
 # --------------------------------------------------------------------------- subcommands
+
+
+def _add_init(sub) -> None:
+    sp = sub.add_parser(
+        "init", help="a scene folder from your own HDRI capture and model (docs/OWN_DATA.md)"
+    )
+    sp.add_argument("dir", help="the new scene folder (must not exist, or be empty)")
+    sp.add_argument("--capture", required=True, metavar="HDRI",
+                    help="equirect HDR capture, 2:1: OpenEXR (any part/layer with R, G, B) or "
+                    "Radiance .hdr")  # fmt: skip
+    sp.add_argument("--model", required=True, action="append", metavar="MESH",
+                    help="the real scene's model (GLB/GLTF/OBJ/PLY/STL, metres, +Y up); "
+                    "repeat for several; one surface per part")  # fmt: skip
+    sp.add_argument("--site", required=True, metavar="LAT,LON", help="degrees north, east")
+    sp.add_argument("--time", required=True, help="capture time, ISO 8601 (no offset: local)")
+    sp.add_argument("--timezone", default="UTC", help="IANA zone of the site (default UTC)")
+    sp.add_argument("--object", action="append", metavar="MESH", help="a virtual object")
+    sp.add_argument("--north", metavar="DEG|sun",
+                    help="azimuth of the capture's column u = 0, clockwise from north, or "
+                    "'sun' (default: 'sun' when the capture shows one, else 0)")  # fmt: skip
+    sp.add_argument(
+        "--position",
+        metavar="X,Y,Z",
+        help="capture point, m (default: the model's plan centre, 1.5 m up)",
+    )
+    sp.add_argument("--resolution", metavar="WxH",
+                    help="working size (default 512x256, or the file's when smaller)")  # fmt: skip
+    sp.add_argument(
+        "--description",
+        default="",
+        help="free text for scene.toml (default: the files it was made from)",
+    )
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def _add_inspection(sub) -> None:
@@ -337,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.add_argument("-v", "--verbose", action="store_true")
     sub = p.add_subparsers(dest="command", required=True)
-    for add in (_add_inspection, _add_offline, _add_sun, _add_estimate, _add_render,
+    for add in (_add_init, _add_inspection, _add_offline, _add_sun, _add_estimate, _add_render,
                 _add_evaluate, _add_sequence, _add_replay, _add_demo, _add_study, _add_bench,
                 _add_preview):  # fmt: skip
         add(sub)

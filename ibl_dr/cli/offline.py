@@ -125,10 +125,15 @@ def _maps(scene, L, P: dict, st: _Steps, *, compare_adam: bool):
     cw = st("sky_weight", lambda: J.sky_weights(scene, mscene, gb, means, sky, P))
     bounce = st("sun_bounce", lambda: J.sun_bounce(scene, gb, means, sun.l, sh, P))
     nm = st("normals", lambda: J.normals(scene, gb))
+    tex = st("albedo_textures", lambda: J.albedo_textures(scene, gb, inv.rho, means,
+                                                           P["texture_size"]))  # fmt: skip
     st.close()
     cam = J.camera_albedo(scene, gb, inv.rho, means)
-    maps = J.OfflineMaps(L, gb, sky, sh, nv, inv, cw, bounce, nm, cam, truth)
+    maps = J.OfflineMaps(L, gb, sky, sh, nv, inv, cw, bounce, nm, cam, truth, tex)
     albedo = J.albedo_json(gb, nv, inv, means)
+    albedo["textures"] = {t.name: {"uv_source": t.uv_source, "size": t.albedo.shape[0],
+                                   "seen_fraction": float(t.seen.sum() / max(t.covered.sum(), 1))}
+                          for t in tex}  # fmt: skip
     if truth is not None:
         _score_albedo(albedo, maps, adam)
     sections = {
@@ -166,9 +171,9 @@ def run_offline(
     key = cache_key(scene, profile)
     if use_cache and (prev := cached_report(out, key)) is not None:
         return prev
-    st = _Steps(progress, total=10)
-    L, pix = st("read_capture", lambda: read_capture(scene))
-    L = L.astype(np.float64)
+    st = _Steps(progress, total=11)
+    cap = st("read_capture", lambda: read_capture(scene))
+    L = cap.L.astype(np.float64)
     maps, sec, adam = _maps(scene, L, P, st, compare_adam=compare_adam)
     outputs = J.write_maps(out, maps, title=f"{scene.name}: offline maps ({profile})")
     report = {
@@ -180,7 +185,7 @@ def run_offline(
         "virtual_vertices_outside_probe_grid": outside_grid,
         **sec,
         "timings_s": st.timings,
-        "capture": {"negative_values_repaired": pix.n_negative, "shape": list(L.shape[:2])},
+        "capture": cap.to_json(),
         "outputs": outputs,
         "cached": False,
         "machine": describe(),

@@ -78,8 +78,10 @@ def run_preview(scene_path: Path, out: Path, *, spp: int = 64, progress: bool = 
         return r
 
     scene = step("load_scene", lambda: load_scene(scene_path))
+    scene.require("camera", "ibl-dr preview")
     out.mkdir(parents=True, exist_ok=True)
-    L, report = step("read_capture", lambda: read_capture(scene))
+    cap = step("read_capture", lambda: read_capture(scene))
+    L = cap.L
     sun = sun_position(scene.site, scene.capture.time)
     mscene = step("mitsuba_scene", lambda: real_scene(scene))
     H, W = L.shape[:2]
@@ -122,8 +124,7 @@ def run_preview(scene_path: Path, out: Path, *, spp: int = 64, progress: bool = 
         "variant": backend.active_variant(),
         "capture": {
             "file": str(scene.capture.file),
-            "shape": [H, W],
-            "negative_values_repaired": report.n_negative,
+            **cap.to_json(),
             "max_radiance": float(L.max()),
         },
         "sun": {

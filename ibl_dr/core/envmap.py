@@ -18,8 +18,14 @@ Coefficients are ``(…, 9, 3)``; the band order is ``(0,0) (1,−1) (1,0) (1,1)
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 
-from ibl_dr.core.conventions import check_equirect_shape, pixel_directions, pixel_solid_angles
+from ibl_dr.core.conventions import (
+    check_equirect_shape,
+    pixel_directions,
+    pixel_solid_angles,
+    row_theta_bounds,
+)
 
 #: The real SH9 basis as constant × polynomial, ``Y_k(d) = SH9_C[k] · p_k(x, y, z)`` in the band
 #: order, with ``p = (1, y, z, x, xy, yz, 3z² − 1, xz, x² − y²)`` (R&H 2001, eq. 3; they print
@@ -121,3 +127,65 @@ def rotate_azimuth(L: np.ndarray, degrees: float) -> np.ndarray:
     f = shift - k
     a = np.roll(L, k, axis=1)
     return a if f == 0 else (1 - f) * a + f * np.roll(a, 1, axis=1)
+
+
+def _overlap(in_edges: np.ndarray, out_edges: np.ndarray, measure) -> sparse.coo_matrix:
+    """``(n_out, n_in)`` overlaps (``measure(a, b)``: the size of ``[a, b]``) of the cells of two
+    partitions of one interval, given as monotone edge arrays with equal ends."""
+    cuts = np.union1d(in_edges, out_edges)
+    a, b = cuts[:-1], cuts[1:]
+    mid = 0.5 * (a + b)
+    i = np.clip(np.searchsorted(in_edges, mid) - 1, 0, len(in_edges) - 2)
+    k = np.clip(np.searchsorted(out_edges, mid) - 1, 0, len(out_edges) - 2)
+    w = measure(a, b)
+    n_out, n_in = len(out_edges) - 1, len(in_edges) - 1
+    return sparse.coo_matrix((w, (k, i)), shape=(n_out, n_in))
+
+
+def _row_matrix(H_in: int, H_out: int) -> sparse.csr_matrix:
+    """Rows: overlap of the latitude bands in solid angle (``cos θ_lo − cos θ_hi``)."""
+
+    def edges(H):
+        lo, hi = row_theta_bounds(H)
+        return np.append(lo, hi[-1])
+
+    M = _overlap(edges(H_in), edges(H_out), lambda a, b: np.cos(a) - np.cos(b)).tocsr()
+    return sparse.diags(1.0 / np.asarray(M.sum(axis=1)).ravel()) @ M
+
+
+def _column_matrix(W_in: int, W_out: int, north_deg: float) -> sparse.csr_matrix:
+    """Columns: overlap in azimuth of the file's columns, turned by ``north_deg``, with the
+    world's (periodic: a column may wrap past u = 1)."""
+    s = (float(north_deg) / 360.0) % 1.0
+    in_edges = s + np.arange(W_in + 1) / W_in
+    k = np.arange(int(np.floor(s * W_out)), int(np.ceil((1 + s) * W_out)) + 1)
+    out_edges = np.clip(k / W_out, s, 1 + s)
+    M = _overlap(in_edges, out_edges, lambda a, b: b - a)
+    return sparse.csr_matrix((M.data * W_out, (k[M.row] % W_out, M.col)), shape=(W_out, W_in))
+
+
+def resample_equirect(
+    L: np.ndarray, size: tuple[int, int], *, north_deg: float = 0.0, rows_per_chunk: int = 512
+) -> np.ndarray:
+    """``L`` ``(H, W, C)`` (a file's equirect map, its column u = 0 looking at azimuth
+    ``north_deg``, clockwise from north) as the world-frame map of ``size = (W', H')``: each
+    output texel the solid-angle-weighted mean of the input over its cell (area averaging, exact
+    cell overlaps in ``cos θ`` and azimuth), so the map's flux ``Σ L·ΔΩ`` is conserved exactly
+    and irradiance to within the redistribution inside a cell. Same size and a whole-texel
+    ``north_deg``: a column shift, exact; a fractional one mixes two neighbouring columns.
+    Memory: the input plus ``(H, W', C)``, the input processed ``rows_per_chunk`` rows at a time."""
+    H, W, C = L.shape
+    W2, H2 = int(size[0]), int(size[1])
+    check_equirect_shape(H, W)
+    check_equirect_shape(H2, W2)
+    Rx = _column_matrix(W, W2, north_deg)
+    Ry = _row_matrix(H, H2)
+    cols = np.empty((H, W2, C), np.float64)
+    for r0 in range(0, H, rows_per_chunk):
+        block = np.asarray(L[r0 : r0 + rows_per_chunk], np.float64)
+        n = block.shape[0]
+        cols[r0 : r0 + n] = (
+            (Rx @ block.transpose(1, 0, 2).reshape(W, n * C)).reshape(W2, n, C).transpose(1, 0, 2)
+        )
+    out = (Ry @ cols.reshape(H, W2 * C)).reshape(H2, W2, C)
+    return out.astype(np.float32)

@@ -120,6 +120,62 @@ def _channel_array(channel: Any, name: str, path: Path) -> np.ndarray:
     return pixels.astype(np.float32)
 
 
+def _rgb_layers(names: Sequence[str]) -> list[str]:
+    """The layer prefixes (``""`` or ``"beauty."``) under which ``names`` hold R, G and B."""
+    present = set(names)
+    prefixes = {
+        n[:-1] for n in names if n.endswith(("R", "G", "B")) and (len(n) == 1 or n[-2] == ".")
+    }
+    return sorted(p for p in prefixes if {p + "R", p + "G", p + "B"} <= present)
+
+
+def rgb_layer(path: str | os.PathLike[str]) -> tuple[int, str]:
+    """``(part index, layer prefix)`` of the RGB image in an EXR: the first part holding R, G, B
+    channels — unprefixed, else the first ``<layer>.R/G/B`` in name order (multi-part and
+    multi-layer files, e.g. a renderer's ``beauty`` part beside ``depth``). :class:`ExrError`
+    listing the parts and channels when there is none."""
+    p = Path(path)
+    exr = _open_exr(p, header_only=True)
+    seen = []
+    for i in range(len(exr.parts)):
+        names = [ch.name for ch in exr.header(i)["channels"]]
+        layers = _rgb_layers(names)
+        if layers:
+            return i, layers[0]
+        seen.append(f"part {i}: {', '.join(sorted(names)) or 'no channels'}")
+    raise ExrError(f"{p}: no RGB layer (R, G, B channels) in any part; {'; '.join(seen)}")
+
+
+def read_exr_rgb_with_report(
+    path: str | os.PathLike[str],
+    *,
+    nonfinite: NonfinitePolicy = "raise",
+    negative: NegativePolicy = "raise",
+) -> tuple[np.ndarray, PixelReport, str]:
+    """The RGB image of an EXR (single- or multi-part, RGB or RGBA, HALF or FLOAT; the part and
+    layer :func:`rgb_layer` picks) as float32 ``(H, W, 3)``, its :class:`PixelReport` and where it
+    came from (``"part 0"``, ``"part 1 'beauty', layer 'beauty.'"``); policies as
+    :func:`read_exr_with_report`."""
+    _check_choice("nonfinite", nonfinite, ("raise", "repair"))
+    _check_choice("negative", negative, ("raise", "repair", "keep"))
+    p = Path(path)
+    part, prefix = rgb_layer(p)
+    exr = _open_exr(p, header_only=False)
+    try:
+        channels = exr.channels(part)
+    except Exception as exc:
+        raise ExrError(f"{p}: cannot read channels ({type(exc).__name__}: {exc})") from exc
+    order = tuple(prefix + c for c in "RGB")
+    image = np.stack([_channel_array(channels[n], n, p) for n in order], axis=-1)
+    lo, hi = _finite_range(image)
+    n_nan, n_inf = _apply_nonfinite(image, nonfinite, ("R", "G", "B"), p)
+    n_negative = _apply_negative(image, negative, ("R", "G", "B"), p)
+    repaired = (n_nan + n_inf) > 0 or (n_negative > 0 and negative == "repair")
+    report = PixelReport(n_nan, n_inf, n_negative, repaired, lo, hi, order)
+    where = f"part {part}" if len(exr.parts) == 1 else f"part {part} {exr.parts[part].name()!r}"
+    return image, report, where + (f", layer {prefix!r}" if prefix else "")
+
+
 def _read_exr_raw(path: Path) -> tuple[np.ndarray, tuple[str, ...]]:
     """Pixels of a single-part EXR as float32 (H, W[, C]) and their channel names."""
     exr = _open_exr(path, header_only=False)

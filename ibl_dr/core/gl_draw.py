@@ -178,9 +178,9 @@ def _uniform_setter(gl_type: int):
 
 class MeshBuffers:
     """A vertex array: float32 positions at location 0, float32 normals at location 1 and a
-    float32 attribute of ``k`` ≤ 12 components at location 2 (its components 4–7 and 8–11,
-    where there are, at locations 3 and 4; each if given) and uint32 triangle indices. Needs a
-    current context.
+    float32 attribute of ``k`` ≤ 16 components at location 2 (its components 4–7, 8–11 and
+    12–15, where there are, at locations 3, 4 and 5; each if given) and uint32 triangle
+    indices. Needs a current context.
 
     ``positions`` ``(V, 3)``, ``indices`` ``(F, 3)``, ``normals`` ``(V, 3)`` or None, ``extra``
     ``(V, k)`` or None (:meth:`update_extra` replaces it)."""
@@ -203,8 +203,8 @@ class MeshBuffers:
         ext = None
         if extra is not None:
             ext = np.ascontiguousarray(extra, dtype=np.float32)
-            if ext.ndim != 2 or len(ext) != len(pos) or not 1 <= ext.shape[1] <= 12:
-                raise ValueError(f"MeshBuffers: extra must be ({len(pos)}, 1–12), got {ext.shape}")
+            if ext.ndim != 2 or len(ext) != len(pos) or not 1 <= ext.shape[1] <= 16:
+                raise ValueError(f"MeshBuffers: extra must be ({len(pos)}, 1–16), got {ext.shape}")
         self._extra_vbo, self._extra_shape = None, None if ext is None else ext.shape
         self._extra_index = None  # vertex order of the extra data (from_mesh may unshare)
         self.n_vertices, self.n_indices = len(pos), idx.size

@@ -236,3 +236,80 @@ def load_mesh(path: str | os.PathLike[str]) -> trimesh.Trimesh:
     mesh = _as_trimesh(loaded, p)
     _check_geometry(mesh, p)
     return mesh
+
+
+@dataclass(frozen=True)
+class MeshMaterial:
+    """A mesh file's diffuse colour as glTF 2.0 defines it (Khronos 2017, §3.9.2): ``ρ(x) =
+    factor · texture(uv(x)) · vertex_color(x)``. ``factor`` (3,) linear RGB (glTF
+    ``baseColorFactor``; an OBJ's ``Kd``); ``texture`` ``(h, w, 3)`` float32 *linear* (the
+    sRGB-encoded ``baseColorTexture`` decoded, IEC 61966-2-1), row 0 at v = 1, or None; ``uv``
+    ``(V, 2)`` (v up) with it; ``vertex_color`` ``(V, 3)`` linear (glTF ``COLOR_0``) or None.
+    Alpha is ignored (the objects are opaque)."""
+
+    factor: tuple[float, float, float]
+    texture: np.ndarray | None = None
+    uv: np.ndarray | None = None
+    vertex_color: np.ndarray | None = None
+
+    @property
+    def varies(self) -> bool:
+        """Whether ``ρ`` varies over the surface (a texture or vertex colours)."""
+        return self.texture is not None or self.vertex_color is not None
+
+
+def _srgb_decode(a: np.ndarray) -> np.ndarray:
+    import colour
+
+    return colour.cctf_decoding(np.asarray(a, np.float64), function="sRGB").astype(np.float32)
+
+
+def mesh_material(mesh: trimesh.Trimesh, path: str | os.PathLike[str] = "") -> MeshMaterial | None:
+    """The :class:`MeshMaterial` of a loaded mesh, or None when its file gives no colour."""
+    vis = mesh.visual
+    if getattr(vis, "kind", None) == "vertex":
+        vc = np.asarray(vis.vertex_colors, np.float64)[:, :3] / 255.0
+        return MeshMaterial((1.0, 1.0, 1.0), vertex_color=vc.astype(np.float32))
+    mat = getattr(vis, "material", None)
+    if mat is None:
+        return None
+    img = getattr(mat, "baseColorTexture", None) or getattr(mat, "image", None)
+    fac = getattr(mat, "baseColorFactor", None)
+    if fac is None:
+        fac = getattr(mat, "diffuse", None)
+    factor = (
+        (1.0, 1.0, 1.0) if fac is None else tuple(float(x) / 255.0 for x in np.asarray(fac)[:3])
+    )
+    uv = getattr(vis, "uv", None)
+    if img is None:
+        return MeshMaterial(factor) if fac is not None else None
+    if uv is None or len(uv) != len(mesh.vertices):
+        raise MeshError(f"{path}: a base-colour texture without per-vertex UVs")
+    tex = _srgb_decode(np.asarray(img.convert("RGB"), np.float64) / 255.0)
+    return MeshMaterial(factor, texture=tex, uv=np.asarray(uv, np.float64))
+
+
+def sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup ``(N, 3)`` of a texture (row 0 at v = 1) at ``uv`` ``(N, 2)``, repeating
+    (texel centres at ``(j + ½)/w``, as OpenGL's ``GL_LINEAR`` with ``GL_REPEAT``)."""
+    h, w = texture.shape[:2]
+    x = np.asarray(uv[:, 0], np.float64) * w - 0.5
+    y = (1.0 - np.asarray(uv[:, 1], np.float64)) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    j0, i0 = x0.astype(np.int64) % w, y0.astype(np.int64) % h
+    j1, i1 = (j0 + 1) % w, (i0 + 1) % h
+    t = texture
+    return (1 - fy) * ((1 - fx) * t[i0, j0] + fx * t[i0, j1]) + fy * (
+        (1 - fx) * t[i1, j0] + fx * t[i1, j1]
+    )
+
+
+def vertex_albedo(mat: MeshMaterial, n_vertices: int) -> np.ndarray:
+    """``ρ`` ``(V, 3)`` of a material at its mesh's vertices."""
+    rho = np.broadcast_to(np.asarray(mat.factor, np.float64), (n_vertices, 3)).copy()
+    if mat.texture is not None:
+        rho *= sample_texture(mat.texture, mat.uv)
+    if mat.vertex_color is not None:
+        rho *= mat.vertex_color
+    return rho

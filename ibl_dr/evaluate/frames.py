@@ -17,6 +17,7 @@ from ibl_dr.core.exr import read_exr, write_exr
 from ibl_dr.core.io import portable_name
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.offline.folder import cache_key
 from ibl_dr.offline.sky import horizontal_sky_irradiance, sunsky_sky_map
 from ibl_dr.scene.spec import Scene
 
@@ -134,12 +135,13 @@ def add_sensor_noise(
 def cached_frame(scene: Scene, label: str, state: SkyState, *, spp: int, cache) -> np.ndarray:
     """The camera frame of ``state`` (no virtual objects) with 1 % sensor noise (seed 7),
     path-traced once and kept in ``cache`` (a folder) as EXR, named by ``label`` and a digest
-    of the state (sun direction, sky, scales), ``spp`` and the camera resolution; float64
-    ``(H, W, 3)``."""
+    of the scene's files and values (:func:`~ibl_dr.offline.folder.cache_key`: geometry, albedo,
+    camera), the state (sun direction, sky, scales) and ``spp``; float64 ``(H, W, 3)``."""
     import hashlib
     from pathlib import Path
 
-    key = repr((FRAME_METHOD, state.key(), spp, scene.camera.resolution))
+    scene.require("camera", "a synthetic camera frame")
+    key = repr((FRAME_METHOD, cache_key(scene, "full"), state.key(), spp))
     digest = hashlib.sha1(key.encode()).hexdigest()[:10]
     f = Path(cache) / f"{scene.name}_{portable_name(label)}_{digest}.exr"
     if f.is_file():

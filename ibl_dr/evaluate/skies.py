@@ -33,7 +33,7 @@ import numpy as np
 
 from ibl_dr.core.conventions import SUN_RADIUS_DEG, pixel_directions
 from ibl_dr.core.envmap import rotate_azimuth
-from ibl_dr.core.exr import read_exr_with_report
+from ibl_dr.core.hdr import read_hdr_with_report
 from ibl_dr.evaluate.frames import SkyState, true_lighting
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline.capture_sun import detect_sun
@@ -114,7 +114,7 @@ class HdriMap:
 @functools.lru_cache(maxsize=8)
 def _hdri_sky_map(path: str, mtime_ns: int) -> HdriMap:
 
-    L, rep = read_exr_with_report(path, negative="repair")
+    L, rep, _ = read_hdr_with_report(path, negative="repair")
     L = L.astype(np.float64)
     det = detect_sun(L)
     sky = remove_sun(L, det, name=path).astype(np.float64) if det.sun_visible else L

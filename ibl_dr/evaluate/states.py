@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+import pandas as pd
+
 from ibl_dr.evaluate.skies import sky_state
-from ibl_dr.scene.sun import sun_position
+from ibl_dr.scene.sun import sun_position, sun_positions
 
 
 @dataclass(frozen=True)
@@ -23,7 +26,8 @@ class LightingState:
     day: str | None = None
 
     def when(self, scene) -> str:
-        return f"{self.day or scene.capture.time.date().isoformat()}T{self.clock}:00"
+        """The frame's local time at the site (ISO 8601, no offset)."""
+        return f"{self.day or _local(scene, scene.capture.time).date().isoformat()}T{self.clock}:00"
 
     def state(self, scene):
         """``(when, sky state)`` of this frame at ``scene``."""
@@ -71,12 +75,54 @@ STATES = {
 QUICK = (1, 3)
 
 
+def _local(scene, t):
+    return t.tz_convert(scene.site.timezone)
+
+
+def from_scene(scene) -> list[LightingState]:
+    """The scene's ``[[evaluate.states]]`` as lighting states."""
+    out = []
+    for s in scene.evaluate_states:
+        t = _local(scene, s.time)
+        out.append(LightingState(s.label, t.strftime("%H:%M"), s.sun_scale, s.sky_scale, s.sky,
+                                 day=t.date().isoformat()))  # fmt: skip
+    return out
+
+
+def default_states(scene) -> list[LightingState]:
+    """For a scene that names none: morning, noon (the sun's highest), afternoon (a quarter
+    of the daylight after sunrise and before sunset) and a cloud over the sun at noon (sun ×
+    0.2, sky × 1.1), on the capture day at the scene's site."""
+    day = _local(scene, scene.capture.time).normalize()
+    times = pd.date_range(day, day + pd.Timedelta(hours=24), freq="10min", inclusive="left")
+    el = sun_positions(scene.site, times).elevation_deg
+    up = np.flatnonzero(el > 0)
+    if up.size == 0:
+        raise ValueError(f"{scene.file}: the sun does not rise on the capture day at the site")
+    a, b, noon = up[0], up[-1], int(np.argmax(el))
+    picks = (("morning", a + (b - a) // 4), ("noon", noon), ("afternoon", b - (b - a) // 4))
+    clock = {k: times[i].strftime("%H:%M") for k, i in picks}
+    day_s = day.date().isoformat()
+    return [LightingState(k, c, day=day_s) for k, c in clock.items()] + [
+        LightingState("cloud", clock["noon"], 0.2, 1.1, day=day_s)
+    ]
+
+
 def states_of(scene, *, quick: bool = False, who: str = "evaluate") -> list[LightingState]:
-    """The lighting states of ``scene`` (:data:`STATES`; ``quick``: :data:`QUICK` of them);
-    a ValueError naming ``who`` for a scene without states."""
-    if scene.name not in STATES:
+    """The lighting states of ``scene``: its ``[[evaluate.states]]``, else the embedded scene's
+    (:data:`STATES`), else :func:`default_states`; ``quick``: :data:`QUICK` of them (the first
+    two of fewer). A ValueError naming ``who`` when the scene lacks what the evaluation needs
+    (``albedo_truth`` on every surface: the test world's frames are path-traced with it)."""
+    missing = [s.name for s in scene.surfaces if s.albedo_truth is None]
+    if missing:
         raise ValueError(
-            f"{who}: no lighting states for scene {scene.name!r}; known: {list(STATES)}"
+            f"{who}: {scene.file}: surfaces {missing} have no albedo_truth; evaluation path-"
+            "traces the test world's frames and references with the true albedo (docs/SCENES.md)"
         )
-    states = STATES[scene.name]
-    return [states[i] for i in QUICK] if quick else list(states)
+    if scene.evaluate_states:
+        states = from_scene(scene)
+    else:
+        states = STATES.get(scene.name) or default_states(scene)
+    if not quick:
+        return list(states)
+    return [states[i] for i in QUICK] if len(states) > max(QUICK) else list(states[:2])

@@ -35,9 +35,10 @@ def albedo_texture_dict(albedo: Albedo | None, fallback=(0.5, 0.5, 0.5)) -> dict
     }
 
 
-def mesh_shape(mesh: TriangleMesh, name: str, bsdf):
-    """An in-memory ``mi.Mesh`` with id ``name`` (positions, faces, normals, uv); ``bsdf`` is a
-    dict or an already-loaded ``mi.BSDF`` (which may be shared between shapes)."""
+def mesh_shape(mesh: TriangleMesh, name: str, bsdf, *, vertex_color=None):
+    """An in-memory ``mi.Mesh`` with id ``name`` (positions, faces, normals, uv; ``vertex_color``
+    ``(V, 3)`` as its ``vertex_color`` attribute); ``bsdf`` is a dict or an already-loaded
+    ``mi.BSDF`` (which may be shared between shapes)."""
     mi = R.mi()
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(bsdf) if isinstance(bsdf, dict) else bsdf
@@ -60,7 +61,28 @@ def mesh_shape(mesh: TriangleMesh, name: str, bsdf):
         uv[:, 1] = -uv[:, 1]
         p["vertex_texcoords"] = mi.Float(uv.astype(np.float32).ravel())
     p.update()
+    if vertex_color is not None:
+        shape.add_attribute("vertex_color", 3, np.asarray(vertex_color, np.float32).ravel())
     return shape
+
+
+def object_reflectance(v) -> tuple[dict, np.ndarray | None]:
+    """A virtual object's Mitsuba reflectance and vertex colours: its ``albedo``, or its mesh
+    material (:class:`~ibl_dr.core.mesh_io.MeshMaterial`): the linear base-colour texture times
+    the factor as a bilinear, repeating ``bitmap``, or the vertex colours times the factor as a
+    ``mesh_attribute`` (a material with both is refused: Mitsuba has no texture product)."""
+    m = v.material
+    if m is None:
+        return {"type": "rgb", "value": [float(x) for x in v.albedo]}, None
+    if m.texture is not None and m.vertex_color is not None:
+        raise ValueError(f"{v.mesh_file}: a base-colour texture and vertex colours together are "
+                         "not supported; give the object an albedo in scene.toml")  # fmt: skip
+    f = np.asarray(m.factor, np.float32)
+    if m.texture is not None:
+        bmp = R.mi().Bitmap(np.ascontiguousarray(m.texture * f, dtype=np.float32))
+        return {"type": "bitmap", "bitmap": bmp, "raw": True, "wrap_mode": "repeat",
+                "filter_type": "bilinear"}, None  # fmt: skip
+    return {"type": "mesh_attribute", "name": "vertex_color"}, m.vertex_color * f
 
 
 def surface_shapes(
@@ -82,11 +104,9 @@ def surface_shapes(
     if include_virtual:
         for v in scene.virtual_objects:
             name = VIRTUAL_PREFIX + v.name
-            shapes[name] = mesh_shape(
-                virtual_mesh(v),
-                name,
-                {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(v.albedo)}},
-            )
+            refl, vc = object_reflectance(v)
+            bsdf = {"type": "diffuse", "reflectance": refl}
+            shapes[name] = mesh_shape(virtual_mesh(v), name, bsdf, vertex_color=vc)
     return shapes
 
 

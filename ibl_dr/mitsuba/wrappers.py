@@ -217,6 +217,16 @@ def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
     return RayHits(valid=valid, position=p, normal=n, distance=t, shape_index=idx, back=back)
 
 
+def diffuse_reflectance(scene, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """The BSDF's diffuse reflectance ``(N, 3)`` at each ray's first hit (textures, vertex
+    colours evaluated there by Mitsuba; 0 where the ray misses)."""
+    m = mi()
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
+    si = scene.ray_intersect(m.Ray3f(point3f(o), vector3f(directions)))
+    rho = si.bsdf().eval_diffuse_reflectance(si, si.is_valid())
+    return np.where(np.array(si.is_valid(), bool)[:, None], to_numpy(rho).astype(np.float64), 0.0)
+
+
 def equirect_rays(position, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """Origins and directions ``(H·W, 3)`` of the texel rays of an equirect map at ``position``."""
     d = pixel_directions(height, width).reshape(-1, 3)

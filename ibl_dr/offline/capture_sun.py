@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from ibl_dr.core.envmap import check_radiance
-from ibl_dr.core.exr import HALF_MAX, read_exr_with_report
+from ibl_dr.core.exr import HALF_MAX
+from ibl_dr.core.hdr import read_hdr_with_report
 from ibl_dr.core.io import json_safe
 from ibl_dr.offline.sphere import (
     TexelGrid,
@@ -517,13 +518,11 @@ def _direct_to_diffuse(src: _Source, e_up: float) -> tuple[float, float]:
 
 
 def detect_sun_file(path: str | Path, **kwargs) -> SunDetection:
-    """:func:`detect_sun` on an EXR file read with ``negative="repair"`` (negatives → 0, their
-    count in ``repaired_negatives``); RGBA files use RGB. ``ValueError`` (naming the file) for
-    unreadable files, other channel sets and non-2:1 maps."""
-    img, report = read_exr_with_report(path, negative="repair")
-    if img.ndim != 3 or img.shape[2] not in (3, 4):
-        raise ValueError(f"{path}: expected an RGB(A) environment map, got shape {img.shape}")
-    det = detect_sun(img[..., :3], name=str(path), **kwargs)
+    """:func:`detect_sun` on an HDR file (EXR, its RGB part/layer, or Radiance ``.hdr``) read
+    with ``negative="repair"`` (negatives → 0, their count in ``repaired_negatives``).
+    ``ValueError`` (naming the file) for unreadable files, no RGB layer and non-2:1 maps."""
+    img, report, _ = read_hdr_with_report(path, negative="repair")
+    det = detect_sun(img, name=str(path), **kwargs)
     return replace(det, source_file=str(path), repaired_negatives=int(report.n_negative))
 
 

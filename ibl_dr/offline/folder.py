@@ -40,6 +40,7 @@ PROFILES = {
         truth_spp=1024,
         truth_passes=4,
         disc_rays=8,
+        texture_size=1024,
     ),
     "quick": dict(
         inverse_spp=8,
@@ -53,9 +54,11 @@ PROFILES = {
         truth_spp=64,
         truth_passes=1,
         disc_rays=4,
+        texture_size=256,
     ),
 }
-PROFILES["pipeline"] = {**PROFILES["full"], "c_gt_spp": 64, "truth_spp": 128, "truth_passes": 1}
+PROFILES["pipeline"] = {**PROFILES["full"], "c_gt_spp": 64, "truth_spp": 128, "truth_passes": 1,
+                        "texture_size": 512}  # fmt: skip
 
 
 def _file_hash(path: Path) -> str:
@@ -73,7 +76,7 @@ HASHED_SUFFIXES = (
 )  # fmt: skip
 
 
-def _mesh_dependencies(mesh: Path) -> list[Path]:
+def mesh_dependencies(mesh: Path) -> list[Path]:
     """The files a mesh file loads besides itself: a ``.gltf``'s external buffers and images,
     an ``.obj``'s ``mtllib`` files (paths relative to the mesh's folder; data URIs skipped)."""
     out: list[Path] = []
@@ -102,7 +105,7 @@ def scene_files(scene: Scene) -> list[Path]:
     meshes = [Path(m) for m in meshes if m is not None]
     textures = [s.albedo_truth.texture for s in scene.surfaces if s.albedo_truth is not None]
     refs = [Path(scene.capture.file), *meshes, *(Path(t) for t in textures if t is not None)]
-    refs += [d for m in meshes for d in _mesh_dependencies(m)]
+    refs += [d for m in meshes for d in mesh_dependencies(m)]
     seen = {p.resolve() for p in inside}
     return inside + sorted({p.resolve() for p in refs if p.is_file()} - seen)
 

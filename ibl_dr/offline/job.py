@@ -36,6 +36,7 @@ from ibl_dr.offline.sky import (
 )
 from ibl_dr.offline.sun_removal import remove_sun
 from ibl_dr.offline.transport import GBuffer
+from ibl_dr.offline.uv_albedo import SurfaceTexture, surface_texture, write_textures
 from ibl_dr.scene.spec import Scene
 from ibl_dr.scene.sun import SunPosition, sun_position
 
@@ -45,19 +46,20 @@ from ibl_dr.scene.sun import SunPosition, sun_position
 @dataclass(frozen=True)
 class GBuffers:
     """``env`` the env map's and ``camera`` the camera's G-buffer; ``far`` ``(H, W)`` the
-    footprint's farthest hit (m); ``env_diffuse``/``camera_diffuse`` their diffuse-surface masks."""
+    footprint's farthest hit (m); ``env_diffuse``/``camera_diffuse`` their diffuse-surface masks.
+    The camera's are ``None`` for a scene without ``[camera]`` (the albedo step alone)."""
 
     env: GBuffer
-    camera: GBuffer
+    camera: GBuffer | None
     far: np.ndarray
     env_diffuse: np.ndarray
-    camera_diffuse: np.ndarray
+    camera_diffuse: np.ndarray | None
 
 
 def gbuffers(scene: Scene, mscene, H: int, W: int) -> GBuffers:
     """Env-map and camera G-buffers by Mitsuba ray casting, and the footprint depth range."""
     g = O.envmap_gbuffer(scene, height=H, width=W, mscene=mscene)
-    gc = O.camera_gbuffer(scene, mscene=mscene)
+    gc = O.camera_gbuffer(scene, mscene=mscene) if scene.camera is not None else None
     _near, far = O.footprint_distance_range(scene, height=H, width=W, mscene=mscene)
     diffuse = np.array([s.diffuse for s in scene.surfaces] + [False])
     return GBuffers(
@@ -65,7 +67,7 @@ def gbuffers(scene: Scene, mscene, H: int, W: int) -> GBuffers:
         camera=gc,
         far=far,
         env_diffuse=(~g.sky) & diffuse[g.surface_id],
-        camera_diffuse=(~gc.sky) & diffuse[gc.surface_id],
+        camera_diffuse=(~gc.sky) & diffuse[gc.surface_id] if gc is not None else None,
     )
 
 
@@ -177,8 +179,8 @@ class Shadows:
 
     env: np.ndarray
     env_fractional: np.ndarray
-    camera: np.ndarray
-    camera_fractional: np.ndarray
+    camera: np.ndarray | None
+    camera_fractional: np.ndarray | None
     env_footprint: np.ndarray
     n_dot_l: np.ndarray
 
@@ -190,8 +192,8 @@ def shadows(scene: Scene, mscene, gb: GBuffers, l: np.ndarray, *, disc_rays: int
     return Shadows(
         env=O.shadow_map(mscene, g, l),
         env_fractional=O.shadow_map(mscene, g, l, disc_rays=disc_rays),
-        camera=O.shadow_map(mscene, gc, l),
-        camera_fractional=O.shadow_map(mscene, gc, l, disc_rays=disc_rays),
+        camera=O.shadow_map(mscene, gc, l) if gc is not None else None,
+        camera_fractional=O.shadow_map(mscene, gc, l, disc_rays=disc_rays) if gc else None,
         env_footprint=O.footprint_sun_visibility(scene, l, height=H, width=W, mscene=mscene),
         n_dot_l=np.where(g.sky, 0.0, g.normal @ l),
     )
@@ -343,7 +345,7 @@ class SkyWeight:
     gt: np.ndarray
     gt_raw: np.ndarray
     fast: np.ndarray
-    camera: np.ndarray
+    camera: np.ndarray | None
     stats: dict
 
 
@@ -357,7 +359,7 @@ def _sky_weight(scene, mscene, gb: GBuffers, means, shp, P, env_filter) -> SkyWe
     c_gt_s = env_filter(c_gt)
     t_gt = time.perf_counter() - t0
     t0 = time.perf_counter()
-    c_fast, c_cam = O.sky_weight_fast(
+    fast = O.sky_weight_fast(
         mscene,
         scene,
         g,
@@ -370,6 +372,7 @@ def _sky_weight(scene, mscene, gb: GBuffers, means, shp, P, env_filter) -> SkyWe
         visibility=V,
         env_filter=env_filter,
     )
+    c_fast, c_cam = fast if gb.camera is not None else (fast, None)
     t_fast = time.perf_counter() - t0 + tV  # the fast method includes its visibility
     m = ~g.sky
     stats = {
@@ -415,7 +418,7 @@ class SunBounce:
     ``standard_error`` the env map's raw mean standard error."""
 
     env: np.ndarray
-    camera: np.ndarray
+    camera: np.ndarray | None
     standard_error: float
 
     def to_json(self, gb: GBuffers, P: dict) -> dict:
@@ -431,8 +434,10 @@ def sun_bounce(scene, gb: GBuffers, means: dict, l, sh: Shadows, P: dict) -> Sun
     g, gc = gb.env, gb.camera
     b, se = O.sun_bounce_basis(scene, g, means, l, spp=P["b_spp"])
     b_s = EdgeAwareFilter.for_gbuffer(g, s=sh.env_fractional)(b)
-    bc, _ = O.sun_bounce_basis(scene, gc, means, l, spp=P["b_camera_spp"], seed=5)
-    bc_s = EdgeAwareFilter.for_gbuffer(gc, s=sh.camera_fractional)(bc)
+    bc_s = None
+    if gc is not None:
+        bc, _ = O.sun_bounce_basis(scene, gc, means, l, spp=P["b_camera_spp"], seed=5)
+        bc_s = EdgeAwareFilter.for_gbuffer(gc, s=sh.camera_fractional)(bc)
     return SunBounce(b_s, bc_s, float(se[~g.sky].mean()))
 
 
@@ -467,9 +472,17 @@ def normals(scene: Scene, gb: GBuffers) -> Normals:
     return Normals(nm, float(ang.mean()), float(ok.mean()))
 
 
-def camera_albedo(scene: Scene, gb: GBuffers, rho: np.ndarray, means: dict) -> np.ndarray:
+def albedo_textures(scene: Scene, gb: GBuffers, rho: np.ndarray, means: dict, size: int):
+    """Each surface's ``size``² albedo texture in its UV space (:mod:`.uv_albedo`)."""
+    return tuple(surface_texture(scene, k, rho, gb.far, means[s.name], size)
+                 for k, s in enumerate(scene.surfaces))  # fmt: skip
+
+
+def camera_albedo(scene: Scene, gb: GBuffers, rho: np.ndarray, means: dict) -> np.ndarray | None:
     """The albedo env map looked up at the camera's pixels ``(h, w, 3)``; a surface's mean
-    where a texel has none."""
+    where a texel has none (``None`` without a camera)."""
+    if gb.camera is None:
+        return None
     g = gb.env
     fallback = np.array([means[s.name] for s in scene.surfaces])
     rho_filled = np.where(np.isfinite(rho), rho, fallback[np.maximum(g.surface_id, 0)])
@@ -492,8 +505,9 @@ class OfflineMaps:
     sky_weights: SkyWeights
     sun_bounce: SunBounce
     normals: Normals
-    camera_albedo: np.ndarray
+    camera_albedo: np.ndarray | None
     truth: np.ndarray | None = None
+    textures: tuple[SurfaceTexture, ...] = ()
 
     def arrays(self) -> dict[str, np.ndarray]:
         """``{file stem: map}`` of the EXR maps (docs/OFFLINE.md)."""
@@ -517,6 +531,16 @@ class OfflineMaps:
             "sky_weight_shape_gt": cw.sky_shape.gt,
             "sky_weight_shape_fast": cw.sky_shape.fast,
             "sun_bounce": self.sun_bounce.env,
+        }
+        if gc is not None:
+            out |= self._camera_arrays()
+        if self.truth is not None:
+            out["albedo_truth"] = self.truth
+        return out
+
+    def _camera_arrays(self) -> dict[str, np.ndarray]:
+        gc, sh, cw = self.gb.camera, self.shadows, self.sky_weights
+        return {
             "camera_position": np.nan_to_num(gc.position),
             "camera_normal": gc.normal,
             "camera_surface_id": gc.surface_id.astype(np.float32),
@@ -528,9 +552,6 @@ class OfflineMaps:
             "camera_shadow_fractional": sh.camera_fractional,
             "camera_sun_bounce": self.sun_bounce.camera,
         }
-        if self.truth is not None:
-            out["albedo_truth"] = self.truth
-        return out
 
 
 def write_maps(out: Path, maps: OfflineMaps, *, title: str) -> list[str]:
@@ -554,7 +575,8 @@ def write_maps(out: Path, maps: OfflineMaps, *, title: str) -> list[str]:
         ],
         title=title,
     )
-    write_png(out / "camera_albedo.png", to_display(maps.camera_albedo, exposure=1.0))
-    return sorted(
-        p.name for p in out.iterdir() if p.suffix in (".exr", ".png") and not p.name.startswith(".")
-    )
+    if maps.camera_albedo is not None:
+        write_png(out / "camera_albedo.png", to_display(maps.camera_albedo, exposure=1.0))
+    extra = write_textures(out, list(maps.textures)) if maps.textures else []
+    names = (p.name for p in out.iterdir() if p.suffix in (".exr", ".png"))
+    return sorted([n for n in names if not n.startswith(".")] + extra)

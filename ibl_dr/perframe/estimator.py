@@ -184,6 +184,7 @@ class FrameEstimator:
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
                 raise ValueError(f"FrameEstimator: {name} must be a positive int, got {v!r}")
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self.scene.require("camera", "the per-frame estimate")
         self.offline_dir = Path(offline_dir)
         self.report = check_offline_dir(
             self.scene, self.offline_dir, check_cache_key=check_cache_key

@@ -207,3 +207,18 @@ def image_texture(img: np.ndarray) -> int:
         GL.glTexParameteri(GL.GL_TEXTURE_2D, key, GL.GL_NEAREST)
     GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
     return tex
+
+
+def albedo_texture(tex: np.ndarray) -> int:
+    """A float RGB texture of an object's linear base colour ``(h, w, 3)`` (row 0 at v = 1),
+    bilinear and repeating like Mitsuba's ``bitmap`` (:mod:`ibl_dr.mitsuba.build`), so that
+    ``texture(t, uv)`` reads it at the mesh's ``uv`` (v up); returns its id."""
+    GL = G.GL
+    t = image_texture(np.asarray(tex, np.float32))
+    GL.glBindTexture(GL.GL_TEXTURE_2D, t)
+    for key in (GL.GL_TEXTURE_MIN_FILTER, GL.GL_TEXTURE_MAG_FILTER):
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, key, GL.GL_LINEAR)
+    for key in (GL.GL_TEXTURE_WRAP_S, GL.GL_TEXTURE_WRAP_T):
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, key, GL.GL_REPEAT)
+    GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+    return t

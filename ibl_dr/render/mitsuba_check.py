@@ -102,7 +102,9 @@ def reference_layer(scene, layout, lighting, *, darkening: str = "normal", sky_w
     E = 0.0
     if layout is not None:
         E = sh9_irradiance(interpolate(layout, np.asarray(lighting.coeffs), p[vi]), n[vi])
-    rho = np.stack([albedo[ids[k]] for k in hits.shape_index[vi]])
+    rho = np.stack([albedo[ids[k]] for k in hits.shape_index[vi]]) if len(vi) else np.zeros((0, 3))
+    if any(v.material is not None for v in scene.virtual_objects) and len(vi):
+        rho = R.diffuse_reflectance(full, o[vi], d[vi])  # textures, vertex colours
     s = (~blocked_real[vi] & ~blocked_virtual[vi]) if sun else np.zeros(len(vi), bool)
     direct = (Pd[None] * (np.maximum(nl[vi], 0.0) * s)[:, None]) if sun else 0.0
     layer[vi, :3] = rho / np.pi * (E + direct)

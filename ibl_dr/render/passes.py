@@ -19,6 +19,9 @@ from ibl_dr.core.gl_draw import ShaderProgram
 from ibl_dr.core.glsl import shader_source
 from ibl_dr.render.composite import REAL_FLAG, VIRTUAL_BITS
 
+#: The texture unit of an object's base colour (probes use 0–6, the shadow maps 7–8).
+BASE_TEX_UNIT = 9
+
 
 class ScenePasses:
     """Passes 1–5 and the stencil and shadow-map helpers the darkening shares."""
@@ -111,9 +114,18 @@ class ScenePasses:
         GL.glStencilOp(GL.GL_KEEP, GL.GL_KEEP, GL.GL_KEEP)
 
     def _draw_objects(self, prog: ShaderProgram) -> None:
-        """Draw every virtual object with its albedo ``ρ``."""
-        for (v, _), b in zip(self.virtual, self.virtual_buf, strict=True):
-            prog.set_uniform("albedo", np.asarray(v.albedo, np.float64))
+        """Draw every virtual object with its albedo: ``ρ`` (the scene's), or its material's
+        ``factor · texture · vertex colour`` (texture on unit :data:`BASE_TEX_UNIT`)."""
+        for (v, _), b, tex in zip(self.virtual, self.virtual_buf, self.base_tex, strict=True):
+            m = v.material
+            prog.set_uniform("albedo", np.asarray(m.factor if m else v.albedo, np.float64))
+            prog.set_uniform("textured", 0 if tex is None else 1)
+            # always on its own unit: two sampler types on one unit is a GL error at draw
+            prog.set_uniform("base_tex", BASE_TEX_UNIT)
+            if tex is not None:
+                G.GL.glActiveTexture(G.GL.GL_TEXTURE0 + BASE_TEX_UNIT)
+                G.GL.glBindTexture(G.GL.GL_TEXTURE_2D, tex)
+                G.GL.glActiveTexture(G.GL.GL_TEXTURE0)
             b.draw()
 
     # -- passes

@@ -26,7 +26,13 @@ from ibl_dr.core.gl_draw import MeshBuffers
 from ibl_dr.render.composite import RenderResult, resolve_supersampled
 from ibl_dr.render.darkening import DarkeningPasses
 from ibl_dr.render.frame import Lighting, clip_from_camera, sun_disc_directions
-from ibl_dr.render.gpu_resources import ProbeTextures, ShadowMap, VolumeBuffer, image_texture
+from ibl_dr.render.gpu_resources import (
+    ProbeTextures,
+    ShadowMap,
+    VolumeBuffer,
+    albedo_texture,
+    image_texture,
+)
 from ibl_dr.render.passes import ScenePasses
 from ibl_dr.render.shadow_volume import shadow_volume, sort_casters
 from ibl_dr.scene.spec import surface_mesh, virtual_mesh
@@ -116,6 +122,7 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
     ):
         self._set_options(sun_samples, supersample, lookup, darkening, specular)
         self.scene, self.layout = scene, layout
+        scene.require("camera", "the real-time renderer")
         self.width, self.height = scene.camera.resolution
         if self.width < 1 or self.height < 1:
             raise ValueError(f"RealtimeRenderer: camera resolution {scene.camera.resolution}")
@@ -216,6 +223,12 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
         self.virtual_buf = [
             MeshBuffers.from_mesh(m, self._vertex_extra(k)) for k, (_, m) in enumerate(self.virtual)
         ]
+        self.base_tex = [
+            albedo_texture(v.material.texture)
+            if v.material is not None and v.material.texture is not None
+            else None
+            for v, _ in self.virtual
+        ]
 
     def _make_casters(self, shadow_map_size: int) -> None:
         """Sort the casters (shadow volume or map, :func:`~ibl_dr.render.shadow_volume.
@@ -264,12 +277,18 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
 
     # -- vertex attributes, the probe region and the sun's volumes
     def _vertex_extra(self, k: int) -> np.ndarray:
-        """Object ``k``'s vertex attributes at locations 2–4: ``[F, 0, fill, 0, offset, 0]``
-        ``(V, 12)``."""
+        """Object ``k``'s vertex attributes at locations 2–5: ``[F, u, fill, v, offset, 0,
+        ρ_v, 0]`` ``(V, 16)``: ``(u, v)`` its material's texture coordinates (0 without),
+        ``ρ_v`` its vertex colours (1 without)."""
         vis = self._vis[k]
-        z = np.zeros((len(vis), 1), np.float32)
-        parts = (vis, self.fill[k], self.ambient_offset[k])
-        return np.concatenate([x for p in parts for x in (np.asarray(p, np.float32), z)], axis=1)
+        n = len(vis)
+        mat = self.virtual[k][0].material
+        uv = mat.uv if mat is not None and mat.uv is not None else np.zeros((n, 2))
+        rho = mat.vertex_color if mat is not None and mat.vertex_color is not None else None
+        rho = np.ones((n, 3)) if rho is None else rho
+        z = np.zeros((n, 1))
+        cols = (vis, uv[:, :1], self.fill[k], uv[:, 1:], self.ambient_offset[k], z, rho, z)
+        return np.concatenate([np.asarray(c, np.float32) for c in cols], axis=1)
 
     def set_ambient_offset(self, offsets: list[np.ndarray]) -> None:
         """Per object ``(n_vertices, 3)`` irradiance added to its ambient (the frame's: e.g. the
@@ -456,6 +475,9 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
         for p in self._programs():
             p.delete()
         G.GL.glDeleteTextures(5, [self.c_tex, self._dummy_sm, self.ao_tex, self.b_tex, self.f_tex])
+        own = [t for t in self.base_tex if t is not None]
+        if own:
+            G.GL.glDeleteTextures(len(own), own)
         G.GL.glDeleteVertexArrays(1, [self.quad_vao])
         self.fbo.delete()
         if self._own_ctx:

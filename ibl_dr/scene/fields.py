@@ -160,4 +160,5 @@ def list_of_tables(top: Table, key: str, required: bool) -> list[Table]:
         return []
     if not isinstance(items, list) or not items:
         top.fail("expected a non-empty list of tables ([[" + key + "]])", key)
-    return [Table(x, f"{key}[{i}]", top.file) for i, x in enumerate(items)]
+    where = f"{top.where}.{key}" if top.where else key
+    return [Table(x, f"{where}[{i}]", top.file) for i, x in enumerate(items)]

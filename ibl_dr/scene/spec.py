@@ -10,6 +10,7 @@ misspelt or unit-less key never silently falls back to a default.
 
 from __future__ import annotations
 
+import functools
 import logging
 import tomllib
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ import numpy as np
 
 from ibl_dr.core.conventions import look_at
 from ibl_dr.core.geometry import TriangleMesh, box, cylinder, pose_matrix, quad
-from ibl_dr.core.mesh_io import load_mesh
+from ibl_dr.core.mesh_io import MeshError, MeshMaterial, load_mesh, mesh_material, vertex_albedo
 from ibl_dr.scene.fields import (
     SceneError,
     Table,
@@ -36,7 +37,7 @@ from ibl_dr.scene.fields import (
     string,
     vector,
 )
-from ibl_dr.scene.sun import Site, parse_time
+from ibl_dr.scene.sun import Site, parse_time, sun_position
 
 log = logging.getLogger(__name__)
 
@@ -118,22 +119,32 @@ class Surface:
 
 @dataclass(frozen=True)
 class VirtualObject:
+    """A virtual object: ``albedo`` its diffuse RGB — the scene's ``albedo``, else its mesh
+    file's material: ``material`` (:class:`~ibl_dr.core.mesh_io.MeshMaterial`) when that varies
+    over the surface (a base-colour texture, vertex colours), ``albedo`` then its area-weighted
+    mean (what the interreflection terms use)."""
+
     name: str
     mesh_file: Path
     pose: Pose
     anchor: str
     albedo: tuple[float, float, float]
+    material: MeshMaterial | None = None
 
 
 @dataclass(frozen=True)
 class Capture:
-    """The HDR environment map captured at ``position_m`` at ``time`` (UTC)."""
+    """The HDR environment map (EXR or Radiance ``.hdr``) captured at ``position_m`` at ``time``
+    (UTC). ``resolution`` ``(W, H)``: the working size it is resampled to (``None``: the file's).
+    ``north_deg``: the azimuth (clockwise from north) its column u = 0 looks at; ``None`` when
+    ``north_deg = "sun"`` (fitted from the sun in the capture, :mod:`ibl_dr.offline.capture`)."""
 
     file: Path
     position_m: tuple[float, float, float]
     time: Any
     resolution: tuple[int, int] | None
     truth: dict = field(default_factory=dict)
+    north_deg: float | None = 0.0
 
 
 @dataclass(frozen=True)
@@ -170,6 +181,19 @@ class ProbeRegion:
 
 
 @dataclass(frozen=True)
+class EvaluateState:
+    """One ``[[evaluate.states]]`` entry: ``label``; ``time`` (UTC) of the frame; ``sun_scale``,
+    ``sky_scale`` (a cloud over the sun: sun < 1); ``sky``: another sky's
+    ``[capture.truth]``-like table, or ``None`` for the scene's own (docs/SCENES.md)."""
+
+    label: str
+    time: Any
+    sun_scale: float = 1.0
+    sky_scale: float = 1.0
+    sky: dict | None = None
+
+
+@dataclass(frozen=True)
 class Scene:
     root: Path
     file: Path
@@ -177,10 +201,21 @@ class Scene:
     description: str
     site: Site
     capture: Capture
-    camera: Camera
+    camera: Camera | None
     surfaces: tuple[Surface, ...]
     virtual_objects: tuple[VirtualObject, ...]
-    probes: ProbeRegion
+    probes: ProbeRegion | None
+    evaluate_states: tuple[EvaluateState, ...] = ()
+
+    def require(self, section: str, who: str) -> None:
+        """:class:`SceneError` naming ``[camera]`` / ``[probes]`` when ``who`` (a command or
+        step) needs that optional section and the scene has none."""
+        if getattr(self, section) is None:
+            need = {"camera": "the calibrated AR camera", "probes": "the probe region"}[section]
+            raise SceneError(
+                f"{self.file}: [{section}]: missing; {who} needs {need} (docs/SCENES.md; "
+                "the offline albedo step runs without it)"
+            )
 
     def surface(self, name: str) -> Surface:
         for s in self.surfaces:
@@ -206,7 +241,7 @@ def _site(t: Table) -> Site:
 
 
 def _capture(t: Table, root: Path, site: Site, require_file: bool) -> Capture:
-    t.allow("file", "position_m", "time", "resolution", "truth")
+    t.allow("file", "position_m", "time", "resolution", "north_deg", "truth")
     file = t.get("file", file_path, root=root, must_exist=require_file)
     pos = t.get("position_m", vector, unit=" (metres)")
     raw_time = t.get("time", raw)
@@ -218,11 +253,19 @@ def _capture(t: Table, root: Path, site: Site, require_file: bool) -> Capture:
     if res is not None:
         if res[0] != 2 * res[1]:
             t.fail(f"equirect capture must be 2:1 (width = 2·height), got {res}", "resolution")
+    north = t.get("north_deg", raw, 0.0)
+    if isinstance(north, str) and north != "sun":
+        t.fail(f'expected degrees (a number) or "sun", got {north!r}', "north_deg")
+    if north != "sun":
+        north = t.get("north_deg", number, 0.0, lo=-360.0, hi=360.0)
     truth = t.get("truth", raw, {})
     if not isinstance(truth, dict):
         t.fail("expected a table", "truth")
     t.finish()
-    return Capture(file=file, position_m=pos, time=time, resolution=res, truth=dict(truth))
+    return Capture(
+        file=file, position_m=pos, time=time, resolution=res, truth=dict(truth),
+        north_deg=None if north == "sun" else float(north),
+    )  # fmt: skip
 
 
 def _camera(t: Table) -> Camera:
@@ -362,9 +405,38 @@ def _virtual(t: Table, root: Path) -> VirtualObject:
     mesh = t.get("mesh", file_path, root=root)
     pose = _pose(t.sub("pose", None))
     anchor = t.get("anchor", string, "origin", choices=("origin", "base"))
-    albedo = t.get("albedo", rgb, (0.6, 0.6, 0.6))
+    albedo = t.get("albedo", rgb, None)
     t.finish()
-    return VirtualObject(name=name, mesh_file=mesh, pose=pose, anchor=anchor, albedo=albedo)
+    material = None
+    if albedo is None:
+        try:
+            albedo, material = _mesh_albedo(str(mesh), mesh.stat().st_mtime_ns)
+        except MeshError as e:
+            t.fail(str(e), "mesh")
+    return VirtualObject(name=name, mesh_file=mesh, pose=pose, anchor=anchor, albedo=albedo,
+                         material=material)  # fmt: skip
+
+
+#: A virtual object's albedo when neither the scene nor its mesh file gives one.
+DEFAULT_OBJECT_ALBEDO = (0.6, 0.6, 0.6)
+
+
+@functools.lru_cache(maxsize=16)
+def _mesh_albedo(
+    path: str, mtime_ns: int
+) -> tuple[tuple[float, float, float], MeshMaterial | None]:
+    """``(mean albedo, material or None)`` of a mesh file (:class:`VirtualObject`)."""
+    m = load_mesh(path)
+    mat = mesh_material(m, path)
+    if mat is None:
+        return DEFAULT_OBJECT_ALBEDO, None
+    if not mat.varies:
+        return mat.factor, None
+    rho = vertex_albedo(mat, len(m.vertices))
+    w = np.zeros(len(m.vertices))
+    np.add.at(w, np.asarray(m.faces).ravel(), np.repeat(m.area_faces / 3.0, 3))
+    mean = (rho * w[:, None]).sum(0) / max(w.sum(), 1e-30)
+    return tuple(float(x) for x in mean), mat
 
 
 def _probes(t: Table) -> ProbeRegion:
@@ -405,6 +477,7 @@ def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
         "surfaces",
         "virtual_objects",
         "probes",
+        "evaluate",
     )
     fmt = top.get("format", integer, FORMAT_VERSION)
     if fmt != FORMAT_VERSION:
@@ -413,14 +486,15 @@ def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
     desc = top.get("description", string, "")
     site = _site(top.sub("site"))
     capture = _capture(top.sub("capture"), root, site, require_capture)
-    camera = _camera(top.sub("camera"))
+    camera = _camera(t) if (t := top.sub("camera", None)) is not None else None
     surfaces = tuple(_surface(t, root) for t in list_of_tables(top, "surfaces", True))
     names = [s.name for s in surfaces]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         top.fail(f"duplicate surface names {dup}", "surfaces")
     virtuals = tuple(_virtual(t, root) for t in list_of_tables(top, "virtual_objects", False))
-    probes = _probes(top.sub("probes"))
+    probes = _probes(t) if (t := top.sub("probes", None)) is not None else None
+    states = _evaluate(t, site, capture) if (t := top.sub("evaluate", None)) is not None else ()
     top.finish()
     return Scene(
         root=root,
@@ -433,7 +507,40 @@ def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
         surfaces=surfaces,
         virtual_objects=virtuals,
         probes=probes,
+        evaluate_states=states,
     )
+
+
+def _evaluate_state(t: Table, site: Site, capture: Capture) -> EvaluateState:
+    t.allow("label", "time", "sun_scale", "sky_scale", "sky")
+    label = t.get("label", string)
+    text = t.get("time", string)
+    if len(text) <= 5 and ":" in text:  # a clock time on the capture day
+        text = f"{capture.time.tz_convert(site.timezone).date().isoformat()}T{text}:00"
+    try:
+        when = parse_time(text, site)
+    except (ValueError, TypeError) as e:
+        t.fail(f"not a clock time (HH:MM) or ISO-8601 time: {e}", "time")
+    sp = sun_position(site, when)
+    if not sp.above_horizon:
+        t.fail(f"the sun is below the horizon then (elevation {sp.elevation_deg:.2f}°)", "time")
+    sky = t.get("sky", raw, None)
+    if sky is not None and not isinstance(sky, dict):
+        t.fail("expected a table (the keys of [capture.truth])", "sky")
+    st = EvaluateState(label, when, t.get("sun_scale", number, 1.0, lo=0.0),
+                       t.get("sky_scale", number, 1.0, lo=0.0, lo_open=True), sky)  # fmt: skip
+    t.finish()
+    return st
+
+
+def _evaluate(t: Table, site: Site, capture: Capture) -> tuple[EvaluateState, ...]:
+    t.allow("states")
+    states = tuple(_evaluate_state(s, site, capture) for s in list_of_tables(t, "states", True))
+    labels = [s.label for s in states]
+    if len(set(labels)) != len(labels):
+        t.fail(f"duplicate labels {sorted({x for x in labels if labels.count(x) > 1})}", "states")
+    t.finish()
+    return states
 
 
 # --------------------------------------------------------------------------- meshes
@@ -476,7 +583,9 @@ def probe_grid_coverage(scene: Scene) -> dict[str, dict]:
     fallback, harmless while the distance is small against the spacing (the embedded scenes:
     the bottom 5 cm below a grid that starts 5 cm above the ground). An object with every vertex
     outside raises :class:`SceneError` naming ``[probes]``: its ambient would come from probes
-    that are not where it is."""
+    that are not where it is. ``{}`` for a scene without ``[probes]``."""
+    if scene.probes is None:
+        return {}
     lo = np.asarray(scene.probes.min_m)
     hi = scene.probes.grid_max_m()
     out = {}
