@@ -99,8 +99,11 @@ def main(argv=None) -> int:
     o.mkdir(parents=True, exist_ok=True)
     tag = f"{a.format}_{a.width}"
     write_json_atomic(o / f"large_capture_{tag}.json", out)
-    md = (f"# A large capture resampled to the working size\n\nMade by `python "
-          f"scripts/large_capture_study.py --scene {a.scene}` on {one_line()}.\n\n"
+    cmd = (f"python scripts/large_capture_study.py --scene {a.scene} --format {a.format} "
+           f"--width {a.width} --spp {a.spp}")  # fmt: skip
+    md = (f"# A large capture resampled to the working size\n\nMade by `{cmd}` "
+          f"({out['render_seconds']:.0f} s render, {out['offline_seconds']:.0f} s offline) on "
+          f"{one_line()}.\n\n"
           f"| capture | heading | inverse-GI albedo, mean abs. rel. error |\n|---|---|---|\n"
           f"| native 512 × 256 EXR (`results/offline_{a.scene}.json`) | given (0) | "
           f"{100 * out['native_albedo_mean_abs_rel_error']:.2f} % |\n"
