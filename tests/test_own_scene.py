@@ -15,6 +15,7 @@ from ibl_dr.core.hdr import write_rgbe
 from ibl_dr.evaluate.states import states_of
 from ibl_dr.perframe.estimator import FrameEstimator
 from ibl_dr.scene.spec import SceneError, load_scene
+from ibl_dr.scene.sun import sun_position
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,6 +63,16 @@ def test_evaluate_states_from_the_scene_and_a_default_set_for_any_scene(tmp_path
     renamed = _copy(tmp_path / "b", lambda t: t.replace('name = "courtyard"', 'name = "mine"'))
     labels = [s.label for s in states_of(load_scene(renamed))]
     assert labels == ["morning", "noon", "afternoon", "cloud"]
+    by_sun = (
+        STATES
+        + '\n[[evaluate.states]]\nlabel = "sun"\nsun_elevation_deg = {el}\nsun_azimuth_deg = {az}\n'
+    )
+    sp = sun_position(load_scene(d).site, "2026-06-21T15:00:00")
+    d2 = _copy(tmp_path / "e", lambda t: t + by_sun.format(el=sp.elevation_deg, az=sp.azimuth_deg))
+    assert states_of(load_scene(d2))[2].clock == "15:00"  # the minute the sun stands there
+    d3 = _copy(tmp_path / "f", lambda t: t + by_sun.format(el=80.0, az=180.0))
+    with pytest.raises(SceneError, match=r"states\[2\]\.sun_elevation_deg: the sun does not come"):
+        load_scene(d3)
     night = _copy(tmp_path / "c", lambda t: t + STATES.replace("09:30", "23:50"))
     with pytest.raises(SceneError, match=r"evaluate\.states\[0\]\.time: the sun is below"):
         load_scene(night)

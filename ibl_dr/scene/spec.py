@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from ibl_dr.core.conventions import look_at
 from ibl_dr.core.geometry import TriangleMesh, box, cylinder, pose_matrix, quad
@@ -37,7 +38,7 @@ from ibl_dr.scene.fields import (
     string,
     vector,
 )
-from ibl_dr.scene.sun import Site, parse_time, sun_position
+from ibl_dr.scene.sun import Site, direction_from_angles, parse_time, sun_position, sun_positions
 
 log = logging.getLogger(__name__)
 
@@ -511,16 +512,50 @@ def load_scene(path: str | Path, *, require_capture: bool = True) -> Scene:
     )
 
 
-def _evaluate_state(t: Table, site: Site, capture: Capture) -> EvaluateState:
-    t.allow("label", "time", "sun_scale", "sky_scale", "sky")
-    label = t.get("label", string)
+#: How far (degrees) the solar model's sun may stay from a state's ``sun_*_deg`` direction.
+MAX_STATE_SUN_GAP_DEG = 1.0
+
+
+def _state_time(t: Table, site: Site, capture: Capture):
+    """A state's ``time`` (``HH:MM`` on the capture day, or ISO 8601)."""
     text = t.get("time", string)
     if len(text) <= 5 and ":" in text:  # a clock time on the capture day
         text = f"{capture.time.tz_convert(site.timezone).date().isoformat()}T{text}:00"
     try:
-        when = parse_time(text, site)
+        return parse_time(text, site)
     except (ValueError, TypeError) as e:
         t.fail(f"not a clock time (HH:MM) or ISO-8601 time: {e}", "time")
+
+
+def _time_of_sun(t: Table, site: Site, capture: Capture):
+    """The minute of the capture day when the solar model's sun is nearest the state's
+    ``sun_elevation_deg``, ``sun_azimuth_deg`` (the pipeline takes the sun from the time, as a
+    camera frame's timestamp gives it); an error when it stays over
+    :data:`MAX_STATE_SUN_GAP_DEG` away all day."""
+    el = t.get("sun_elevation_deg", number, lo=0.0, hi=90.0, lo_open=True)
+    az = t.get("sun_azimuth_deg", number, lo=-360.0, hi=360.0)
+    day = capture.time.tz_convert(site.timezone).normalize()
+    times = pd.date_range(day, day + pd.Timedelta(days=1), freq="1min", inclusive="left")
+    d = sun_positions(site, times).direction
+    want = direction_from_angles(el, az)
+    gap = np.degrees(np.arccos(np.clip(d @ want, -1.0, 1.0)))
+    k = int(np.argmin(gap))
+    if gap[k] > MAX_STATE_SUN_GAP_DEG:
+        msg = (f"the sun does not come within {MAX_STATE_SUN_GAP_DEG:g}° of elevation {el:g}°, "
+               f"azimuth {az:g}° on the capture day ({day.date()}) at the site: nearest "
+               f"{gap[k]:.1f}° away at {times[k].strftime('%H:%M')}")  # fmt: skip
+        t.fail(msg, "sun_elevation_deg")
+    return times[k].tz_convert("UTC")
+
+
+def _evaluate_state(t: Table, site: Site, capture: Capture) -> EvaluateState:
+    t.allow("label", "time", "sun_elevation_deg", "sun_azimuth_deg", "sun_scale", "sky_scale",
+            "sky")  # fmt: skip
+    label = t.get("label", string)
+    by_sun = t.has("sun_elevation_deg") or t.has("sun_azimuth_deg")
+    if by_sun == t.has("time"):
+        t.fail("give exactly one of time or sun_elevation_deg + sun_azimuth_deg", "time")
+    when = _time_of_sun(t, site, capture) if by_sun else _state_time(t, site, capture)
     sp = sun_position(site, when)
     if not sp.above_horizon:
         t.fail(f"the sun is below the horizon then (elevation {sp.elevation_deg:.2f}°)", "time")
