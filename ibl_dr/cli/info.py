@@ -5,11 +5,11 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from ibl_dr.core.hdr import hdr_size
 from ibl_dr.core.mesh_io import load_mesh, mesh_report
 from ibl_dr.offline.capture_sun import sun_command
+from ibl_dr.offline.folder import scene_files
 from ibl_dr.scene.spec import Scene, load_scene, probe_grid_coverage
 from ibl_dr.scene.sun import Site, SunPosition, sun_position
 
@@ -35,14 +35,10 @@ def scene_summary(s: Scene) -> dict:
 
 
 def files_outside(s: Scene) -> list[str]:
-    """The files ``s`` names that lie outside its folder (allowed), resolved."""
-    truth = [x.albedo_truth for x in s.surfaces if x.albedo_truth is not None]
-    named = [s.capture.file, *(x.mesh_file for x in s.surfaces if x.mesh_file is not None),
-             *(t.texture for t in truth if t.texture is not None),
-             *(v.mesh_file for v in s.virtual_objects)]  # fmt: skip
+    """The files ``s`` names (and its meshes load) that lie outside its folder (allowed),
+    resolved (:func:`~ibl_dr.offline.folder.scene_files`)."""
     root = s.root.resolve()
-    return sorted({str(Path(p).resolve()) for p in named
-                   if not Path(p).resolve().is_relative_to(root)})  # fmt: skip
+    return [str(p) for p in scene_files(s) if not p.resolve().is_relative_to(root)]
 
 
 def _scene_summary(s: Scene, sp: SunPosition, cap: dict) -> dict:

@@ -156,8 +156,6 @@ def read_exr_rgb_with_report(
     layer :func:`rgb_layer` picks) as float32 ``(H, W, 3)``, its :class:`PixelReport` and where it
     came from (``"part 0"``, ``"part 1 'beauty', layer 'beauty.'"``); policies as
     :func:`read_exr_with_report`."""
-    _check_choice("nonfinite", nonfinite, ("raise", "repair"))
-    _check_choice("negative", negative, ("raise", "repair", "keep"))
     p = Path(path)
     part, prefix = rgb_layer(p)
     exr = _open_exr(p, header_only=False)
@@ -167,11 +165,7 @@ def read_exr_rgb_with_report(
         raise ExrError(f"{p}: cannot read channels ({type(exc).__name__}: {exc})") from exc
     order = tuple(prefix + c for c in "RGB")
     image = np.stack([_channel_array(channels[n], n, p) for n in order], axis=-1)
-    lo, hi = _finite_range(image)
-    n_nan, n_inf = _apply_nonfinite(image, nonfinite, ("R", "G", "B"), p)
-    n_negative = _apply_negative(image, negative, ("R", "G", "B"), p)
-    repaired = (n_nan + n_inf) > 0 or (n_negative > 0 and negative == "repair")
-    report = PixelReport(n_nan, n_inf, n_negative, repaired, lo, hi, order)
+    report = checked_pixels(image, ("R", "G", "B"), p, nonfinite, negative)
     where = f"part {part}" if len(exr.parts) == 1 else f"part {part} {exr.parts[part].name()!r}"
     return image, report, where + (f", layer {prefix!r}" if prefix else "")
 
@@ -250,6 +244,18 @@ def _apply_negative(image: np.ndarray, policy: str, channels: tuple[str, ...], p
     return n_negative
 
 
+def checked_pixels(image: np.ndarray, channels: tuple[str, ...], path: Path, nonfinite: str,
+                   negative: str) -> PixelReport:  # fmt: skip
+    """Apply the ``nonfinite`` and ``negative`` policies to ``image`` (in place) and report."""
+    _check_choice("nonfinite", nonfinite, ("raise", "repair"))
+    _check_choice("negative", negative, ("raise", "repair", "keep"))
+    lo, hi = _finite_range(image)
+    n_nan, n_inf = _apply_nonfinite(image, nonfinite, channels, path)
+    n_negative = _apply_negative(image, negative, channels, path)
+    repaired = (n_nan + n_inf) > 0 or (n_negative > 0 and negative == "repair")
+    return PixelReport(n_nan, n_inf, n_negative, repaired, lo, hi, channels)
+
+
 def read_exr_with_report(
     path: str | os.PathLike[str],
     *,
@@ -262,16 +268,9 @@ def read_exr_with_report(
     in the file's linear units. See the module docstring for the ``nonfinite`` and ``negative``
     policies; :class:`ExrError` for unreadable files and for values a ``"raise"`` policy refuses.
     """
-    _check_choice("nonfinite", nonfinite, ("raise", "repair"))
-    _check_choice("negative", negative, ("raise", "repair", "keep"))
     p = Path(path)
     image, channels = _read_exr_raw(p)
-    lo, hi = _finite_range(image)
-    n_nan, n_inf = _apply_nonfinite(image, nonfinite, channels, p)
-    n_negative = _apply_negative(image, negative, channels, p)
-    repaired = (n_nan + n_inf) > 0 or (n_negative > 0 and negative == "repair")
-    report = PixelReport(n_nan, n_inf, n_negative, repaired, lo, hi, channels)
-    return image, report
+    return image, checked_pixels(image, channels, p, nonfinite, negative)
 
 
 def read_exr(

@@ -20,10 +20,8 @@ from ibl_dr.core.exr import (
     NegativePolicy,
     NonfinitePolicy,
     PixelReport,
-    _apply_negative,
-    _apply_nonfinite,
-    _finite_range,
     _open_exr,
+    checked_pixels,
     read_exr_rgb_with_report,
     rgb_layer,
 )
@@ -99,12 +97,7 @@ def read_hdr_with_report(
     if _kind(p) == "exr":
         return read_exr_rgb_with_report(p, nonfinite=nonfinite, negative=negative)
     image = _read_rgbe(p)
-    lo, hi = _finite_range(image)
-    channels = ("R", "G", "B")
-    n_nan, n_inf = _apply_nonfinite(image, nonfinite, channels, p)
-    n_negative = _apply_negative(image, negative, channels, p)
-    repaired = (n_nan + n_inf) > 0 or (n_negative > 0 and negative == "repair")
-    return image, PixelReport(n_nan, n_inf, n_negative, repaired, lo, hi, channels), "RGBE"
+    return image, checked_pixels(image, ("R", "G", "B"), p, nonfinite, negative), "RGBE"
 
 
 def write_rgbe(path: str | os.PathLike[str], image: np.ndarray) -> None:

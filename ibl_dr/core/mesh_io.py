@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
+from scipy import ndimage
 
 log = logging.getLogger(__name__)
 
@@ -293,16 +294,10 @@ def sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Bilinear lookup ``(N, 3)`` of a texture (row 0 at v = 1) at ``uv`` ``(N, 2)``, repeating
     (texel centres at ``(j + ½)/w``, as OpenGL's ``GL_LINEAR`` with ``GL_REPEAT``)."""
     h, w = texture.shape[:2]
-    x = np.asarray(uv[:, 0], np.float64) * w - 0.5
-    y = (1.0 - np.asarray(uv[:, 1], np.float64)) * h - 0.5
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    j0, i0 = x0.astype(np.int64) % w, y0.astype(np.int64) % h
-    j1, i1 = (j0 + 1) % w, (i0 + 1) % h
-    t = texture
-    return (1 - fy) * ((1 - fx) * t[i0, j0] + fx * t[i0, j1]) + fy * (
-        (1 - fx) * t[i1, j0] + fx * t[i1, j1]
-    )
+    rows = (1.0 - np.asarray(uv[:, 1], np.float64)) * h - 0.5
+    cols = np.asarray(uv[:, 0], np.float64) * w - 0.5
+    return np.stack([ndimage.map_coordinates(texture[..., c], [rows, cols], order=1,
+                                             mode="grid-wrap") for c in range(3)], -1)  # fmt: skip
 
 
 def vertex_albedo(mat: MeshMaterial, n_vertices: int) -> np.ndarray:

@@ -121,22 +121,23 @@ def heading_from_sun(scene: Scene, L_file: np.ndarray) -> dict:
     }
 
 
-def check_heading(scene: Scene, L_file: np.ndarray, north_deg: float) -> dict | None:
-    """A numeric heading against the capture's sun: ``None`` when there is no clear sun at the
-    model's elevation to judge by, else the comparison; :class:`SceneError` when the turned
-    sun misses the model's azimuth by over :data:`MAX_AZIMUTH_MISMATCH_DEG`."""
+def check_heading(scene: Scene, L_world: np.ndarray, north_deg: float) -> dict | None:
+    """A numeric heading against the sun of the capture turned by it (``L_world``): ``None``
+    when there is no clear sun at the model's elevation to judge by, else the comparison;
+    :class:`SceneError` when that sun misses the model's azimuth by over
+    :data:`MAX_AZIMUTH_MISMATCH_DEG`."""
     sp = sun_position(scene.site, scene.capture.time)
-    det = detect_sun(L_file, name=str(scene.capture.file))
+    det = detect_sun(L_world, name=str(scene.capture.file))
     if not (sp.above_horizon and det.sun_visible and det.kind == "disc"):
         return None
     if abs(_elevation_gap(det, sp)) > MAX_ELEVATION_MISMATCH_DEG:
         return None  # not evidently the sun the model means: no verdict on the heading
-    fit = (sp.azimuth_deg - det.azimuth_deg) % 360.0
-    off = _angle_diff(north_deg, fit)
+    off = _angle_diff(det.azimuth_deg, sp.azimuth_deg)
+    fit = (north_deg - off) % 360.0
     if abs(off) > MAX_AZIMUTH_MISMATCH_DEG and det.elevation_deg < 85.0:
         raise SceneError(
             f"{scene.file}: capture.north_deg = {north_deg:g} puts the capture's sun at azimuth "
-            f"{(det.azimuth_deg + north_deg) % 360:.2f}°, the solar model's is "
+            f"{det.azimuth_deg:.2f}°, the solar model's is "
             f"{sp.azimuth_deg:.2f}° for {_where(scene)}: {off:+.2f}° off; north_deg = "
             f'{fit:.2f} (or "sun") fits the sun'
         )
@@ -150,12 +151,18 @@ def read_capture(scene: Scene) -> CaptureMap:
                                              negative="repair")  # fmt: skip
     H, W = L.shape[:2]
     size = _working_size(scene, (W, H))
-    L_file = L if size == (W, H) else resample_equirect(L, size)
+
+    def world(north: float) -> np.ndarray:
+        if size == (W, H) and north % 360.0 == 0:
+            return L
+        return resample_equirect(L, size, north_deg=north)
+
     if scene.capture.north_deg is None:
-        fit = heading_from_sun(scene, L_file)
+        fit = heading_from_sun(scene, world(0.0))
         north, how = fit["north_deg"], "sun"
+        L_world = world(north)
     else:
         north, how = scene.capture.north_deg, "scene"
-        fit = check_heading(scene, L_file, north)
-    L_world = L_file if north % 360.0 == 0 else resample_equirect(L, size, north_deg=north)
+        L_world = world(north)
+        fit = check_heading(scene, L_world, north)
     return CaptureMap(L_world, pixels, source, (W, H), float(north), how, fit)
