@@ -121,19 +121,20 @@ def test_lights_share_the_samples_in_powers_of_four():
     l = (0.3, 0.8, 0.52)
     two = DF._lights(SkyState(l), 512)
     assert [n for _, n in two] == [256, 256]
-    assert two[0][0]["sky_scale"] == 0 and two[1][0]["sun_scale"] == 0
+    assert list(two[0][0]) == ["sun_disc"] and list(two[1][0]) == ["sky"]  # one light each
     assert [n for _, n in DF._lights(SkyState(l), 100)] == [16, 16]  # 50 → 16
     sky = DF._lights(SkyState(l, sun_scale=0.0), 512)  # overcast: the sky alone
-    assert [n for _, n in sky] == [256] and sky[0][0]["sun_scale"] == 0
+    assert [n for _, n in sky] == [256] and list(sky[0][0]) == ["sky"]
     with pytest.raises(ValueError, match="neither sun nor sky"):
         DF._lights(SkyState(l, sun_scale=0.0, sky_scale=0.0), 512)
 
 
 @pytest.mark.mitsuba
 def test_sun_and_sky_rendered_apart_sum_to_the_sunsky_render():
-    """The light is linear in the emitter: the sun alone plus the sky alone (the references'
-    sampler) equals Mitsuba's ``sunsky`` with both and independent samples, to the noise of the
-    frame's mean (4σ from the per-pixel spread)."""
+    """The light is linear in the emitter, and the baked light is Mitsuba's ``sunsky``: the
+    baked sun disc alone plus the baked sky alone (the references' sampler) equals ``sunsky``
+    itself with both and independent samples, to the noise of the frame's mean (4σ from the
+    per-pixel spread)."""
 
     scene = _small(load_scene(ROOT / "scenes" / "courtyard"))
     state = sky_state(scene, sun_position(scene.site, "2026-06-21T10:00:00").direction)
@@ -142,7 +143,7 @@ def test_sun_and_sky_rendered_apart_sum_to_the_sunsky_render():
     pair = DF.render_pair(scene, state, mask, mask, spp=128, max_passes=1, margin=100)
     assert pair.box == DF.Box(0, 0, 160, 120) and pair.spp == 128  # 64 sun + 64 sky
     sensor = MS.perspective_sensor_dict(scene.camera, spp=64)  # independent samples
-    both = MS.build(scene, emitter=state.emitter(), sensors={"camera": sensor},
+    both = MS.build(scene, emitter=state.sunsky_emitter(), sensors={"camera": sensor},
                     integrator={"type": "path", "max_depth": 8})  # fmt: skip
     imgs = np.stack([R.render(both, spp=64, seed=100 + k) for k in range(8)]).mean(-1)
     Y = imgs.mean(0)

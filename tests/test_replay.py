@@ -35,6 +35,17 @@ def parking_sequence(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def parking_augmenter(offline_quick_parking):
+    """One :class:`Augmenter` of the parking scene for the in-process replays (its per-sun
+    maps made once, as in a session that replays several sequences)."""
+    from ibl_dr.augment.augmenter import Augmenter
+    from ibl_dr.scene.spec import load_scene
+
+    with Augmenter(load_scene(ROOT / "scenes" / "parking"), offline_quick_parking) as aug:
+        yield aug
+
+
 def _long_copy(src: Path, dst: Path, n: int, *, dt_s: float = 1.0) -> Path:
     """A sequence of ``n`` frames that reuses ``src``'s frame files in turn, ``dt_s`` apart
     (the sun barely moves: each frame costs what a live frame costs)."""
@@ -73,7 +84,7 @@ def _video_frames(path: Path) -> int:
 
 def test_replay_writes_every_output_and_skips_bad_frames(
     parking_sequence, offline_quick_parking, tmp_path
-):
+):  # a fresh Augmenter: the rows say which maps the first frames rebuilt
     import pandas as pd
 
     seq = tmp_path / "seq"
@@ -114,11 +125,11 @@ def test_replay_writes_every_output_and_skips_bad_frames(
 
 
 def test_realtime_pacing_drops_frames_it_cannot_keep_up_with(
-    parking_sequence, offline_quick_parking, tmp_path
+    parking_sequence, offline_quick_parking, parking_augmenter, tmp_path
 ):
 
     seq = _long_copy(parking_sequence, tmp_path / "seq", 12, dt_s=0.5)
-    kw = dict(offline=offline_quick_parking, progress=False)
+    kw = dict(offline=offline_quick_parking, progress=False, augmenter=parking_augmenter)
     # 1× speed: frames due every 0.5 s, each takes far less once the sun maps exist
     opts = ReplayOptions(video=False, realtime=True, speed=1.0)
     slow = replay(ROOT / "scenes" / "parking", seq, tmp_path / "slow", opts, **kw)
@@ -132,6 +143,16 @@ def test_realtime_pacing_drops_frames_it_cannot_keep_up_with(
     # start before its successor is due, is dropped
     assert fast["processed"] + fast["dropped"] == 12 and fast["processed"] <= 2
     assert slow["dropped"] == 0  # the pre-roll built the sun maps before the clock started
+    # an augmenter made with other options, or for other maps, is refused before any work
+    other = dataclasses.replace(opts, augment=dataclasses.replace(opts.augment, plan=False))
+    with pytest.raises(ValueError, match="options differ"):
+        replay(ROOT / "scenes" / "parking", seq, tmp_path / "x", other, **kw)
+    with pytest.raises(ValueError, match="is for"):
+        replay(ROOT / "scenes" / "courtyard", seq, tmp_path / "x", opts, **kw)
+    with pytest.raises(ValueError, match="reads"):
+        replay(ROOT / "scenes" / "parking", seq, tmp_path / "x", opts,
+               **{**kw, "offline": tmp_path})  # fmt: skip
+    assert not (tmp_path / "x").exists()
 
 
 def _default_sigint() -> None:
@@ -193,6 +214,7 @@ def test_kill_9_leaves_valid_files(parking_sequence, offline_quick_parking, tmp_
 
 
 def test_memory_stays_flat_over_a_long_sequence(parking_sequence, offline_quick_parking, tmp_path):
+    # a fresh Augmenter, made while traced: maps it replaces were traced too
     import tracemalloc
 
     seq = _long_copy(parking_sequence, tmp_path / "seq", 240)

@@ -171,21 +171,77 @@ def test_srgb_camera_response_round_trips_within_a_code_value():
 # --------------------------------------------------------------------------- generating
 
 
+def _start_dask_cluster(tmp: Path, workers: int) -> tuple[str, list]:
+    """A ``dask scheduler`` and ``workers`` ``dask worker`` processes on 127.0.0.1 (ports
+    chosen by the OS), as a user starts them; returns ``(address, processes)``."""
+    import subprocess
+    import sys
+    import time
+
+    bin_dir = Path(sys.executable).parent
+    sf = tmp / "scheduler.json"
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+    procs = [subprocess.Popen([str(bin_dir / "dask"), "scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sf)],
+                              **quiet)]  # fmt: skip
+    deadline, address = time.monotonic() + 60, None
+    while address is None and time.monotonic() < deadline:
+        try:  # written once the scheduler listens (read again if caught mid-write)
+            address = json.loads(sf.read_text())["address"]
+        except (OSError, ValueError, KeyError):
+            time.sleep(0.1)
+    if address is None:
+        procs[0].kill()
+        pytest.fail("dask scheduler did not start in 60 s")
+    for _ in range(workers):
+        procs.append(subprocess.Popen([str(bin_dir / "dask"), "worker", "--scheduler-file",
+                                       str(sf), "--nthreads", "1", "--no-dashboard",
+                                       "--host", "127.0.0.1"], **quiet))  # fmt: skip
+    return address, procs
+
+
+def _wait_for_workers(address: str, n: int) -> None:
+    from distributed import Client
+
+    with Client(address, timeout=60) as c:
+        c.wait_for_workers(n, timeout=60)
+
+
 @pytest.mark.mitsuba
 @pytest.mark.slow
 def test_frames_on_a_dask_cluster_equal_a_serial_run(tmp_path):
+    """Serial, a ``LocalCluster`` of two processes, and an existing cluster (``dask scheduler``
+    and two ``dask worker`` processes, reached by ``ibl-dr sequence --scheduler``): the same
+    bytes in every frame and the same truth."""
+    import subprocess
+    import sys
 
     kw = dict(frames=2, start="12:00", end="12:01", spp=2, progress=False)
     scene = ROOT / "scenes" / "parking"
     a = generate(scene, tmp_path / "serial", **kw)
     b = generate(scene, tmp_path / "dask", workers=2, **kw)
-    for fa, fb in zip(a.frames, b.frames, strict=True):
-        assert fa.path.read_bytes() == fb.path.read_bytes()
-    assert (a.root / "truth.csv").read_text() == (b.root / "truth.csv").read_text()
-    assert a.meta == b.meta
+    address, procs = _start_dask_cluster(tmp_path, 2)
+    try:
+        _wait_for_workers(address, 2)
+        cmd = [sys.executable, "-m", "ibl_dr.cli.main", "sequence", str(scene),
+               "--out", str(tmp_path / "cluster"), "--frames", "2", "--start", "12:00",
+               "--end", "12:01", "--spp", "2", "--scheduler", address, "--quiet"]  # fmt: skip
+        run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
+    c = read_sequence(tmp_path / "cluster")
+    for other in (b, c):
+        for fa, fb in zip(a.frames, other.frames, strict=True):
+            assert fa.path.read_bytes() == fb.path.read_bytes()
+        assert (a.root / "truth.csv").read_text() == (other.root / "truth.csv").read_text()
+        assert a.meta == other.meta
     t = a.truth[1]
     assert float(t["sun_scale"]) >= 0 and float(t["Pa_g"]) > 0
-    assert not list(a.root.rglob("*.tmp"))
+    assert not list(tmp_path.rglob("*.tmp"))
 
 
 def test_demo_window_under_a_real_sky_ends_at_the_capture():

@@ -36,7 +36,7 @@ from ibl_dr.core import gl as G
 from ibl_dr.core.io import json_safe, write_figure, write_json_atomic, write_text_atomic
 from ibl_dr.core.machine import describe, one_line
 from ibl_dr.core.paths import cache_dir, default_offline_dir
-from ibl_dr.evaluate.frames import SkyState, add_sensor_noise
+from ibl_dr.evaluate.frames import SkyState, add_sensor_noise, render_frame
 from ibl_dr.lighting import relight as RL
 from ibl_dr.lighting import volume as V
 from ibl_dr.mitsuba import build as MS
@@ -302,6 +302,35 @@ def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 7) -> list[Figure]:
     ]
 
 
+def sequence_frame(scene, *, spp: int = 32, repeats: int = 3) -> list[Figure]:
+    """A sequence frame (the camera view, path depth 8) at the demo's ``spp``: ``sunsky`` baked
+    into an ``envmap`` and a sun disc, rendered light by light (what the frames and references
+    use, :meth:`ibl_dr.evaluate.frames.SkyState.emitter`), against Mitsuba's ``sunsky`` emitter
+    in one render, alternated; goal ≤ 4 s a frame on 2 cores."""
+
+    when = pd.Timestamp(scene.capture.time) + pd.Timedelta(hours=1)
+    state = SkyState(tuple(sun_position(scene.site, when.isoformat()).direction))
+    sensor = MS.perspective_sensor_dict(scene.camera, spp=spp)
+    ms = MS.build(scene, emitter=state.sunsky_emitter(), sensors={"camera": sensor})
+    ta, tb = paired_times(
+        lambda: render_frame(scene, state, spp=spp, seed=1),
+        lambda: R.render(ms, spp=spp, seed=1),
+        repeats=repeats,
+        warmup=1,
+    )
+    w, h = scene.camera.resolution
+    t = float(np.median(ta))
+    return [
+        Figure(
+            "sequence_frame_baked", t, "s", "≤ 4 s", t <= 4.0, detail={"spp": spp, "size": [w, h]}
+        ),
+        Figure("sequence_frame_sunsky", float(np.median(tb)), "s"),
+        Figure(
+            "sequence_frame_speedup", float(np.median(tb / ta)), "×", detail=_ratio_detail(tb, ta)
+        ),
+    ]
+
+
 def offline_figures(off: Path) -> list[Figure]:
     """The offline stage's own timings (``offline.json`` of the run in ``off``): inverse GI to
     ≤ 2 % albedo error, sky weight path-traced vs fast."""
@@ -467,6 +496,7 @@ def run(*, quick: bool = False, scenes=("courtyard", "parking")) -> list[Figure]
         extra += realtime_render(scene, off, repeats=10 if quick else 30)
         if not quick:
             extra += sun_move(scene, off) + wrapper_overhead(scene) + offline_figures(off)
+        extra += sequence_frame(scene, repeats=1 if quick else 3)
         figs += [dataclasses.replace(f, name=f"{name}.{f.name}") for f in extra]
     figs += env_relight(repeats=5 if quick else 20)
     return figs

@@ -9,6 +9,8 @@ of its sky (sun off) times ``sky_scale`` — the definitions of docs/CONVENTIONS
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,11 +23,21 @@ from ibl_dr.offline.folder import cache_key
 from ibl_dr.offline.sky import horizontal_sky_irradiance, sunsky_sky_map
 from ibl_dr.scene.spec import Scene
 
+#: Rows of the map a ``sunsky`` state's sky is baked into (:meth:`SkyState.emitter`): 0.7° texels.
+BAKE_HEIGHT = 256
+
 
 @dataclass(frozen=True)
 class SkyState:
     """A ``sunsky`` lighting state: sun direction ``l`` (unit, world), turbidity, and the sun and
-    sky scales (a cloud passing: ``sun_scale`` < 1; overcast: 0)."""
+    sky scales (a cloud passing: ``sun_scale`` < 1; overcast: 0).
+
+    As a light (:meth:`emitter`) the Hosek–Wilkie sky (Hosek & Wilkie 2012) is baked once into an
+    importance-sampled ``envmap`` of :data:`BAKE_HEIGHT` rows and the sun becomes a disc of the
+    same normal irradiance (:func:`ibl_dr.mitsuba.build.sun_disc_dict`): the same light as
+    Mitsuba's ``sunsky`` (tested to the noise), cheaper per path since the analytic model is
+    not evaluated and sampled at every path vertex (``ibl-dr bench``, docs/BENCH.md).
+    :meth:`sunsky_emitter` is Mitsuba's own emitter."""
 
     l: tuple[float, float, float]
     turbidity: float = 3.0
@@ -34,7 +46,8 @@ class SkyState:
     ground_albedo: float = 0.2
     kind: str = "sunsky"
 
-    def emitter(self, *, sun: bool = True, sky: bool = True) -> dict:
+    def sunsky_emitter(self, *, sun: bool = True, sky: bool = True) -> dict:
+        """Mitsuba's ``sunsky`` emitter with the state's scales (a part asked off: scale 0)."""
         return MS.sunsky_dict(
             np.asarray(self.l),
             turbidity=self.turbidity,
@@ -43,10 +56,24 @@ class SkyState:
             sky_scale=self.sky_scale if sky else 0.0,
         )
 
-    def lighting(self, *, height: int = 128) -> dict:
+    def emitter(self, *, sun: bool = True, sky: bool = True) -> dict:
+        """Mitsuba scene entries ``{"sky": envmap, "sun_disc": disk}`` of the parts asked for
+        and on (class docstring)."""
+        out = {}
+        if sky and self.sky_scale > 0:
+            out["sky"] = R.envmap_emitter_dict(_baked_sky(self).astype(np.float32),
+                                               scale=self.sky_scale)  # fmt: skip
+        if sun and self.sun_scale > 0:
+            out["sun_disc"] = MS.sun_disc_dict(self.l, self.sun_scale * _sun_irradiance(self))
+        return out
+
+    def lighting(self, *, height: int = BAKE_HEIGHT) -> dict:
         """``{"Pa": (3,), "Pd": (3,)}`` (:func:`true_lighting`; ``Pa`` by quadrature of the
-        sky at ``height`` rows)."""
-        return _sunsky_lighting(self, height=height)
+        sky at ``height`` rows: at :data:`BAKE_HEIGHT`, exactly the baked light's)."""
+        sky = _baked_sky(self) if height == BAKE_HEIGHT else _sky_map(self, height)
+        Pa = self.sky_scale * horizontal_sky_irradiance(sky)
+        Pd = self.sun_scale * _sun_irradiance(self) if self.sun_scale > 0 else np.zeros(3)
+        return {"Pa": Pa, "Pd": Pd}
 
     def key(self) -> tuple:
         """What the rendered light depends on (for cache digests)."""
@@ -60,35 +87,41 @@ def true_lighting(state, *, height: int | None = None) -> dict:
     return state.lighting() if height is None else state.lighting(height=height)
 
 
-def _sunsky_lighting(state: SkyState, *, height: int = 128) -> dict:
-
-    mi = R.mi()
+def _sky_map(state: SkyState, height: int) -> np.ndarray:
     l = np.asarray(state.l, dtype=np.float64)
-    sky = sunsky_sky_map(
+    return sunsky_sky_map(
         l, height, 2 * height, turbidity=state.turbidity, ground_albedo=state.ground_albedo
     )
-    Pa = state.sky_scale * horizontal_sky_irradiance(sky)
-    if state.sun_scale > 0:
-        sun_only = mi.load_dict(
-            {
-                "type": "scene",
-                "e": MS.sunsky_dict(
-                    l, turbidity=state.turbidity, ground_albedo=state.ground_albedo, sky_scale=0.0
-                ),
-            }
-        )
-        E, _ = R.emitter_irradiance(
-            sun_only, np.zeros((1, 3)), l[None], n_samples=1 << 14, test_visibility=False
-        )
-        Pd = state.sun_scale * E[0]
-    else:
-        Pd = np.zeros(3)
-    return {"Pa": Pa, "Pd": Pd}
 
 
-#: How :func:`render_frame` renders (a change re-renders :func:`cached_frame`'s frames): 2 = a
-#: sky of two lights rendered light by light.
-FRAME_METHOD = 2
+@functools.lru_cache(maxsize=32)
+def _baked_sky(state: SkyState) -> np.ndarray:
+    """The state's ``sunsky`` sky (sun off, ``sky_scale`` 1) at :data:`BAKE_HEIGHT` rows."""
+    return _sky_map(dataclasses.replace(state, sun_scale=1.0, sky_scale=1.0), BAKE_HEIGHT)
+
+
+def _sun_irradiance(state: SkyState) -> np.ndarray:
+    """RGB normal irradiance of the state's ``sunsky`` sun at ``sun_scale`` 1 (Mitsuba's own
+    emitter sampling, sky off, 2¹⁴ samples)."""
+    return _unit_sun(dataclasses.replace(state, sun_scale=1.0, sky_scale=1.0))
+
+
+@functools.lru_cache(maxsize=32)
+def _unit_sun(state: SkyState) -> np.ndarray:
+    l = np.asarray(state.l, dtype=np.float64)
+    sun = MS.sunsky_dict(
+        l, turbidity=state.turbidity, ground_albedo=state.ground_albedo, sky_scale=0.0
+    )
+    sun_only = R.mi().load_dict({"type": "scene", "e": sun})
+    E, _ = R.emitter_irradiance(
+        sun_only, np.zeros((1, 3)), l[None], n_samples=1 << 14, test_visibility=False
+    )
+    return E[0]
+
+
+#: How :func:`render_frame` renders (a change re-renders :func:`cached_frame`'s frames): 3 = a
+#: sky of two lights rendered light by light, ``sunsky`` baked (:meth:`SkyState.emitter`).
+FRAME_METHOD = 3
 
 
 def render_frame(

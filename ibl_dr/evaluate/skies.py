@@ -4,18 +4,20 @@ Three kinds, one interface (``l``, ``sun_scale``, ``sky_scale``, :meth:`emitter`
 :meth:`lighting`, :meth:`key`):
 
 * :class:`ibl_dr.evaluate.frames.SkyState` — Mitsuba's Hosek–Wilkie ``sunsky`` (Hosek & Wilkie
-2012). * :class:`HdriSky` — a real captured HDR sky from a file: its sun found
+  2012), baked into an ``envmap`` and the sun disc.
+* :class:`HdriSky` — a real captured HDR sky from a file: its sun found
   (:func:`ibl_dr.offline.capture_sun.detect_sun`) and taken out
   (:func:`ibl_dr.offline.sun_removal.remove_sun`), the rest (above the horizon) an
   importance-sampled ``envmap`` rotated by ``heading_deg``, and the sun a disc emitter of irradiance
-  ``sun_irradiance`` at the solar-model direction ``l``. * :class:`CieSky` — the CIE standard
+  ``sun_irradiance`` at the solar-model direction ``l``.
+* :class:`CieSky` — the CIE standard
   general sky (CIE S 011/E:2003 = ISO 15469:2004; Darula & Kittler 2002), 15 relative luminance
   distributions from overcast (type 1) to clear (12–15), coloured by an RGB horizontal irradiance,
   with an optional sun disc.
 
-The sun disc (HDR and CIE skies) is a Mitsuba ``disk`` area emitter far away
-(:data:`SUN_DISTANCE_M`) of angular radius :data:`ibl_dr.core.conventions.SUN_RADIUS_DEG` and
-uniform radiance ``Pd / (π sin² r)``, so its irradiance at normal incidence is exactly ``Pd``; it is
+The sun disc (every kind; :func:`ibl_dr.mitsuba.build.sun_disc_dict`) is a Mitsuba ``disk`` area
+emitter far away of angular radius :data:`ibl_dr.core.conventions.SUN_RADIUS_DEG` and uniform
+radiance ``Pd / (π sin² r)``, so its irradiance at normal incidence is exactly ``Pd``; it is
 visible to camera rays (a capture shows it) and sampled by Mitsuba's emitter sampling. Truths
 (docs/CONVENTIONS.md): ``Pa`` the horizontal irradiance of the sky part, ``Pd`` the disc's.
 Maps are ``(H, W, 3)`` linear radiance in our equirect layout.
@@ -31,11 +33,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ibl_dr.core.conventions import SUN_RADIUS_DEG, pixel_directions
+from ibl_dr.core.conventions import pixel_directions
 from ibl_dr.core.envmap import rotate_azimuth
 from ibl_dr.core.hdr import read_hdr_with_report
 from ibl_dr.evaluate.frames import SkyState, true_lighting
 from ibl_dr.mitsuba import wrappers as R
+from ibl_dr.mitsuba.build import sun_disc_dict
 from ibl_dr.offline.capture_sun import detect_sun
 from ibl_dr.offline.cie import CIE_HEIGHT, CIE_TYPES, cie_sky_map
 from ibl_dr.offline.sky import horizontal_sky_irradiance
@@ -43,9 +46,6 @@ from ibl_dr.offline.sun_removal import remove_sun
 from ibl_dr.scene.sun import sun_position
 from ibl_dr.scene.weather import direct_to_diffuse
 
-#: Distance (m) of the sun's disc emitter: far beyond any scene, inside the perspective sensor's
-#: far clip (10 km) and small enough for float32 ray offsets.
-SUN_DISTANCE_M = 5000.0
 SKY_KINDS = ("sunsky", "hdri", "cie")
 
 
@@ -66,28 +66,6 @@ def _horizontal_irradiance(L: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- sun disc
-
-
-def sun_disc_dict(l, Pd) -> dict:
-    """A Mitsuba ``disk`` area emitter at :data:`SUN_DISTANCE_M` along ``l`` (unit, to the sun)
-    whose irradiance at normal incidence is ``Pd`` (RGB) over the solar disc (module
-    docstring); black BSDF, so nothing reflects off it."""
-
-    mi = R.mi()
-    l = _unit(l)
-    r = np.radians(SUN_RADIUS_DEG)
-    L_sun = np.asarray(Pd, dtype=np.float64) / (np.pi * np.sin(r) ** 2)
-    radius = SUN_DISTANCE_M * np.tan(r)
-    up = [0.0, 1.0, 0.0] if abs(l[1]) < 0.99 else [1.0, 0.0, 0.0]
-    to_world = mi.ScalarTransform4f().look_at(
-        origin=(l * SUN_DISTANCE_M).tolist(), target=[0.0, 0.0, 0.0], up=up
-    ) @ mi.ScalarTransform4f().scale([radius, radius, 1.0])
-    return {
-        "type": "disk",
-        "to_world": to_world,
-        "emitter": {"type": "area", "radiance": {"type": "rgb", "value": L_sun.tolist()}},
-        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
-    }
 
 
 def _lights(sky: dict | None, sun: dict | None) -> dict:

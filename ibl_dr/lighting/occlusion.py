@@ -62,6 +62,25 @@ def _model_and_objects(scene):
     return full, np.array([i.startswith(MS.VIRTUAL_PREFIX) for i in R.shape_ids(full)])
 
 
+def past_the_objects(hits, blocked, o, d, full, real_mscene):
+    """What each ray ``(o, d)`` ``(N, 3)`` sees without the virtual objects, as
+    :class:`ibl_dr.mitsuba.wrappers.RayHits` of ``real_mscene`` (the model alone): its own
+    first hit ``hits`` in ``full`` (model and objects) where that is no object (``blocked``
+    ``(N,)`` false: the same surface either way), a ray cast into the model alone where it
+    is. Shape indices are ``real_mscene``'s."""
+    real_ids = R.shape_ids(real_mscene)
+    to_real = np.array([real_ids.index(i) if i in real_ids else -1 for i in R.shape_ids(full)])
+    past = R.cast_rays(real_mscene, o[blocked], d[blocked])
+    idx = np.where(hits.shape_index >= 0, to_real[np.maximum(hits.shape_index, 0)], -1)
+    out = {}
+    for k in ("valid", "position", "normal", "distance", "back"):
+        a = getattr(hits, k).copy()
+        a[blocked] = getattr(past, k)
+        out[k] = a
+    idx[blocked] = past.shape_index
+    return R.RayHits(shape_index=idx, **out)
+
+
 def stratified_cosine_rays(p: np.ndarray, n: np.ndarray, rays: int, seed: int, eps=1e-4):
     """Origins and directions ``(N·rays, 3)`` of ``rays`` cosine-distributed directions about
     each unit normal ``n`` ``(N, 3)`` from ``p`` (offset ``eps`` along ``n``): one Fibonacci
@@ -169,7 +188,12 @@ class LightExchange:
         for u, V, iv, y, rho in zip(
             self.used, so.V, so.real_vertex, so.real_position, so.real_albedo, strict=True
         ):
-            dist, row = tree.query(y) if len(y) else (np.zeros(0), np.zeros(0, int))
+            # bounded: a hit far from every pixel is not looked for (inf, row N), not matched
+            dist, row = (
+                tree.query(y, distance_upper_bound=1.5 * step)
+                if len(y)
+                else (np.zeros(0), np.zeros(0, int))
+            )
             ok = dist < 1.5 * step
             shape = (len(V), len(self.pixels))
             C = [
@@ -280,7 +304,7 @@ def object_light_exchange(
     o, d = stratified_cosine_rays(p, n, rays, seed)
     hits = R.cast_rays(full, o, d)
     blocked = hits.valid & virtual[np.maximum(hits.shape_index, 0)]
-    real = R.cast_rays(real_mscene, o, d)  # what each ray sees without the objects
+    real = past_the_objects(hits, blocked, o, d, full, real_mscene)
     idx = source_index(scene, real, d, surface_id, far, surface_remap(scene, real_mscene))
     n_src = 2 * surface_id.size + len(scene.surfaces)
     row = np.repeat(np.arange(len(p)), rays)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibl_dr.core.conventions import MITSUBA_FROM_GL_CAMERA
+from ibl_dr.core.conventions import MITSUBA_FROM_GL_CAMERA, SUN_RADIUS_DEG
 from ibl_dr.core.geometry import TriangleMesh
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.scene.spec import Albedo, Camera, Scene, surface_mesh, virtual_mesh
@@ -218,3 +218,33 @@ def sun_emitter_dict(l, Pd) -> dict:
     em = R.directional_emitter_dict(l)
     em["irradiance"] = {"type": "rgb", "value": [float(x) for x in Pd]}
     return em
+
+
+#: Distance (m) of the sun's disc emitter: far beyond any scene, inside the perspective sensor's
+#: far clip (10 km) and small enough for float32 ray offsets.
+SUN_DISTANCE_M = 5000.0
+
+
+def sun_disc_dict(l, Pd) -> dict:
+    """A Mitsuba ``disk`` area emitter at :data:`SUN_DISTANCE_M` along ``l`` (unit, to the sun)
+    of angular radius :data:`~ibl_dr.core.conventions.SUN_RADIUS_DEG` and uniform radiance
+    ``Pd / (π sin² r)``, so its irradiance at normal incidence is exactly ``Pd`` (RGB); seen by
+    camera rays, sampled by Mitsuba's emitter sampling; black BSDF, so nothing reflects off
+    it."""
+
+    mi = R.mi()
+    l = np.asarray(l, dtype=np.float64)
+    l = l / np.linalg.norm(l)
+    r = np.radians(SUN_RADIUS_DEG)
+    L_sun = np.asarray(Pd, dtype=np.float64) / (np.pi * np.sin(r) ** 2)
+    radius = SUN_DISTANCE_M * np.tan(r)
+    up = [0.0, 1.0, 0.0] if abs(l[1]) < 0.99 else [1.0, 0.0, 0.0]
+    to_world = mi.ScalarTransform4f().look_at(
+        origin=(l * SUN_DISTANCE_M).tolist(), target=[0.0, 0.0, 0.0], up=up
+    ) @ mi.ScalarTransform4f().scale([radius, radius, 1.0])
+    return {
+        "type": "disk",
+        "to_world": to_world,
+        "emitter": {"type": "area", "radiance": {"type": "rgb", "value": L_sun.tolist()}},
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+    }

@@ -193,12 +193,19 @@ class RayHits:
 
 def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
     """``scene.ray_intersect`` for numpy rays ``(N, 3)``; shape indices follow
-    ``scene.shapes()`` order."""
+    ``scene.shapes()`` order. Every output comes from one kernel launch (``dr.eval`` of them
+    together: read one by one, each would trace the rays again)."""
     m = mi()
+    dr = drjit()
     o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
     ray = m.Ray3f(point3f(o), vector3f(directions))
     si = scene.ray_intersect(ray)
-    valid = np.array(si.is_valid(), dtype=bool)
+    valid_j = si.is_valid()
+    idx_j = dr.full(m.Int32, -1, dr.width(valid_j))
+    for k, shape in enumerate(scene.shapes()):
+        idx_j = dr.select(si.shape == m.ShapePtr(shape), k, idx_j)
+    dr.eval(valid_j, si.p, si.sh_frame.n, si.n, si.t, idx_j)
+    valid = np.array(valid_j, dtype=bool)
     p = to_numpy(si.p).astype(np.float64)
     n = to_numpy(si.sh_frame.n).astype(np.float64)
     n_geo = to_numpy(si.n).astype(np.float64)  # geometric normal, not flipped
@@ -207,9 +214,7 @@ def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
     flip = np.sum(n * directions, axis=1) > 0
     n[flip] *= -1
     t = np.array(si.t, dtype=np.float64)
-    idx = np.full(valid.shape[0], -1, dtype=np.int64)
-    for k, shape in enumerate(scene.shapes()):
-        idx[np.array(si.shape == m.ShapePtr(shape), dtype=bool)] = k
+    idx = np.array(idx_j, dtype=np.int64)
     idx[~valid] = -1
     p[~valid] = np.nan
     n[~valid] = 0.0
@@ -223,8 +228,10 @@ def diffuse_reflectance(scene, origins: np.ndarray, directions: np.ndarray) -> n
     m = mi()
     o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
     si = scene.ray_intersect(m.Ray3f(point3f(o), vector3f(directions)))
-    rho = si.bsdf().eval_diffuse_reflectance(si, si.is_valid())
-    return np.where(np.array(si.is_valid(), bool)[:, None], to_numpy(rho).astype(np.float64), 0.0)
+    valid = si.is_valid()
+    rho = si.bsdf().eval_diffuse_reflectance(si, valid)
+    drjit().eval(valid, rho)  # one launch for both
+    return np.where(np.array(valid, bool)[:, None], to_numpy(rho).astype(np.float64), 0.0)
 
 
 def equirect_rays(position, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -290,16 +297,19 @@ def _chunks(n_points: int, spp: int):
 
 def cosine_rays(points, normals, spp: int, seed: int, eps: float = 1e-4):
     """Cosine-weighted hemisphere rays about ``normals`` from ``points`` (each repeated ``spp``
-    times); returns ``(ray, sampler)``."""
+    times, ray ``i·spp + j`` the ``j``-th of point ``i``); returns ``(ray, sampler)``. The
+    repetition is a gather inside the kernel, not an ``N·spp`` array in numpy."""
     m = mi()
+    dr = drjit()
     n = len(points)
     sampler = m.load_dict({"type": "independent"})
     sampler.seed(seed, n * spp)
-    idx = np.repeat(np.arange(n), spp)
-    nrm = vector3f(normals[idx])
+    idx = dr.arange(m.UInt32, n * spp) // spp
+    nrm = dr.gather(m.Vector3f, vector3f(normals), idx)
     frame = m.Frame3f(nrm)
     d = frame.to_world(m.warp.square_to_cosine_hemisphere(sampler.next_2d()))
-    o = point3f(points[idx] + eps * normals[idx])
+    p = np.asarray(points, dtype=np.float64) + eps * np.asarray(normals, dtype=np.float64)
+    o = dr.gather(m.Point3f, point3f(p), idx)
     return m.Ray3f(o, d), sampler
 
 
@@ -342,7 +352,9 @@ def hemisphere_escape(
     pts = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     ray, _ = cosine_rays(pts, nrm, spp, seed)
-    escaped = ~np.array(scene.ray_test(ray), dtype=bool)
+    hit = scene.ray_test(ray)
+    drjit().eval(hit, ray.d)  # one launch for both
+    escaped = ~np.array(hit, dtype=bool)
     d = to_numpy(ray.d).astype(np.float64)
     return d.reshape(len(pts), spp, 3), escaped.reshape(len(pts), spp)
 

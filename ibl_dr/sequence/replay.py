@@ -18,6 +18,7 @@ measurements: docs/SEQUENCE.md.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import logging
 import math
@@ -295,27 +296,44 @@ class ReplayOptions:
 
 
 def replay(scene_path, seq_path, out, options: ReplayOptions | None = None, *, offline=None,
-           progress: bool = True, on_frame=None) -> dict:  # fmt: skip
+           progress: bool = True, on_frame=None,
+           augmenter: Augmenter | None = None) -> dict:  # fmt: skip
     """Replay the sequence at ``seq_path`` on the scene at ``scene_path`` into ``out`` (module
     docstring) with ``options`` (default :class:`ReplayOptions`'s) and the offline maps in
     ``offline`` (default the scene's); returns the summary (also ``out/replay.json``).
     ``on_frame``: called with each CSV row (a dict) once it is written. The evaluated frames
-    (EXR sequences with ``truth.csv``) are not counted in the fps."""
+    (EXR sequences with ``truth.csv``) are not counted in the fps. ``augmenter``: one already
+    made for this scene and maps with ``options.augment`` (its per-sun maps are reused, it is
+    left open; several sequences replayed in one session), else a new one."""
 
     options = options or ReplayOptions()
     scene = load_scene(scene_path)
+    offline = Path(offline) if offline else default_offline_dir(scene.name)
+    if augmenter is not None:
+        _check_augmenter(augmenter, scene, offline, options.augment)
     seq = read_sequence(seq_path, scene=scene)
     if options.evaluate_at and (seq.encoding != "exr" or not seq.truth):
         raise ValueError(
             f"{seq.root}: evaluation needs an EXR sequence with truth.csv (ibl-dr sequence)"
         )
-    offline = Path(offline) if offline else default_offline_dir(scene.name)
     out = Path(out)
     _clear_outputs(out)
     run = _Replay(scene, seq, out, options, on_frame)
-    summary = json_safe(run.run(offline, progress, sequence=str(Path(seq_path))))
+    summary = json_safe(run.run(offline, progress, sequence=str(Path(seq_path)),
+                                augmenter=augmenter))  # fmt: skip
     write_json_atomic(out / "replay.json", summary)
     return summary
+
+
+def _check_augmenter(aug: Augmenter, scene, offline: Path, options: AugmentOptions) -> None:
+    """A ValueError unless ``aug`` was made for ``scene``, the maps in ``offline`` and
+    ``options``."""
+    if Path(aug.scene.file).resolve() != Path(scene.file).resolve():
+        raise ValueError(f"replay: the augmenter is for {aug.scene.file}, not {scene.file}")
+    if aug.offline_dir.resolve() != offline.resolve():
+        raise ValueError(f"replay: the augmenter reads {aug.offline_dir}, not {offline}")
+    if aug.options != options:
+        raise ValueError("replay: the augmenter's options differ from options.augment")
 
 
 class _Replay:
@@ -338,7 +356,7 @@ class _Replay:
         self.t_clock0 = None  # the pacing clock: moved on by the evaluations' time
         self.rows = self.vid = self.win = None
 
-    def run(self, offline: Path, progress: bool, *, sequence: str) -> dict:
+    def run(self, offline: Path, progress: bool, *, sequence: str, augmenter=None) -> dict:
         """Replay every frame (Ctrl-C stops between two frames); returns the summary."""
         from tqdm import tqdm
 
@@ -349,7 +367,8 @@ class _Replay:
         try:
             stop.install()
             self._open_outputs()
-            with Augmenter(self.scene, offline, self.o.augment) as aug:
+            made = augmenter or Augmenter(self.scene, offline, self.o.augment)
+            with contextlib.nullcontext(made) if augmenter else made as aug:
                 if self.o.realtime:  # pre-roll: the first frame's sun maps, before the clock
                     _warm(aug, self.seq, self.hw)
                 t_wall0 = self.t_clock0 = time.perf_counter()
