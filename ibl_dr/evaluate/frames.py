@@ -94,10 +94,17 @@ def _sky_map(state: SkyState, height: int) -> np.ndarray:
     )
 
 
-@functools.lru_cache(maxsize=32)
 def _baked_sky(state: SkyState) -> np.ndarray:
-    """The state's ``sunsky`` sky (sun off, ``sky_scale`` 1) at :data:`BAKE_HEIGHT` rows."""
-    return _sky_map(dataclasses.replace(state, sun_scale=1.0, sky_scale=1.0), BAKE_HEIGHT)
+    """The state's ``sunsky`` sky (sun off, ``sky_scale`` 1) at :data:`BAKE_HEIGHT` rows,
+    read-only (shared by the emitter and the truth of one state)."""
+    return _unit_sky(dataclasses.replace(state, sun_scale=1.0, sky_scale=1.0))
+
+
+@functools.lru_cache(maxsize=8)
+def _unit_sky(state: SkyState) -> np.ndarray:
+    sky = _sky_map(state, BAKE_HEIGHT)
+    sky.flags.writeable = False
+    return sky
 
 
 def _sun_irradiance(state: SkyState) -> np.ndarray:
@@ -106,7 +113,7 @@ def _sun_irradiance(state: SkyState) -> np.ndarray:
     return _unit_sun(dataclasses.replace(state, sun_scale=1.0, sky_scale=1.0))
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=8)
 def _unit_sun(state: SkyState) -> np.ndarray:
     l = np.asarray(state.l, dtype=np.float64)
     sun = MS.sunsky_dict(

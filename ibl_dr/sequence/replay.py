@@ -367,8 +367,11 @@ class _Replay:
         try:
             stop.install()
             self._open_outputs()
-            made = augmenter or Augmenter(self.scene, offline, self.o.augment)
-            with contextlib.nullcontext(made) if augmenter else made as aug:
+            if augmenter is not None:  # the caller's: left open
+                ctx = contextlib.nullcontext(augmenter)
+            else:
+                ctx = Augmenter(self.scene, offline, self.o.augment)
+            with ctx as aug:
                 if self.o.realtime:  # pre-roll: the first frame's sun maps, before the clock
                     _warm(aug, self.seq, self.hw)
                 t_wall0 = self.t_clock0 = time.perf_counter()
