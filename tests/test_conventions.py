@@ -40,6 +40,46 @@ def test_pixel_round_trip_and_axes():
     np.testing.assert_allclose(d[0, 0], C.UP, atol=1e-12)
 
 
+def _nearest_texel_reference(d, H, W):
+    rr, cc = C.pixel_from_direction(d, H, W)
+    return np.clip(np.round(rr), 0, H - 1).astype(int) * W + np.mod(np.round(cc), W).astype(int)
+
+
+@pytest.mark.parametrize("H", [8, 256])
+def test_compiled_texel_lookups_equal_the_convention(H):
+    # random lengths, the poles, the seam at u = 0 and texel centres (exact ties of the rounding)
+    from ibl_dr.core import kernels
+
+    W = 2 * H
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(200_000, 3)) * rng.uniform(1e-3, 1e3, size=(200_000, 1))
+    d[:4] = [[0, 1, 0], [0, -1, 0], [0, 0, -1], [1e-9, 0.3, -1]]
+    d[4 : 4 + H * W] = C.pixel_directions(H, W).reshape(-1, 3)
+    out = np.empty(len(d), np.int64)
+    kernels.nearest_texel(d, H, W, out)
+    ref = _nearest_texel_reference(d, H, W)
+    differ = out != ref  # libm and numpy's SIMD arccos/arctan2 may differ in the last ulp
+    assert differ.mean() < 1e-5
+    assert np.all(np.abs(out[differ] // W - ref[differ] // W) <= 1)
+    # points seen from a capture point, against the farthest hit of their texel
+    c = np.array([0.5, 1.5, -2.0])
+    far = rng.uniform(1.0, 20.0, size=(H, W))
+    far[0] = np.inf
+    p = c + d[:50_000] / np.linalg.norm(d[:50_000], axis=1, keepdims=True) * rng.uniform(
+        0, 25, size=(50_000, 1)
+    )
+    p[:3] = [c, [np.nan, 0, 0], [np.inf, 0, 0]]
+    out = np.empty(len(p), np.int64)
+    kernels.texel_of_points(p, c, far, out)
+    v = p - c
+    dist = np.linalg.norm(v, axis=1)
+    ok = np.isfinite(dist) & (dist > 0)
+    t = _nearest_texel_reference(np.where(ok[:, None], v, 1.0), H, W)
+    ref = np.where(ok & (dist <= far.ravel()[t] * 1.01 + 0.01), t, -1)
+    assert np.all(out[:3] == -1)
+    assert (out != ref).mean() < 1e-4
+
+
 @pytest.mark.parametrize("shape", [(3, 7), (64, 64), (64, 100), (1, 2)])
 def test_wrong_aspect_is_rejected(shape):
     with pytest.raises(ValueError, match="equirectangular"):

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ibl_dr.augment.augmenter import Augmenter
 from ibl_dr.cli.offline import ensure_offline
 from ibl_dr.core import gl as G
 from ibl_dr.core.io import json_safe, write_figure, write_json_atomic, write_text_atomic
@@ -268,6 +269,45 @@ def sun_move(scene, off: Path) -> list[Figure]:
     ]
 
 
+def sun_step(scene, off: Path, *, steps: int = 6, step_s: float = 150.0) -> list[Figure]:
+    """The per-sun update of an :class:`~ibl_dr.augment.augmenter.Augmenter` when the sun steps
+    ``step_s`` seconds of its path (~0.6°: past the sharp maps' 0.5° threshold, inside the smooth
+    terms' 2°): the estimate's inputs, the relight and probe bases, the light exchange's sun terms,
+    the planner's shadow tests, the shadow volumes. Each frame at a new sun is timed against the
+    same frame again at that sun (nothing to update), paired; steps that rebuilt the smooth
+    terms are left out and counted. Goal ≤ 50 ms (median)."""
+    aug = Augmenter(scene, off)
+    t0 = pd.Timestamp(scene.capture.time) + pd.Timedelta(hours=1)
+    sun = sun_position(scene.site, t0.isoformat())
+    frame = _model_frame(aug.estimator, sun)
+    aug.frame(frame, sun)  # the smooth terms of this sun, and every first-use cost
+    smooth = (aug.estimator.smooth_cache, aug.relighter.smooth_cache)
+    moved, still, rebuilt = [], [], 0
+    for k in range(1, steps + 1):
+        s = sun_position(scene.site, (t0 + pd.Timedelta(seconds=k * step_s)).isoformat())
+        misses = [c.misses for c in smooth]
+        t = time.perf_counter()
+        aug.frame(frame, s)
+        t_moved = time.perf_counter() - t
+        if [c.misses for c in smooth] != misses:
+            rebuilt += 1
+            continue
+        t = time.perf_counter()
+        aug.frame(frame, s)
+        still.append(time.perf_counter() - t)
+        moved.append(t_moved)
+    aug.close()
+    ta, tb = np.array(moved), np.array(still)
+    step_deg = float(np.degrees(np.arccos(np.clip(s.direction @ sun.direction, -1, 1)))) / steps
+    update = float(np.median(ta - tb)) * 1e3 if len(ta) else float("nan")
+    detail = {"steps": len(ta), "step_deg": round(step_deg, 3), "smooth_rebuilds_left_out": rebuilt}
+    return [
+        Figure("sun_step_update", update, "ms", "≤ 50 ms", update <= 50.0, detail=detail),
+        Figure("sun_step_frame_moved", float(np.median(ta)) * 1e3, "ms"),
+        Figure("sun_step_frame_still", float(np.median(tb)) * 1e3, "ms"),
+    ]
+
+
 def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 7) -> list[Figure]:
     """A Mitsuba render of the scene's camera view through :func:`ibl_dr.mitsuba.wrappers.render`
     against raw ``mi.render`` + the same conversion to numpy; goal ≤ 10 % overhead."""
@@ -496,6 +536,7 @@ def run(*, quick: bool = False, scenes=("courtyard", "parking")) -> list[Figure]
         extra += realtime_render(scene, off, repeats=10 if quick else 30)
         if not quick:
             extra += sun_move(scene, off) + wrapper_overhead(scene) + offline_figures(off)
+        extra += sun_step(scene, off, steps=3 if quick else 6)
         extra += sequence_frame(scene, repeats=1 if quick else 3)
         figs += [dataclasses.replace(f, name=f"{name}.{f.name}") for f in extra]
     figs += env_relight(repeats=5 if quick else 20)

@@ -400,3 +400,42 @@ def cluster_sums(R, C, S, NL, B, I, Pa, Pd, tau, three, lab, out):
             out[2, k, q] += wg * g
             out[3, k, q] += wc * z
             out[4, k, q] += wg * z
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _texel(x, y, z, n, H, W):
+    """Flat index ``row·W + col`` of the equirect texel nearest direction ``(x, y, z)`` of length
+    ``n`` (:func:`ibl_dr.core.conventions.pixel_from_direction`, rounded half to even)."""
+    u = math.atan2(x, -z) / (2.0 * math.pi)
+    u = u - math.floor(u)
+    v = math.acos(min(max(y / n, -1.0), 1.0)) / math.pi
+    r = min(max(int(np.rint(v * (H - 1))), 0), H - 1)
+    c = int(np.rint(u * W - 0.5)) % W
+    return r * W + c
+
+
+@njit(cache=True, error_model="numpy")
+def nearest_texel(d, H, W, out):
+    """``out[i]``: the flat index of the ``(H, W)`` equirect texel nearest direction ``d[i]``
+    (``(N, 3)``, any non-zero length) — ``round(row)·W + round(col) mod W`` of
+    :func:`ibl_dr.core.conventions.pixel_from_direction`, in one pass."""
+    for i in range(d.shape[0]):
+        x, y, z = d[i, 0], d[i, 1], d[i, 2]
+        out[i] = _texel(x, y, z, math.sqrt(x * x + y * y + z * z), H, W)
+
+
+@njit(cache=True, error_model="numpy")
+def texel_of_points(p, c, far, out):
+    """``out[i]``: the flat index of the texel through which the capture point ``c`` ``(3,)``
+    sees point ``p[i]`` (``(N, 3)``), −1 where the point is farther than ``far`` ``(H, W)``
+    (the farthest hit over that texel's footprint, 1 % + 1 cm slack) or not a finite point
+    (:func:`ibl_dr.offline.transport.texel_of_points`)."""
+    H, W = far.shape
+    for i in range(p.shape[0]):
+        x, y, z = p[i, 0] - c[0], p[i, 1] - c[1], p[i, 2] - c[2]
+        n = math.sqrt(x * x + y * y + z * z)
+        out[i] = -1
+        if n > 0 and n < math.inf:
+            t = _texel(x, y, z, n, H, W)
+            if n <= far[t // W, t % W] * 1.01 + 0.01:
+                out[i] = t

@@ -227,7 +227,7 @@ class LightExchange:
             lit = c > 0
             if lit.any():
                 o = p[lit] + 1e-4 * n[lit]
-                s = ~R.cast_rays(self.mscene, o, np.broadcast_to(l, o.shape)).valid
+                s = ~R.blocked(self.mscene, o, np.broadcast_to(l, o.shape))
                 np.add.at(g, row[lit], c[lit] * s)
             out["g"].append(g / self.rays)
         return out
@@ -437,9 +437,9 @@ class SelfOcclusion:
                     continue
                 o = p[lit] + 1e-4 * n[lit]
                 d = np.broadcast_to(l, o.shape)
-                s = ~R.cast_rays(self.mscene, o, d).valid
+                s = ~R.blocked(self.mscene, o, d)
                 if lost:  # sunlit without the objects, in their shadow with them
-                    s = ~s & ~R.cast_rays(self.real_mscene, o, d).valid
+                    s = ~s & ~R.blocked(self.real_mscene, o, d)
                 np.add.at(g, iv[lit], (-1.0 if lost else 1.0) * (c[lit] * s)[:, None] * rho[lit])
             out.append((g / self.rays).astype(np.float32))
         return out

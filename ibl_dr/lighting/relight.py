@@ -296,6 +296,7 @@ class SunRelighter:
             )
         self.cache = O.SunMapCache(self._compute, threshold_deg=threshold_deg)
         self.smooth_cache = O.SunMapCache(self._smooth, threshold_deg=smooth_threshold_deg)
+        self._footprint = None  # the capture point's footprint hits, made on the first sun
         self._overcast_sky = None  # (L̂, a) of the CIE overcast sky, made on first use
         self._overcast_basis = None  # (the basis it was made from, the overcast basis)
 
@@ -330,9 +331,14 @@ class SunRelighter:
         if np.degrees(np.arccos(np.clip(l @ m.l_capture, -1, 1))) <= self.cache.threshold_deg:
             return capture_basis(m, sky=self.sky, model=self.model)
         H, W = m.surface.shape
+        if self._footprint is None:  # the model's, for every sun: only shadow rays per sun
+            self._footprint = O.footprint_hits(
+                self.scene, height=H, width=W, sub=self.sub, mscene=self.mscene
+            )
         s = O.footprint_sun_visibility(
-            self.scene, l, height=H, width=W, sub=self.sub, mscene=self.mscene
-        )
+            self.scene, l, height=H, width=W, sub=self.sub, mscene=self.mscene,
+            hits=self._footprint,
+        )  # fmt: skip
         self._s = s  # the guide of b's filter when the smooth terms are traced for this l
         b, shape, c = self.smooth_cache.get(l)  # the nearest earlier sun's, within its threshold
         return relight_basis(m.rho, c, s, m.normal, l, shape, m.surface, b=b, model=self.model)

@@ -29,11 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibl_dr.core.conventions import pixel_from_direction
 from ibl_dr.core.envmap import sh9_basis, sh9_irradiance
 from ibl_dr.lighting.relight import RelightBasis, relight
 from ibl_dr.mitsuba import wrappers as R
-from ibl_dr.offline.transport import real_scene, texel_of_points
+from ibl_dr.offline.transport import nearest_texel, real_scene, texel_of_points
 from ibl_dr.scene.spec import ProbeRegion, Scene
 
 log = logging.getLogger(__name__)
@@ -121,12 +120,7 @@ def source_index(scene: Scene, hits, d: np.ndarray, surface_id: np.ndarray, far,
 
     H, W = surface_id.shape
     n_tex = H * W
-    rr, cc = pixel_from_direction(d, H, W)
-    sky_idx = (
-        n_tex
-        + np.clip(np.round(rr), 0, H - 1).astype(int) * W
-        + np.mod(np.round(cc), W).astype(int)
-    )
+    sky_idx = n_tex + nearest_texel(d, H, W)
     tex = texel_of_points(scene, np.where(hits.valid[:, None], hits.position, 0.0), far)
     srf = np.where(hits.valid, remap[hits.shape_index], -1)
     seen = (tex >= 0) & (surface_id.ravel()[np.maximum(tex, 0)] == srf)

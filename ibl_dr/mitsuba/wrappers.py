@@ -222,6 +222,23 @@ def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
     return RayHits(valid=valid, position=p, normal=n, distance=t, shape_index=idx, back=back)
 
 
+def hit_distance(scene, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Distance ``(N,)`` (m, inf where the ray escapes) to each ray's first hit: the ``distance``
+    of :func:`cast_rays` for numpy rays ``(N, 3)`` with nothing else read back."""
+    m = mi()
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
+    si = scene.ray_intersect(m.Ray3f(point3f(o), vector3f(directions)))
+    return np.array(drjit().select(si.is_valid(), si.t, np.inf), dtype=np.float64)
+
+
+def blocked(scene, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Whether each ray ``(N, 3)`` hits anything (``scene.ray_test``: an any-hit query, no hit
+    record): the ``valid`` of :func:`cast_rays` at a fraction of its cost, for shadow rays."""
+    m = mi()
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
+    return np.array(scene.ray_test(m.Ray3f(point3f(o), vector3f(directions))), dtype=bool)
+
+
 def diffuse_reflectance(scene, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """The BSDF's diffuse reflectance ``(N, 3)`` at each ray's first hit (textures, vertex
     colours evaluated there by Mitsuba; 0 where the ray misses)."""
@@ -374,7 +391,6 @@ def sun_visibility(
     ``disc_rays = 1``: one ray to the disc centre (binary, the paper's); more: uniform samples over
     the solar disc of angular radius ``sun_radius_deg`` (fractional penumbrae). Points whose
     normal faces away from the sun are *not* zeroed here (``max(n·l, 0)`` does that)."""
-    m = mi()
     pts = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
@@ -394,9 +410,7 @@ def sun_visibility(
         b = np.cross(l, t)
         d = local[:, :1] * t + local[:, 1:2] * b + local[:, 2:3] * l
     o = pts[idx] + 1e-4 * nrm[idx]
-    ray = m.Ray3f(point3f(o), vector3f(np.asarray(d)))
-    blocked = np.array(scene.ray_test(ray), dtype=bool).reshape(n, k)
-    return 1.0 - blocked.mean(axis=1)
+    return 1.0 - blocked(scene, o, np.asarray(d)).reshape(n, k).mean(axis=1)
 
 
 def directional_emitter_dict(l: np.ndarray, irradiance: float = 1.0) -> dict:

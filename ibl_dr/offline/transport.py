@@ -12,10 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ibl_dr.core import kernels
 from ibl_dr.core.conventions import (
+    check_equirect_shape,
     direction_from_uv,
     pixel_directions,
-    pixel_from_direction,
     row_theta_bounds,
 )
 from ibl_dr.mitsuba import build as MS
@@ -135,6 +136,17 @@ def camera_gbuffer(scene: Scene, *, mscene=None, check_inside: bool = True) -> G
     return _gbuffer(mscene, scene, o, d, (h, w))
 
 
+def footprint_directions(height: int, width: int, sub: int) -> np.ndarray:
+    """``(H·W·sub², 3)`` unit directions, ``sub × sub`` per texel spread evenly in ``u`` and in
+    ``cos θ`` over its cell (equal solid angle each), texel by texel in row-major order."""
+    lo, hi = row_theta_bounds(height)
+    f = (np.arange(sub) + 0.5) / sub
+    i, j, a, b = np.meshgrid(np.arange(height), np.arange(width), f, f, indexing="ij")
+    cos_t = np.cos(lo)[i] + b * (np.cos(hi)[i] - np.cos(lo)[i])
+    v = np.arccos(np.clip(cos_t, -1, 1)) / np.pi
+    return direction_from_uv((j + a) / width, v).reshape(-1, 3)
+
+
 def footprint_distance_range(
     scene: Scene, *, height: int, width: int, sub: int = 4, mscene=None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -145,18 +157,35 @@ def footprint_distance_range(
     distance alone cannot tell whether a point is seen through that texel."""
 
     mscene = mscene or real_scene(scene)
-    lo, hi = row_theta_bounds(height)
-    f = (np.arange(sub) + 0.5) / sub
-    i, j, a, b = np.meshgrid(np.arange(height), np.arange(width), f, f, indexing="ij")
-    u = (j + a) / width
-    cos_t = np.cos(lo)[i] + b * (np.cos(hi)[i] - np.cos(lo)[i])
-    v = np.arccos(np.clip(cos_t, -1, 1)) / np.pi
-    d = direction_from_uv(u, v).reshape(-1, 3)
-    hits = R.cast_rays(
-        mscene, np.broadcast_to(np.asarray(scene.capture.position_m, float), d.shape), d
-    )
-    t = hits.distance.reshape(height, width, sub * sub)
+    d = footprint_directions(height, width, sub)
+    o = np.broadcast_to(np.asarray(scene.capture.position_m, float), d.shape)
+    t = R.hit_distance(mscene, o, d).reshape(height, width, sub * sub)
     return t.min(axis=-1), t.max(axis=-1)
+
+
+@dataclass(frozen=True)
+class FootprintHits:
+    """Where the capture point's footprint rays (:func:`footprint_directions`) first hit the
+    model: ``valid`` ``(H, W, sub²)`` bool, ``position``, ``normal`` ``(n_valid, 3)`` of the
+    valid ones (m; unit, facing the capture point). They depend on the model alone: a caller
+    that traces the footprint's sun visibility for many suns keeps them."""
+
+    valid: np.ndarray
+    position: np.ndarray
+    normal: np.ndarray
+
+
+def footprint_hits(
+    scene: Scene, *, height: int, width: int, sub: int = 4, mscene=None
+) -> FootprintHits:
+    """The :class:`FootprintHits` of the capture point's ``(H, W)`` footprints, ``sub × sub``
+    rays each."""
+    mscene = mscene or real_scene(scene)
+    d = footprint_directions(height, width, sub)
+    o = np.broadcast_to(np.asarray(scene.capture.position_m, dtype=np.float64), d.shape)
+    hits = R.cast_rays(mscene, o, d)
+    ok = hits.valid
+    return FootprintHits(ok.reshape(height, width, sub * sub), hits.position[ok], hits.normal[ok])
 
 
 # --------------------------------------------------------------------------- lighting maps
@@ -213,10 +242,7 @@ def sky_visibility(
         d, esc = R.hemisphere_escape(
             mscene, p[a : a + chunk], n[a : a + chunk], spp=rays, seed=seed + a
         )
-        row, col = pixel_from_direction(d, H, W)
-        r = np.clip(np.round(row), 0, H - 1).astype(int)
-        c = np.mod(np.round(col), W).astype(int)
-        Lhat = shape[r, c] * esc[..., None]
+        Lhat = shape.reshape(-1, 3)[nearest_texel(d, H, W)] * esc[..., None]
         vals[a : a + chunk] = np.pi * Lhat.mean(axis=1)
     out[m] = vals
     return out
@@ -304,19 +330,27 @@ def sun_bounce_basis(
     )
 
 
+def nearest_texel(d: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Flat index ``row·W + col`` ``S`` of the ``(H, W)`` env-map texel nearest each direction
+    ``S + (3,)`` (:func:`ibl_dr.core.conventions.pixel_from_direction`, rounded; one compiled
+    pass, :func:`ibl_dr.core.kernels.nearest_texel`)."""
+    check_equirect_shape(height, width)
+    d = np.asarray(d, dtype=np.float64)
+    out = np.empty(d.shape[:-1], dtype=np.int64)
+    kernels.nearest_texel(np.ascontiguousarray(d.reshape(-1, 3)), height, width, out.reshape(-1))
+    return out
+
+
 def texel_of_points(scene: Scene, points: np.ndarray, far: np.ndarray) -> np.ndarray:
     """Index ``row·W + col`` of the env-map texel through which the capture point sees each point
     ``(N, 3)``, or −1 where the point is hidden from it (farther than the farthest hit over that
-    texel's footprint, ``far`` ``(H, W)``)."""
-    H, W = far.shape
-    v = np.asarray(points, dtype=np.float64) - np.asarray(scene.capture.position_m, float)
-    dist = np.linalg.norm(v, axis=1)
-    ok = np.isfinite(dist) & (dist > 0)
-    rr, cc = pixel_from_direction(np.where(ok[:, None], v, 1.0), H, W)
-    ri = np.clip(np.round(rr), 0, H - 1).astype(int)
-    ci = np.mod(np.round(cc), W).astype(int)
-    seen = ok & (dist <= far[ri, ci] * 1.01 + 0.01)
-    return np.where(seen, ri * W + ci, -1)
+    texel's footprint, ``far`` ``(H, W)``) or not a finite point; one compiled pass
+    (:func:`ibl_dr.core.kernels.texel_of_points`)."""
+    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.empty(len(p), dtype=np.int64)
+    c = np.asarray(scene.capture.position_m, dtype=np.float64)
+    kernels.texel_of_points(p, c, np.ascontiguousarray(far, dtype=np.float64), out)
+    return out
 
 
 def lookup_envmap_at(
@@ -353,11 +387,9 @@ def _gather_rays(mscene, scene: Scene, p, n, far, shape, rays: int, seed: int):
         ray, _ = R.cosine_rays(p[a:b], n[a:b], rays, seed + a)
         d = R.to_numpy(ray.d).astype(np.float64)
         hits = R.cast_rays(mscene, R.to_numpy(ray.o).astype(np.float64), d)
-        row, col = pixel_from_direction(d, H, W)
-        r = np.clip(np.round(row), 0, H - 1).astype(int)
-        c = np.mod(np.round(col), W).astype(int)
         esc = ~hits.valid
-        sky_term[a:b] = np.pi * (shape[r, c] * esc[:, None]).reshape(b - a, rays, 3).mean(axis=1)
+        Lhat = shape.reshape(-1, 3)[nearest_texel(d, H, W)]
+        sky_term[a:b] = np.pi * (Lhat * esc[:, None]).reshape(b - a, rays, 3).mean(axis=1)
         tex = texel_of_points(scene, np.where(hits.valid[:, None], hits.position, 0.0), far)
         hit_tex[a:b] = np.where(hits.valid, tex, -1).reshape(b - a, rays)
         hit_srf[a:b] = np.where(hits.valid, remap[hits.shape_index], -1).reshape(b - a, rays)
@@ -508,25 +540,30 @@ class SunMapCache:
 
 
 def footprint_sun_visibility(
-    scene: Scene, l: np.ndarray, *, height: int, width: int, sub: int = 4, mscene=None
+    scene: Scene,
+    l: np.ndarray,
+    *,
+    height: int,
+    width: int,
+    sub: int = 4,
+    mscene=None,
+    hits: FootprintHits | None = None,
 ) -> np.ndarray:
     """Fraction of each texel's footprint that sees the sun ``(H, W)`` (0 on sky): ``sub × sub``
     rays over the texel's cell, each followed by a shadow ray toward ``l`` from where it hits.
+    ``hits``: the footprint's :func:`footprint_hits` when the caller keeps them (then only the
+    shadow rays are traced).
 
     A texel on a shadow edge is partly lit; its centre ray alone would call it lit or dark."""
 
     mscene = mscene or real_scene(scene)
-    lo, hi = row_theta_bounds(height)
-    f = (np.arange(sub) + 0.5) / sub
-    i, j, a, b = np.meshgrid(np.arange(height), np.arange(width), f, f, indexing="ij")
-    cos_t = np.cos(lo)[i] + b * (np.cos(hi)[i] - np.cos(lo)[i])
-    d = direction_from_uv((j + a) / width, np.arccos(np.clip(cos_t, -1, 1)) / np.pi)
-    d = d.reshape(-1, 3)
-    o = np.broadcast_to(np.asarray(scene.capture.position_m, dtype=np.float64), d.shape)
-    hits = R.cast_rays(mscene, o, d)
-    vis = np.zeros(len(d))
-    ok = hits.valid
-    vis[ok] = R.sun_visibility(mscene, hits.position[ok], hits.normal[ok], l)
-    cnt = ok.reshape(height, width, sub * sub).sum(axis=-1)
-    tot = vis.reshape(height, width, sub * sub).sum(axis=-1)
-    return np.where(cnt > 0, tot / np.maximum(cnt, 1), 0.0)
+    if hits is None:
+        hits = footprint_hits(scene, height=height, width=width, sub=sub, mscene=mscene)
+    if hits.valid.shape != (height, width, sub * sub):
+        raise ValueError(
+            f"footprint hits of shape {hits.valid.shape}, expected {(height, width, sub * sub)}"
+        )
+    vis = np.zeros(hits.valid.shape)
+    vis[hits.valid] = R.sun_visibility(mscene, hits.position, hits.normal, l)
+    cnt = hits.valid.sum(axis=-1)
+    return np.where(cnt > 0, vis.sum(axis=-1) / np.maximum(cnt, 1), 0.0)
