@@ -128,3 +128,33 @@ def test_render_takes_any_non_negative_seed():
     np.testing.assert_allclose(big, 0.5, rtol=1e-6)  # a constant sky: every sample is 0.5
     with pytest.raises(ValueError, match="seed"):
         R.render(scene, spp=1, seed=-1)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.uint32])
+def test_arrays_for_drjit_are_aligned_copies(dtype):
+    x = np.arange(3 * 1001, dtype=np.float64).reshape(1001, 3)[:, 1]  # a strided view
+    for n in (1, 7, 1001):
+        a = R.aligned(x[:n], dtype)
+        assert a.ctypes.data % R.ALIGNMENT == 0 and a.flags.c_contiguous and a.dtype == dtype
+        np.testing.assert_array_equal(a, x[:n].astype(dtype))
+
+
+def test_the_same_ray_query_on_new_arrays_runs_the_same_kernel(courtyard):
+    # Dr.Jit compiles an input's alignment into the kernel: arrays numpy placed anywhere must
+    # not give a new kernel (a compile, and a miss of the on-disk cache in the next process)
+    import drjit as dr
+
+    ms = MS.build(courtyard)
+    rng = np.random.default_rng(0)
+    hashes = set()
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for n in (1000, 1003, 1010, 1017):
+            o = np.tile(courtyard.capture.position_m, (n, 1)) + rng.normal(0, 1e-3, (n, 3))
+            d = rng.normal(size=(n, 3))
+            dr.kernel_history()  # clears it
+            R.blocked(ms, o[1:], d[1:])  # views that start 24 bytes into numpy's buffers
+            hashes |= {k["hash"] for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT}
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert len(hashes) == 1

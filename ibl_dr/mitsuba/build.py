@@ -51,18 +51,18 @@ def mesh_shape(mesh: TriangleMesh, name: str, bsdf, *, vertex_color=None):
         has_vertex_texcoords=mesh.uv is not None,
     )
     p = mi.traverse(shape)
-    p["vertex_positions"] = mi.Float(np.asarray(mesh.vertices, np.float32).ravel())
-    p["faces"] = mi.UInt32(np.asarray(mesh.faces, np.uint32).ravel())
+    p["vertex_positions"] = mi.Float(R.aligned(np.ravel(mesh.vertices)))
+    p["faces"] = mi.UInt32(R.aligned(np.ravel(mesh.faces), np.uint32))
     if mesh.normals is not None:
-        p["vertex_normals"] = mi.Float(np.asarray(mesh.normals, np.float32).ravel())
+        p["vertex_normals"] = mi.Float(R.aligned(np.ravel(mesh.normals)))
     if mesh.uv is not None:
         # Mitsuba's bitmap lookup has v pointing down the image; flip so v grows upward.
         uv = np.asarray(mesh.uv, np.float64).copy()
         uv[:, 1] = -uv[:, 1]
-        p["vertex_texcoords"] = mi.Float(uv.astype(np.float32).ravel())
+        p["vertex_texcoords"] = mi.Float(R.aligned(uv.ravel()))
     p.update()
     if vertex_color is not None:
-        shape.add_attribute("vertex_color", 3, np.asarray(vertex_color, np.float32).ravel())
+        shape.add_attribute("vertex_color", 3, R.aligned(np.ravel(vertex_color)))
     return shape
 
 

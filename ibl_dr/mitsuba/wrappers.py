@@ -44,18 +44,35 @@ def to_numpy(x) -> np.ndarray:
     return a
 
 
+#: Byte boundary the arrays handed to Dr.Jit start on (:func:`aligned`).
+ALIGNMENT = 64
+
+
+def aligned(x, dtype=np.float32) -> np.ndarray:
+    """``x`` as a C-contiguous array of ``dtype`` (same shape) whose data start on a
+    :data:`ALIGNMENT`-byte boundary, for Dr.Jit. Dr.Jit reads numpy memory in place and compiles
+    each input pointer's alignment into the kernel: arrays numpy happened to place off a 32-byte
+    boundary give another kernel for the same code, so a kernel missed the in-memory and on-disk
+    caches by chance (every new scene, every new process)."""
+    x = np.asarray(x, dtype=dtype)
+    item = x.dtype.itemsize
+    buf = np.empty(x.size + ALIGNMENT // item, dtype=dtype)
+    off = (-buf.ctypes.data % ALIGNMENT) // item
+    out = buf[off : off + x.size].reshape(x.shape)
+    out[...] = x
+    return out
+
+
 def vector3f(a: np.ndarray):
-    """numpy ``(N, 3)`` → ``mi.Vector3f``."""
-    m = mi()
-    a = np.ascontiguousarray(a, dtype=np.float32)
-    return m.Vector3f(a[:, 0], a[:, 1], a[:, 2])
+    """numpy ``(N, 3)`` → ``mi.Vector3f`` (each component :func:`aligned`)."""
+    a = np.asarray(a)
+    return mi().Vector3f(*(aligned(a[:, k]) for k in range(3)))
 
 
 def point3f(a: np.ndarray):
-    """numpy ``(N, 3)`` → ``mi.Point3f``."""
-    m = mi()
-    a = np.ascontiguousarray(a, dtype=np.float32)
-    return m.Point3f(a[:, 0], a[:, 1], a[:, 2])
+    """numpy ``(N, 3)`` → ``mi.Point3f`` (each component :func:`aligned`)."""
+    a = np.asarray(a)
+    return mi().Point3f(*(aligned(a[:, k]) for k in range(3)))
 
 
 def bitmap(img: np.ndarray):
@@ -94,8 +111,8 @@ def _register_equirect_sensor() -> None:
             res = self.film().size()
             self._H, self._W = int(res[1]), int(res[0])
             lo, hi = row_theta_bounds(self._H)
-            self._cos_lo = m.Float(np.cos(lo).astype(np.float32))
-            self._cos_hi = m.Float(np.cos(hi).astype(np.float32))
+            self._cos_lo = m.Float(aligned(np.cos(lo)))
+            self._cos_hi = m.Float(aligned(np.cos(hi)))
 
         def _direction(self, s):
             y = s.y * self._H

@@ -224,9 +224,9 @@ def albedo_bsdf(scene, rho_env: np.ndarray, far: np.ndarray, *, fallback=(0.5, 0
             "origin": mi.ScalarPoint3f(*scene.capture.position_m),
         }
     )
-    bsdf.dist = mi.Float(np.where(np.isfinite(far), far, 3.0e38).astype(np.float32).ravel())
+    bsdf.dist = mi.Float(R.aligned(np.where(np.isfinite(far), far, 3.0e38).ravel()))
     rho = np.where(np.isfinite(rho_env), rho_env, np.asarray(fallback, dtype=np.float64))
-    bsdf.data = mi.TensorXf(np.ascontiguousarray(rho, dtype=np.float32))
+    bsdf.data = mi.TensorXf(R.aligned(rho))
     bsdf.fallback = mi.Color3f(*[float(x) for x in fallback])
     return bsdf
 
