@@ -199,20 +199,23 @@ def source_vector(layout: ProbeLayout, surface_map: np.ndarray, sky_map: np.ndar
 
 
 def gather(layout: ProbeLayout, source: np.ndarray, probes: np.ndarray | None = None) -> np.ndarray:
-    """SH coefficients ``(P', 9, 3)`` of the probes ``probes`` (all by default) from a source
-    vector: ``L_lm = Σ_j Yw_j,lm · source[index_j]`` — the paper's per-probe gather."""
+    """SH coefficients ``(P', 9, C)`` of the probes ``probes`` (all by default) from a source
+    vector ``(n_source, C)``: ``L_lm = Σ_j Yw_j,lm · source[index_j]`` — the paper's per-probe
+    gather (one batched matrix product over the probes)."""
     idx = layout.index if probes is None else layout.index[probes]
-    return np.einsum("pmc,mk->pkc", source[idx], layout.Yw, optimize=True)
+    return np.matmul(layout.Yw.T, source[idx])
 
 
 def lighting_basis(layout: ProbeLayout, basis: RelightBasis) -> tuple[np.ndarray, np.ndarray]:
     """``(A, B)``, each ``(P, 9, 3)``: the probes' SH coefficients per unit ``Pa`` and per unit
-    ``Pd`` for the sun of ``basis`` (gathers of its ``a`` and ``d`` maps; the sky texels belong to
-    ``A``)."""
+    ``Pd`` for the sun of ``basis`` (one gather of its ``a`` and ``d`` maps side by side; the sky
+    texels belong to ``A``)."""
     zero = np.zeros_like(basis.sky)
-    A = gather(layout, source_vector(layout, basis.a, basis.sky))
-    B = gather(layout, source_vector(layout, basis.d, zero))
-    return A, B
+    source = np.concatenate(
+        [source_vector(layout, basis.a, basis.sky), source_vector(layout, basis.d, zero)], axis=1
+    )
+    AB = gather(layout, source)
+    return AB[..., :3], AB[..., 3:]
 
 
 # --------------------------------------------------------------------------- the volume

@@ -263,14 +263,12 @@ class FrameEstimator:
         if self.smooth_cache.misses > misses:
             return B  # everything was just traced for this l
 
-        if self._real is None:
-            self._real = MS.build(self.scene)
         r, q = self.rows, self.cols
         p, n = self.maps.position[r, q], self.maps.normal[r, q]
         if self.groups is not None:
-            s = group_sun_visibility(self.scene, self.maps, self.groups, l)
+            s = group_sun_visibility(self.scene, self.maps, self.groups, l, mscene=self._mscene())
         else:
-            s = R.sun_visibility(self._real, p, n, l, disc_rays=self.disc_rays, seed=self.seed)
+            s = R.sun_visibility(self._mscene(), p, n, l, disc_rays=self.disc_rays, seed=self.seed)
         return dataclasses.replace(B, l=np.asarray(l, dtype=np.float64), s=s, n_dot_l=n @ l)
 
     def _compute_smooth(self, l: np.ndarray) -> SampleBasis:
@@ -286,10 +284,15 @@ class FrameEstimator:
             smooth_k=self.smooth_k,
         )
         if self.groups is not None:  # sun visibility averaged over each footprint's pixels
-            B = dataclasses.replace(
-                B, s=group_sun_visibility(self.scene, self.maps, self.groups, B.l)
-            )
+            s = group_sun_visibility(self.scene, self.maps, self.groups, B.l, mscene=self._mscene())
+            B = dataclasses.replace(B, s=s)
         return B
+
+    def _mscene(self):
+        """The real-scene Mitsuba scene for the shadow rays, built on first use."""
+        if self._real is None:
+            self._real = MS.build(self.scene)
+        return self._real
 
     def reset_draws(self) -> None:
         """Restart the per-frame sample draws from ``seed`` (the next frames draw what a fresh

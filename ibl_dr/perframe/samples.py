@@ -261,15 +261,19 @@ def footprint_groups(
     return FootprintGroups(texel=uniq[keep], pixels=pixels, count=cnt, rows=rep // w, cols=rep % w)
 
 
-def group_sun_visibility(scene, maps: CameraMaps, groups: FootprintGroups, l) -> np.ndarray:
-    """Share of each group's pixels that see the sun ``l`` ``(G,)`` (one shadow ray each)."""
+def group_sun_visibility(
+    scene, maps: CameraMaps, groups: FootprintGroups, l, *, mscene=None
+) -> np.ndarray:
+    """Share of each group's pixels that see the sun ``l`` ``(G,)`` (one shadow ray each);
+    ``mscene``: the real-scene Mitsuba scene when the caller keeps one (built here otherwise)."""
 
     valid = groups.pixels >= 0
     px = groups.pixels[valid]
     p = maps.position.reshape(-1, 3)[px]
     n = maps.normal.reshape(-1, 3)[px]
     s = np.zeros(groups.pixels.shape)
-    s[valid] = R.sun_visibility(MS.build(scene), p, n, np.asarray(l, dtype=np.float64))
+    mscene = mscene if mscene is not None else MS.build(scene)
+    s[valid] = R.sun_visibility(mscene, p, n, np.asarray(l, dtype=np.float64))
     return s.sum(axis=1) / groups.count
 
 
