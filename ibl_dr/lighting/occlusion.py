@@ -214,11 +214,14 @@ class LightExchange:
         ``Pa`` and per unit ``Pd`` (``"seen_a"``, ``"seen_d"``, ``"lost_a"``, ``"lost_d"``, each
         ``(N, 3)``) and, per object, ``g`` ``(N,)`` = 1/M·Σ max(n_i·l, 0)·s(h_i)."""
 
-        a = source_vector(layout, basis.a, basis.sky)
-        d = source_vector(layout, basis.d, np.zeros_like(basis.sky))
+        ad = np.concatenate(  # per unit Pa and per unit Pd side by side: one product each
+            [source_vector(layout, basis.a, basis.sky),
+             source_vector(layout, basis.d, np.zeros_like(basis.sky))], axis=1,
+        )  # fmt: skip
+        seen, lost = self.seen @ ad, self.hidden @ ad
         out = {
-            "seen_a": self.seen @ a, "seen_d": self.seen @ d,
-            "lost_a": self.hidden @ a, "lost_d": self.hidden @ d, "g": [],
+            "seen_a": seen[:, :3], "seen_d": seen[:, 3:],
+            "lost_a": lost[:, :3], "lost_d": lost[:, 3:], "g": [],
         }  # fmt: skip
         l = np.asarray(basis.l, np.float64) / np.linalg.norm(basis.l)
         for row, p, n in zip(self.hit_row, self.hit_position, self.hit_normal, strict=True):
