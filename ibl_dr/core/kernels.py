@@ -1,8 +1,11 @@
 """Compiled inner loops (numba) of the per-frame stages: the consensus hypotheses and score
 (:mod:`ibl_dr.perframe.consensus`), the IRLS refinement (:mod:`ibl_dr.perframe.irls`) and the
 cluster sums of the jackknife (:mod:`ibl_dr.perframe.uncertainty`), the env-map relight of
-:mod:`ibl_dr.lighting.relight` and the resolve of a supersampled render
-(:mod:`ibl_dr.render.composite`).
+:mod:`ibl_dr.lighting.relight`, the resolve of a supersampled render
+(:mod:`ibl_dr.render.composite`), and the env-map texel lookups of ray directions and of points
+seen from the capture point (:func:`ibl_dr.offline.transport.nearest_texel`,
+:func:`~ibl_dr.offline.transport.texel_of_points`; ``tests/test_conventions.py`` checks them
+against :func:`ibl_dr.core.conventions.pixel_from_direction`).
 
 Each estimate kernel does what the numpy function it names does — those stay as the readable
 reference, and ``tests/test_estimate.py`` checks the two agree — in one pass over the samples
