@@ -208,15 +208,20 @@ class RayHits:
     back: np.ndarray
 
 
+def rays(origins: np.ndarray, directions: np.ndarray):
+    """``mi.Ray3f`` from numpy ``directions`` ``(N, 3)`` and ``origins`` ``(N, 3)`` or ``(3,)``."""
+    d = np.asarray(directions)
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), d.shape)
+    return mi().Ray3f(point3f(o), vector3f(d))
+
+
 def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
     """``scene.ray_intersect`` for numpy rays ``(N, 3)``; shape indices follow
     ``scene.shapes()`` order. Every output comes from one kernel launch (``dr.eval`` of them
     together: read one by one, each would trace the rays again)."""
     m = mi()
     dr = drjit()
-    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
-    ray = m.Ray3f(point3f(o), vector3f(directions))
-    si = scene.ray_intersect(ray)
+    si = scene.ray_intersect(rays(origins, directions))
     valid_j = si.is_valid()
     idx_j = dr.full(m.Int32, -1, dr.width(valid_j))
     for k, shape in enumerate(scene.shapes()):
@@ -242,26 +247,20 @@ def cast_rays(scene, origins: np.ndarray, directions: np.ndarray) -> RayHits:
 def hit_distance(scene, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Distance ``(N,)`` (m, inf where the ray escapes) to each ray's first hit: the ``distance``
     of :func:`cast_rays` for numpy rays ``(N, 3)`` with nothing else read back."""
-    m = mi()
-    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
-    si = scene.ray_intersect(m.Ray3f(point3f(o), vector3f(directions)))
+    si = scene.ray_intersect(rays(origins, directions))
     return np.array(drjit().select(si.is_valid(), si.t, np.inf), dtype=np.float64)
 
 
 def blocked(scene, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Whether each ray ``(N, 3)`` hits anything (``scene.ray_test``: an any-hit query, no hit
     record): the ``valid`` of :func:`cast_rays` at a fraction of its cost, for shadow rays."""
-    m = mi()
-    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
-    return np.array(scene.ray_test(m.Ray3f(point3f(o), vector3f(directions))), dtype=bool)
+    return np.array(scene.ray_test(rays(origins, directions)), dtype=bool)
 
 
 def diffuse_reflectance(scene, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """The BSDF's diffuse reflectance ``(N, 3)`` at each ray's first hit (textures, vertex
     colours evaluated there by Mitsuba; 0 where the ray misses)."""
-    m = mi()
-    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), directions.shape)
-    si = scene.ray_intersect(m.Ray3f(point3f(o), vector3f(directions)))
+    si = scene.ray_intersect(rays(origins, directions))
     valid = si.is_valid()
     rho = si.bsdf().eval_diffuse_reflectance(si, valid)
     drjit().eval(valid, rho)  # one launch for both
