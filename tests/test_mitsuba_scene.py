@@ -158,3 +158,36 @@ def test_the_same_ray_query_on_new_arrays_runs_the_same_kernel(courtyard):
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert len(hashes) == 1
+
+
+@pytest.mark.parametrize("n", [*range(1, 41), 64, 128, 256, 512, 1024, 2048])
+def test_stratified_count_is_the_count_multijitter_takes(n):
+    sampler = R.mi().load_dict({"type": "multijitter", "sample_count": n})
+    assert R.stratified_count(n) == sampler.sample_count()
+    assert R.hemisphere_spp(n) >= n
+
+
+def test_stratified_hemisphere_irradiance_is_less_noisy_and_its_error_calibrated(courtyard):
+    """Under a constant sky (radiance 1) the courtyard's walls hide part of each ground and wall
+    point's hemisphere: a discontinuous integrand, where stratified rays still beat independent
+    ones. The error against a 2 × 4096-ray reference, over ~1000 points: its mean square must be
+    well under the independent rays' (measured 0.2–0.5× at 64 rays), and the reported standard
+    error must describe it (RMS of error/SE near 1; 2.4 without the calibration, the plain
+    σ/√n of stratified samples)."""
+    sky = {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}
+    ms = MS.build(courtyard, emitter=sky)
+    g = envmap_gbuffer(courtyard, height=32, width=64)
+    m = ~g.sky
+    p, n = g.position[m].astype(np.float64), g.normal[m].astype(np.float64)
+    ref = np.mean(
+        [R.hemisphere_irradiance(ms, p, n, spp=4096, seed=50 + k)[0] for k in range(2)], axis=0
+    )
+    E_s, se_s = R.hemisphere_irradiance(ms, p, n, spp=64, seed=1)
+    E_i, se_i = R.hemisphere_irradiance(ms, p, n, spp=64, seed=1, stratified=False)
+    mse_s, mse_i = np.mean((E_s - ref) ** 2), np.mean((E_i - ref) ** 2)
+    assert mse_s < 0.6 * mse_i
+    for E, se in ((E_s, se_s), (E_i, se_i)):
+        ok = se[:, 1] > 0
+        z = (E - ref)[ok, 1] / se[ok, 1]
+        assert ok.sum() > 0.5 * len(p)
+        assert 0.75 < np.sqrt(np.mean(z**2)) < 1.35

@@ -17,6 +17,7 @@ from ibl_dr.offline.albedo import inverse_gi, naive_albedo, smooth_irradiance
 from ibl_dr.offline.job import pd_from_shadows
 from ibl_dr.offline.sky import complete_sky, fit_sky, sunsky_sky_map
 from ibl_dr.offline.transport import SunMapCache
+from ibl_dr.scene.spec import load_scene
 from ibl_dr.scene.sun import direction_from_angles
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -112,6 +113,33 @@ def test_open_ground_sky_weight_is_one_and_bounce_zero(tmp_path):
     assert np.abs(b[m]).max() < 1e-6  # nothing for the sun to bounce off onto the ground
     s = O.shadow_map(ms, g, sp)
     assert np.all(s[m] == 1.0)
+
+
+@pytest.mark.mitsuba
+def test_sky_weight_from_rays_cast_once_equals_casting_them_per_sky():
+    """The relighter casts the sky weight's rays once and gathers each sky shape over them
+    (:func:`ibl_dr.offline.transport.escaped_rays`, :func:`~ibl_dr.offline.transport.gather_hits`):
+    the same rays as casting per sky, so the same ``c`` to rounding, for two different shapes."""
+    scene = load_scene(ROOT / "scenes" / "courtyard")
+    H, W = 32, 64
+    ms = O.real_scene(scene)
+    g = O.envmap_gbuffer(scene, height=H, width=W, mscene=ms)
+    _, far = O.footprint_distance_range(scene, height=H, width=W, mscene=ms)
+    alb = {s.name: [0.2 + 0.1 * k, 0.3, 0.4] for k, s in enumerate(scene.surfaces)}
+    escaped = O.escaped_rays(ms, g, rays=32)
+    gather = O.gather_hits(ms, scene, g, far, rays=8)
+    for l in ([0.3, 0.8, -0.52], [-0.6, 0.3, 0.74]):
+        l = np.array(l) / np.linalg.norm(l)
+        shape, _ = O.normalised_sky(sunsky_sky_map(l, H, W, turbidity=3.0))
+        V = O.sky_visibility(ms, g, sky_shape=shape, rays=32)
+        np.testing.assert_array_equal(escaped.visibility(shape), V)
+        c = O.sky_weight_fast(ms, scene, g, far, alb, sky_shape=shape, rays=8, visibility=V)
+        c2 = O.sky_weight_fast(ms, scene, g, far, alb, sky_shape=shape, rays=8, visibility=V,
+                               gather=gather)  # fmt: skip
+        np.testing.assert_allclose(c2, c, rtol=1e-12, atol=1e-15)
+        assert np.ptp(c[~g.sky]) > 0.1  # walls and ground differ: the test compares something
+    with pytest.raises(ValueError, match="visibility"):
+        O.sky_weight_fast(ms, scene, g, far, alb, sky_shape=shape, rays=8, gather=gather)
 
 
 @pytest.mark.mitsuba

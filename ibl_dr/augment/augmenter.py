@@ -103,7 +103,7 @@ class AugmentOptions:
     darkening: str = "normal"
     plan: bool = True
     occlusion: str | bool | None = "radiance"
-    bounce_spp: int = 32
+    bounce_spp: int = 16
     ambient: str = "volume"
     M: int = 512
     probe_spacing: tuple | None = None

@@ -276,7 +276,7 @@ class SunRelighter:
         model: str = "3term",
         threshold_deg: float = 0.5,
         smooth_threshold_deg: float = 2.0,
-        b_spp: int = 64,
+        b_spp: int = 32,
         c_rays: int = 32,
         sub: int = 2,
     ):
@@ -298,6 +298,7 @@ class SunRelighter:
         self.smooth_cache = O.SunMapCache(self._smooth, threshold_deg=smooth_threshold_deg)
         self._footprint = None  # the capture point's footprint hits, made on the first sun
         self._overcast_sky = None  # (L̂, a) of the CIE overcast sky, made on first use
+        self._sky_rays = None  # (EscapedRays, GatherHits) of the sky weight, cast on first use
         self._overcast_basis = None  # (the basis it was made from, the overcast basis)
 
     def basis(self, l) -> RelightBasis:
@@ -314,11 +315,7 @@ class SunRelighter:
         if self._overcast_sky is None:
             m = self.maps
             shape = cie_sky_map(1, (0.0, 1.0, 0.0), (1.0, 1.0, 1.0), height=m.surface.shape[0])
-            V = O.sky_visibility(self.mscene, self.g, sky_shape=shape, rays=4 * self.c_rays)
-            c = O.sky_weight_fast(
-                self.mscene, self.scene, self.g, self.far, m.surface_albedo, sky_shape=shape,
-                rays=self.c_rays, visibility=V,
-            )  # fmt: skip
+            c = self._sky_weight(shape)
             self._overcast_sky = (shape, np.where(m.surface[..., None], m.rho / np.pi * c, shape))
         if self._overcast_basis is None or self._overcast_basis[0] is not basis:
             shape, a = self._overcast_sky
@@ -343,6 +340,23 @@ class SunRelighter:
         b, shape, c = self.smooth_cache.get(l)  # the nearest earlier sun's, within its threshold
         return relight_basis(m.rho, c, s, m.normal, l, shape, m.surface, b=b, model=self.model)
 
+    def _sky_weight(self, shape: np.ndarray) -> np.ndarray:
+        """The fast sky weight ``c`` ``(H, W, 3)`` of the normalised sky ``shape`` on the env
+        map's surfaces: the rays cast on the first call, each sky a gather over them
+        (:func:`ibl_dr.offline.transport.escaped_rays`, :func:`~ibl_dr.offline.transport.
+        gather_hits`; the same rays and result as casting them per sky)."""
+        if self._sky_rays is None:
+            self._sky_rays = (
+                O.escaped_rays(self.mscene, self.g, rays=4 * self.c_rays),
+                O.gather_hits(self.mscene, self.scene, self.g, self.far, rays=self.c_rays),
+            )
+        escaped, gather = self._sky_rays
+        return O.sky_weight_fast(
+            self.mscene, self.scene, self.g, self.far, self.maps.surface_albedo,
+            sky_shape=shape, rays=self.c_rays, visibility=escaped.visibility(shape),
+            gather=gather,
+        )  # fmt: skip
+
     def _smooth(self, l: np.ndarray):
         """``(b, sky shape, c)`` for sun ``l``: the path-traced, slowly varying terms."""
 
@@ -355,17 +369,7 @@ class SunRelighter:
             b = EdgeAwareFilter.for_gbuffer(self.g, s=s)(b)
         if self.sky == "shape":
             shape = m.sky.shape(l, height=H)
-            V = O.sky_visibility(self.mscene, self.g, sky_shape=shape, rays=4 * self.c_rays)
-            c = O.sky_weight_fast(
-                self.mscene,
-                self.scene,
-                self.g,
-                self.far,
-                m.surface_albedo,
-                sky_shape=shape,
-                rays=self.c_rays,
-                visibility=V,
-            )
+            c = self._sky_weight(shape)
         else:
             shape, c = O.uniform_sky(H, W), m.c_uniform
         return b, shape, c

@@ -7,6 +7,7 @@ returned is numpy. All radiance is linear Rec.709 RGB in W·m⁻²·sr⁻¹ (``*
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -328,14 +329,35 @@ def _chunks(n_points: int, spp: int):
         yield s, min(n_points, s + step)
 
 
-def cosine_rays(points, normals, spp: int, seed: int, eps: float = 1e-4):
+def stratified_count(n: int) -> int:
+    """The samples per sequence Mitsuba's ``multijitter`` sampler takes for ``n`` (Kensler 2013:
+    an ``r₀ × r₁`` grid, ``r₁ = ⌊√n⌋``, ``r₀ = ⌈n / r₁⌉``): ``n`` itself for 1, 2, 3, 4, 6, 8, 9,
+    12, 16, 64, 256, 1024, … and the next such count above it otherwise (32 → 35)."""
+    n = max(1, int(n))
+    r1 = math.isqrt(n)
+    return r1 * -(-n // r1)
+
+
+def cosine_rays(points, normals, spp: int, seed: int, eps: float = 1e-4, *, strata: int = 0):
     """Cosine-weighted hemisphere rays about ``normals`` from ``points`` (each repeated ``spp``
     times, ray ``i·spp + j`` the ``j``-th of point ``i``); returns ``(ray, sampler)``. The
-    repetition is a gather inside the kernel, not an ``N·spp`` array in numpy."""
+    repetition is a gather inside the kernel, not an ``N·spp`` array in numpy.
+
+    ``strata > 0`` (a divisor of ``spp`` that :func:`stratified_count` keeps): the sampler is
+    Mitsuba's ``multijitter``, every ``strata`` consecutive rays one stratified sequence in each
+    of its dimensions (the ray's direction and every later draw of a path traced from it);
+    ``0``: independent samples."""
     m = mi()
     dr = drjit()
     n = len(points)
-    sampler = m.load_dict({"type": "independent"})
+    if strata:
+        if spp % strata or stratified_count(strata) != strata:
+            raise ValueError(f"cosine_rays: strata {strata} must divide spp {spp} and be a "
+                             f"multijitter count ({stratified_count(strata)})")  # fmt: skip
+        sampler = m.load_dict({"type": "multijitter", "sample_count": int(strata)})
+        sampler.set_samples_per_wavefront(int(strata))
+    else:
+        sampler = m.load_dict({"type": "independent"})
     sampler.seed(seed, n * spp)
     idx = dr.arange(m.UInt32, n * spp) // spp
     nrm = dr.gather(m.Vector3f, vector3f(normals), idx)
@@ -346,6 +368,13 @@ def cosine_rays(points, normals, spp: int, seed: int, eps: float = 1e-4):
     return m.Ray3f(o, d), sampler
 
 
+def hemisphere_spp(spp: int) -> int:
+    """The rays per point :func:`hemisphere_irradiance` traces for a request of ``spp``: two
+    stratified sequences of :func:`stratified_count` ``(⌈spp/2⌉)`` (``spp`` itself for 2, 4, 8,
+    16, 32, 128, 512, 2048, …; never fewer)."""
+    return 2 * stratified_count(-(-max(1, int(spp)) // 2))
+
+
 def hemisphere_irradiance(
     scene,
     points: np.ndarray,
@@ -354,27 +383,45 @@ def hemisphere_irradiance(
     spp: int = 256,
     seed: int = 0,
     max_depth: int = 8,
+    stratified: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Irradiance ``E = π·mean L(ω)`` over cosine-weighted directions (W·m⁻², ``(N, 3)``) and its
     standard error, by Mitsuba's ``path`` integrator along each ray (emitters seen directly
     included; delta lights such as the sun only through their bounces, since a sampled ray never
     hits them). ``max_depth`` counts the hemisphere ray's vertex as 1.
+
+    Each point's :func:`hemisphere_spp` ``(spp)`` rays are two independent stratified sequences
+    (:func:`cosine_rays` with ``strata``; at equal rays 2–5× less variance than independent
+    samples here, results/sampling.md). The standard error is the per-point sample
+    variance scaled, per channel, by the ratio of the two sequences' observed spread to it over
+    all points (a stratified mean varies less than ``σ/√n``; that ratio measures by how much).
+    ``stratified=False``: ``spp`` independent rays, standard error ``σ/√n``.
     """
     m = mi()
     dr = drjit()
     pts = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     integrator = m.load_dict({"type": "path", "max_depth": int(max_depth)})
+    n = hemisphere_spp(spp) if stratified else max(1, int(spp))
     E = np.zeros((len(pts), 3))
-    se = np.zeros((len(pts), 3))
-    for a, b in _chunks(len(pts), spp):
-        ray, sampler = cosine_rays(pts[a:b], nrm[a:b], spp, seed * 1_000_003 + a)
+    naive = np.zeros((len(pts), 3))  # sample variance / n
+    spread = np.zeros((len(pts), 3))  # (mean₁ − mean₂)² / 4: the mean's variance, 1 dof
+    for a, b in _chunks(len(pts), n):
+        strata = n // 2 if stratified else 0
+        ray, sampler = cosine_rays(pts[a:b], nrm[a:b], n, seed * 1_000_003 + a, strata=strata)
         L, _, _ = integrator.sample(scene, sampler, ray)
-        v = np.pi * to_numpy(L).astype(np.float64).reshape(b - a, spp, 3)
+        v = np.pi * to_numpy(L).astype(np.float64).reshape(b - a, n, 3)
         dr.sync_thread()
         E[a:b] = v.mean(axis=1)
-        se[a:b] = v.std(axis=1) / np.sqrt(spp)
-    return E, se
+        naive[a:b] = v.var(axis=1, ddof=1) / n if n > 1 else 0.0
+        if stratified:
+            half = v.reshape(b - a, 2, n // 2, 3).mean(axis=2)
+            spread[a:b] = 0.25 * (half[:, 0] - half[:, 1]) ** 2
+    if not stratified:
+        return E, np.sqrt(naive)
+    tot = naive.sum(axis=0)
+    kappa = np.where(tot > 0, spread.sum(axis=0) / np.where(tot > 0, tot, 1.0), 1.0)
+    return E, np.sqrt(kappa * naive)
 
 
 def hemisphere_escape(

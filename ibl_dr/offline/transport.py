@@ -220,6 +220,43 @@ def uniform_sky(height: int, width: int) -> np.ndarray:
     return np.where(d[..., 1:2] > 0, 1.0 / np.pi, 0.0) * np.ones(3)
 
 
+@dataclass(frozen=True)
+class EscapedRays:
+    """Where the cosine rays of :func:`sky_visibility` leave to the sky, cast once for a G-buffer
+    (they do not depend on the sky's shape, so the sun's moves need no ray): ``mask`` ``(H, W)``
+    the points (non-sky texels), ``texel`` ``(N, rays)`` int32 the sky-map texel nearest each
+    escaping ray's direction, −1 for a ray that hits the scene."""
+
+    mask: np.ndarray
+    texel: np.ndarray
+
+    def visibility(self, sky_shape: np.ndarray, *, chunk: int = 16384) -> np.ndarray:
+        """Sky weight without interreflection ``(H, W, 3)`` for the normalised ``sky_shape``
+        ``(H', W', 3)`` of the map the texels index: ``π·mean over rays of L̂(ω)·[escapes]``."""
+        flat = np.concatenate([sky_shape.reshape(-1, 3), np.zeros((1, 3))])  # −1: no sky
+        vals = np.zeros((len(self.texel), 3))
+        for a in range(0, len(self.texel), chunk):
+            vals[a : a + chunk] = np.pi * flat[self.texel[a : a + chunk]].mean(axis=1)
+        out = np.zeros((*self.mask.shape, 3))
+        out[self.mask] = vals
+        return out
+
+
+def escaped_rays(mscene, g: GBuffer, *, rays: int = 256, seed: int = 0, chunk: int = 16384):
+    """:class:`EscapedRays` of ``rays`` cosine rays per non-sky texel of ``g`` (Mitsuba any-hit
+    tests; the sky map's texels are ``g``'s)."""
+    H, W = g.shape
+    m = ~g.sky
+    p, n = _points(g, m)
+    texel = np.full((len(p), rays), -1, dtype=np.int32)
+    for a in range(0, len(p), chunk):
+        d, esc = R.hemisphere_escape(
+            mscene, p[a : a + chunk], n[a : a + chunk], spp=rays, seed=seed + a
+        )
+        texel[a : a + chunk] = np.where(esc, nearest_texel(d, H, W), -1)
+    return EscapedRays(m, texel)
+
+
 def sky_visibility(
     mscene,
     g: GBuffer,
@@ -231,21 +268,11 @@ def sky_visibility(
 ) -> np.ndarray:
     """Sky weight without interreflection ``(H, W, 3)``: ``π·mean over cosine rays of
     L̂(ω)·[ray escapes]``, ``L̂`` the normalised sky shape (uniform 1/π above the horizon by
-    default, the paper's; looked up at the nearest texel)."""
+    default, the paper's; looked up at the nearest texel). For several shapes, cast the rays
+    once (:func:`escaped_rays`) and call :meth:`EscapedRays.visibility` per shape."""
     H, W = g.shape
     shape = uniform_sky(H, W) if sky_shape is None else sky_shape
-    out = np.zeros((H, W, 3))
-    m = ~g.sky
-    p, n = _points(g, m)
-    vals = np.zeros((len(p), 3))
-    for a in range(0, len(p), chunk):
-        d, esc = R.hemisphere_escape(
-            mscene, p[a : a + chunk], n[a : a + chunk], spp=rays, seed=seed + a
-        )
-        Lhat = shape.reshape(-1, 3)[nearest_texel(d, H, W)] * esc[..., None]
-        vals[a : a + chunk] = np.pi * Lhat.mean(axis=1)
-    out[m] = vals
-    return out
+    return escaped_rays(mscene, g, rays=rays, seed=seed, chunk=chunk).visibility(shape)
 
 
 def surface_albedo_means(scene: Scene, g: GBuffer, rho_env: np.ndarray) -> dict:
@@ -372,16 +399,26 @@ def lookup_envmap_at(
     return out
 
 
-def _gather_rays(mscene, scene: Scene, p, n, far, shape, rays: int, seed: int):
-    """Cast ``rays`` cosine rays per point once: returns the sky term ``π·mean L̂·[escaped]``
-    ``(N, 3)``, the env-map texel showing each hit (−1: hidden or sky) and the hit surface
-    (−1: sky), each ``(N, rays)``."""
+@dataclass(frozen=True)
+class GatherHits:
+    """The gather rays of :func:`sky_weight_fast`, cast once (``rays`` cosine rays per point):
+    ``texel`` ``(N, rays)`` int32, the env-map texel that shows each hit (−1: hidden from the
+    capture point, or sky); ``surface`` ``(N, rays)`` int32, the hit surface (−1: sky);
+    ``sky_term`` ``(N, 3)`` ``π·mean L̂·[escaped]`` for the sky shape they were cast with."""
+
+    texel: np.ndarray
+    surface: np.ndarray
+    sky_term: np.ndarray
+
+
+def _gather_rays(mscene, scene: Scene, p, n, far, shape, rays: int, seed: int) -> GatherHits:
+    """Cast ``rays`` cosine rays per point once (:class:`GatherHits`)."""
     H, W = far.shape
     names = [s.name for s in scene.surfaces]
     remap = np.array([names.index(i) for i in R.shape_ids(mscene)] + [-1])
     sky_term = np.zeros((len(p), 3))
-    hit_tex = np.full((len(p), rays), -1, dtype=np.int64)
-    hit_srf = np.full((len(p), rays), -1, dtype=np.int64)
+    hit_tex = np.full((len(p), rays), -1, dtype=np.int32)
+    hit_srf = np.full((len(p), rays), -1, dtype=np.int32)
     for a in range(0, len(p), 8192):
         b = min(len(p), a + 8192)
         ray, _ = R.cosine_rays(p[a:b], n[a:b], rays, seed + a)
@@ -393,33 +430,31 @@ def _gather_rays(mscene, scene: Scene, p, n, far, shape, rays: int, seed: int):
         tex = texel_of_points(scene, np.where(hits.valid[:, None], hits.position, 0.0), far)
         hit_tex[a:b] = np.where(hits.valid, tex, -1).reshape(b - a, rays)
         hit_srf[a:b] = np.where(hits.valid, remap[hits.shape_index], -1).reshape(b - a, rays)
-    return sky_term, hit_tex, hit_srf
+    return GatherHits(hit_tex, hit_srf, sky_term)
 
 
-def _bounce_operator(hit_tex, hit_srf, rho_s, n_texels: int):
-    """Sparse linear maps of the gathered rays, per channel: ``c = sky + T·c_texels + S·c̄_srf``
-    with ``T`` ``(N, H·W)`` for hits seen through a texel and ``S`` ``(N, n_surfaces)`` for
-    hits hidden from the capture point (they take their surface's mean), entries ``ρ(y)/rays``."""
-    from scipy.sparse import csr_matrix
-
-    n, rays = hit_tex.shape
-    row = np.repeat(np.arange(n), rays)
-    tex, srf = hit_tex.ravel(), hit_srf.ravel()
-    seen, hidden = tex >= 0, (tex < 0) & (srf >= 0)
-    ops = []
-    for ch in range(3):
-        w = rho_s[np.maximum(srf, 0), ch] / rays
-        T = csr_matrix((w[seen], (row[seen], tex[seen])), shape=(n, n_texels))
-        S = csr_matrix((w[hidden], (row[hidden], srf[hidden])), shape=(n, len(rho_s)))
-        ops.append((T, S))
-    return ops
-
-
-def _bounce(sky_term, ops, c_map_flat, srf_mean):
+def _bounce(sky_term, hits: GatherHits, rho_s, c_map_flat, srf_mean, *, chunk: int = 16384):
+    """``c = sky + mean over rays of ρ(y)·c(y)``: ``c(y)`` the texel's that shows the hit ``y``
+    (``c_map_flat`` ``(H·W, 3)``), or the hit surface's mean (``srf_mean``) where the capture
+    point does not see ``y``; sky rays bring nothing here (their part is ``sky_term``)."""
+    n, rays = hits.texel.shape
     out = sky_term.copy()
-    for ch, (T, S) in enumerate(ops):
-        out[:, ch] += T @ c_map_flat[:, ch] + S @ srf_mean[:, ch]
+    rho = np.concatenate([rho_s, np.zeros((1, 3))])  # surface −1: sky
+    for a in range(0, n, chunk):
+        tex, srf = hits.texel[a : a + chunk], hits.surface[a : a + chunk]
+        c_y = np.where((tex >= 0)[..., None], c_map_flat[np.maximum(tex, 0)], srf_mean[srf])
+        out[a : a + chunk] += (rho[srf] * c_y).sum(axis=1) / rays
     return out
+
+
+def gather_hits(mscene, scene: Scene, g: GBuffer, far: np.ndarray, *, rays: int = 64,
+                seed: int = 0) -> GatherHits:  # fmt: skip
+    """The gather rays :func:`sky_weight_fast` casts from ``g``'s non-sky texels (same ``rays``
+    and ``seed``), to pass as its ``gather`` for several skies; their ``sky_term`` is the
+    uniform sky's."""
+    H, W = g.shape
+    p, n = _points(g, ~g.sky)
+    return _gather_rays(mscene, scene, p, n, far, uniform_sky(H, W), rays, seed)
 
 
 def sky_weight_fast(
@@ -438,6 +473,7 @@ def sky_weight_fast(
     query_rays: int = 64,
     visibility: np.ndarray | None = None,
     env_filter=None,
+    gather: GatherHits | None = None,
 ):
     """Fast sky weight ``c`` ``(H, W, 3)``: radiosity on the env-map parameterisation.
 
@@ -449,14 +485,20 @@ def sky_weight_fast(
     With ``query`` (e.g. the camera G-buffer) also returns ``c`` there, by one gather from the
     env-map result: ``(c_env, c_query)``. ``visibility``: the direct sky term
     (:func:`sky_visibility`, with more rays) to use instead of the gathered rays' own;
-    ``env_filter``: a prebuilt :class:`ibl_dr.offline.albedo.EdgeAwareFilter` for ``g``."""
+    ``env_filter``: a prebuilt :class:`ibl_dr.offline.albedo.EdgeAwareFilter` for ``g``;
+    ``gather``: the rays already cast (:func:`gather_hits`; the sky shape, then, only through
+    ``visibility``)."""
 
     H, W = g.shape
     shape = uniform_sky(H, W) if sky_shape is None else sky_shape
     m = ~g.sky
     p, n = _points(g, m)
     rho_s = np.array([albedo[s.name] for s in scene.surfaces], dtype=np.float64)
-    sky_term, hit_tex, hit_srf = _gather_rays(mscene, scene, p, n, far, shape, rays, seed)
+    if gather is None:
+        gather = _gather_rays(mscene, scene, p, n, far, shape, rays, seed)
+    elif visibility is None:
+        raise ValueError("sky_weight_fast: gather= needs visibility= (the sky shape's own term)")
+    sky_term = gather.sky_term
     if visibility is not None:
         # the direct sky term from a separate, larger set of rays (peaked sky shapes need it);
         # the gathered rays then carry only the bounce
@@ -474,10 +516,11 @@ def sky_weight_fast(
             ]
         )
 
-    ops = _bounce_operator(hit_tex, hit_srf, rho_s, H * W)
+    srf_means = np.concatenate([np.zeros((len(rho_s), 3)), np.zeros((1, 3))])  # −1: sky
     for _ in range(bounces):
         c_map[idx_m] = c_est
-        c_est = _bounce(sky_term, ops, c_map, surface_means(c_est))
+        srf_means[:-1] = surface_means(c_est)
+        c_est = _bounce(sky_term, gather, rho_s, c_map, srf_means)
     out = np.zeros((H, W, 3))
     out[m] = c_est
     if smooth_radius > 0:
@@ -487,11 +530,10 @@ def sky_weight_fast(
         return out
     mq = ~query.sky
     pq, nq = _points(query, mq)
-    st, ht, hs = _gather_rays(mscene, scene, pq, nq, far, shape, query_rays, seed + 1)
+    gq = _gather_rays(mscene, scene, pq, nq, far, shape, query_rays, seed + 1)
     cq = np.zeros((*query.shape, 3))
-    cq[mq] = _bounce(
-        st, _bounce_operator(ht, hs, rho_s, H * W), out.reshape(-1, 3), surface_means(out[m])
-    )
+    srf_means[:-1] = surface_means(out[m])
+    cq[mq] = _bounce(gq.sky_term, gq, rho_s, out.reshape(-1, 3), srf_means)
     if smooth_radius > 0:
         cq = EdgeAwareFilter.for_gbuffer(query, radius=smooth_radius)(cq)
     return out, cq
