@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from ibl_dr.augment.augmenter import Augmenter
+from ibl_dr.cli.demo import DEFAULTS as DEMO
 from ibl_dr.cli.offline import ensure_offline
 from ibl_dr.core import gl as G
 from ibl_dr.core.io import json_safe, write_figure, write_json_atomic, write_text_atomic
@@ -342,19 +343,20 @@ def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 7) -> list[Figure]:
     ]
 
 
-def sequence_frame(scene, *, spp: int = 32, repeats: int = 3) -> list[Figure]:
+def sequence_frame(scene, *, spp: int = DEMO["spp"], repeats: int = 3) -> list[Figure]:
     """A sequence frame (the camera view, path depth 8) at the demo's ``spp``: ``sunsky`` baked
-    into an ``envmap`` and a sun disc, rendered light by light (what the frames and references
-    use, :meth:`ibl_dr.evaluate.frames.SkyState.emitter`), against Mitsuba's ``sunsky`` emitter
-    in one render, alternated; goal ≤ 4 s a frame on 2 cores."""
+    into an ``envmap`` and a sun disc, rendered light by light with stratified pixel samples
+    (what the frames use, :func:`ibl_dr.evaluate.frames.render_frame`), against Mitsuba's
+    ``sunsky`` emitter in one render at twice the samples, independent (the demo's frames before:
+    the same noise, results/sampling.md), alternated; goal ≤ 4 s a frame on 2 cores."""
 
     when = pd.Timestamp(scene.capture.time) + pd.Timedelta(hours=1)
     state = SkyState(tuple(sun_position(scene.site, when.isoformat()).direction))
-    sensor = MS.perspective_sensor_dict(scene.camera, spp=spp)
+    sensor = MS.perspective_sensor_dict(scene.camera, spp=2 * spp)
     ms = MS.build(scene, emitter=state.sunsky_emitter(), sensors={"camera": sensor})
     ta, tb = paired_times(
         lambda: render_frame(scene, state, spp=spp, seed=1),
-        lambda: R.render(ms, spp=spp, seed=1),
+        lambda: R.render(ms, spp=2 * spp, seed=1),
         repeats=repeats,
         warmup=1,
     )

@@ -36,7 +36,7 @@ from ibl_dr.sequence.report import write_report
 #: apart, the sun ~0.3° per frame): the clearness of Sand Point's 12 May (pvlib 703165TY.csv,
 #: solar day 132) has the sun coming out of a thick cloud then (beam clearness 0.13 → 0.57,
 #: diffuse 5.2 → 3.4 × the clear sky's).
-DEFAULTS = dict(frames=30, start="14:05", end="14:50", day=132, spp=32)
+DEFAULTS = dict(frames=30, start="14:05", end="14:50", day=132, spp=16)
 #: The demo's scene and output folder.
 DEFAULT_SCENE, DEFAULT_OUT = "scenes/courtyard", default_output_dir("demo")
 #: Under a real captured sky (``[capture.truth] sky = "hdri"``) the window is instead the

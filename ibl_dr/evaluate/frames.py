@@ -126,9 +126,10 @@ def _unit_sun(state: SkyState) -> np.ndarray:
     return E[0]
 
 
-#: How :func:`render_frame` renders (a change re-renders :func:`cached_frame`'s frames): 3 = a
-#: sky of two lights rendered light by light, ``sunsky`` baked (:meth:`SkyState.emitter`).
-FRAME_METHOD = 3
+#: How :func:`render_frame` renders (a change re-renders :func:`cached_frame`'s frames): 4 = a
+#: sky of two lights rendered light by light, ``sunsky`` baked (:meth:`SkyState.emitter`), pixels
+#: sampled by Mitsuba's ``multijitter``.
+FRAME_METHOD = 4
 
 
 def render_frame(
@@ -139,18 +140,24 @@ def render_frame(
     seed: int = 0,
     include_virtual: bool = False,
     max_depth: int = 8,
+    sampler: str = "multijitter",
 ) -> np.ndarray:
     """The scene's camera view ``(H, W, 3)`` path-traced under ``state`` (true albedo).
 
     A sky of two lights (:mod:`ibl_dr.evaluate.skies`: an ``envmap`` and a sun disc) is rendered as
     two images of ``spp/2`` samples each, the sun alone and the sky alone, summed: in one render
     Mitsuba would pick one of the two lights per sample, a coin flip that leaves ≈ 7 % noise
-    on a sunlit pixel at 128 spp (``sunsky`` samples its own sun and sky in one emitter)."""
-    sensor = MS.perspective_sensor_dict(scene.camera, spp=spp)
+    on a sunlit pixel at 128 spp (``sunsky`` samples its own sun and sky in one emitter).
+    ``sampler``: Mitsuba's; ``multijitter`` (Kensler 2013) stratifies each pixel's samples (a
+    frame at 16 spp is as noisy as one of 32 independent samples, results/sampling.md) and
+    takes :func:`~ibl_dr.mitsuba.wrappers.stratified_count` samples per light (≥ ``spp/2``)."""
+    sensor = MS.perspective_sensor_dict(scene.camera, spp=spp, sampler=sampler)
     integrator = {"type": "path", "max_depth": max_depth}
     lights = state.emitter()
     parts = [lights] if "type" in lights or len(lights) < 2 else [{k: v} for k, v in lights.items()]
     n = spp if len(parts) == 1 else max(spp // len(parts), 1)
+    if sampler == "multijitter":
+        n = R.stratified_count(n)
     out = 0.0
     for j, em in enumerate(parts):
         ms = MS.build(scene, emitter=em, sensors={"camera": {**sensor, "sampler": {
