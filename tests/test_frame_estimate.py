@@ -287,12 +287,13 @@ def test_cli_estimate_json_and_text(exact, capsys):
     fe, _, _, _, exr = exact
     assert main(["estimate", str(PARKING), str(exr), "--offline", str(fe.offline_dir)]) == 0
     text = capsys.readouterr().out
-    for line in ("sun: elevation 19.", "Pa  R 0.31", "Pd  R 1.52", "sun_visible True"):
+    for line in ("sun: elevation 19.", "Pa  R 0.31", "Pd  R 1.5", "sun_visible True"):
         assert line in text, text
     # the CLI's estimator corrects for its basis's Monte Carlo noise (b_var, c_var), which this
     # frame — made from the noise-free basis — does not have: a bias of order var/b² ≈ 1e-4
-    pa = [float(x) for x in re.search(r"Pa  R (\S+) .* G (\S+) .* B (\S+) ", text).groups()]
-    np.testing.assert_allclose(pa, PA, rtol=1e-3)
+    for name, truth in (("Pa", PA), ("Pd", PD)):
+        got = re.search(rf"{name}  R (\S+) .* G (\S+) .* B (\S+) ", text).groups()
+        np.testing.assert_allclose([float(x) for x in got], truth, rtol=1e-3)
     assert "condition number" in text and "outlier fraction 0.000" in text and "reason: ok" in text
     r = subprocess.run(
         [

@@ -63,6 +63,24 @@ MODEL_ERROR_NOTE = 0.02
 #: Fewer unsaturated candidates than this in a frame is an error (``estimate``'s default
 #: ``min_samples``).
 _MIN_SAMPLES = 10
+#: The sky choice takes another sky shape only when it fits better by this many standard errors
+#: of Vuong's statistic (one-sided: a shape that fits equally well wins 2.3 % of the time).
+SKY_CHOICE_Z = 2.0
+
+
+def _relative_residuals(I, X, est, model: str) -> np.ndarray:
+    """``(n, 3)`` relative residuals ``(z − ẑ)/ẑ`` of the fit ``est`` on samples ``I`` ``(n, 3)``
+    with packed columns ``X`` (:data:`ibl_dr.perframe.pack.PACK`): ``z = πI/ρ``, ``ẑ = c·Pa +
+    (s·max(n·l, 0) [+ b])·Pd`` (docs/PERFRAME.md); 0 where ``ẑ ≤ 0`` or ``ρ = 0``."""
+    rho = X[PACK.rho].T
+    z = np.divide(np.pi * np.asarray(I, dtype=np.float64), rho, out=np.zeros(rho.shape),
+                  where=rho > 0)  # fmt: skip
+    g = X[PACK.s] * np.maximum(X[PACK.n_dot_l], 0.0)
+    g = g[:, None] + (X[PACK.b].T if model == "3term" else 0.0)
+    Pd = np.where(np.isfinite(est.Pd), est.Pd, 0.0)
+    zh = X[PACK.c].T * est.Pa + g * Pd
+    ok = (zh > 0) & (rho > 0)
+    return np.where(ok, (z - zh) / np.where(ok, zh, 1.0), 0.0)
 
 
 @dataclass(frozen=True)
@@ -165,7 +183,7 @@ class FrameEstimator:
         seed: int = 0,
         threshold_deg: float = 0.5,
         smooth_threshold_deg: float = 2.0,
-        spp: int = 2048,
+        spp: int = 512,
         disc_rays: int = 1,
         check_cache_key: bool = True,
         sampling: str = "footprint",
@@ -386,7 +404,7 @@ class FrameEstimator:
         if not with_sun.sun_visible:  # a sun that fails the rule is no candidate
             del cands[1]
         best = min(range(len(cands)), key=lambda j: (np.median(cands[j][0].rel_noise), j))
-        if best == 0:
+        if best == 0 or not self._fits_better(I_k, cands[best][2], cands[best][0], Xk, own):
             return est, Xk, "measured"
         fit, name, X = cands[best]
         sunny = fit is with_sun
@@ -397,6 +415,23 @@ class FrameEstimator:
         if not sunny:  # the sky-only fit's own note ("only Pa solved") says nothing of this sun
             fit, base = dataclasses.replace(fit, Pd_sigma=est.Pd_sigma), est.reason
         return dataclasses.replace(fit, reason=f"{base}; {why}"), X, name
+
+    def _fits_better(self, I_k, Xa, alt, Xk, own) -> bool:
+        """Whether the fit ``alt`` (columns ``Xa``) fits the samples better than ``own``
+        (columns ``Xk``) beyond their noise: Vuong's (1989) test of two non-nested models on the
+        same samples, ``z = √n·mean(d)/sd(d)`` over the samples' differences ``d`` of squared
+        relative residuals (summed over channels, each residual capped at 4 ``σ̂``, the fit's
+        inlier bound), alternative taken for ``z >`` :data:`SKY_CHOICE_Z`. A near-tie keeps the
+        captured sky: on a clear frame a wrong overcast shape can fit as well within the noise
+        and read ``Pa`` 50 % low (tests/test_own_data.py)."""
+        r_own, r_alt = (
+            _relative_residuals(I_k, Xk, own, self.model),
+            _relative_residuals(I_k, Xa, alt, self.model),
+        )
+        cap = 4.0 * np.maximum(np.maximum(own.rel_noise, alt.rel_noise), 1e-6)
+        d = np.sum(np.minimum(r_own**2, cap**2) - np.minimum(r_alt**2, cap**2), axis=1)
+        sd = d.std(ddof=1)
+        return bool(sd > 0 and np.sqrt(len(d)) * d.mean() / sd > SKY_CHOICE_Z)
 
     def _model_error_dominates(self, est, I_k, Xk, k, sun: SunPosition) -> bool:
         """Whether the model's error between the samples' surfaces (:meth:`_model_sigmas`)
