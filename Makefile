@@ -21,7 +21,7 @@ lint: setup
 	$(BIN)/ruff format --check .
 
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --maxprocesses=4 --dist loadfile
 
 unit: setup
 	$(BIN)/python -m pytest -m "not mitsuba and not gl"

@@ -2,6 +2,7 @@
 reproducible; locally it explores new examples each run. Shared fixtures: the quick offline
 maps of the parking scene (``offline_quick_parking``)."""
 
+import fcntl
 import os
 from pathlib import Path
 
@@ -20,10 +21,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session")
 def offline_quick_parking(tmp_path_factory) -> Path:
-    """The offline maps of ``scenes/parking`` (``profile="quick"``), made once per test session
-    (≈ 20–60 s; needs Mitsuba and GL: mark the tests that use it ``mitsuba`` and ``gl``).
-    Returns the folder; treat it as read-only."""
+    """The offline maps of ``scenes/parking`` (``profile="quick"``), made once per test run —
+    by the first pytest-xdist worker that asks, the others waiting on a file lock (≈ 20–60 s;
+    needs Mitsuba and GL: mark the tests that use it ``mitsuba`` and ``gl``). Returns the
+    folder; treat it as read-only."""
 
-    out = tmp_path_factory.mktemp("offline_quick_parking")
-    run_offline(ROOT / "scenes" / "parking", out, profile="quick", progress=False)
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # shared by the run's workers
+    out = root / "offline_quick_parking"
+    with open(root / "offline_quick_parking.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = root / "offline_quick_parking.done"
+        if not done.is_file():
+            run_offline(ROOT / "scenes" / "parking", out, profile="quick", progress=False)
+            done.touch()
     return out
