@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from helpers import open_ground, yard_capture
 
@@ -18,7 +19,7 @@ from ibl_dr.offline.job import pd_from_shadows
 from ibl_dr.offline.sky import complete_sky, fit_sky, sunsky_sky_map
 from ibl_dr.offline.transport import SunMapCache
 from ibl_dr.scene.spec import load_scene
-from ibl_dr.scene.sun import direction_from_angles
+from ibl_dr.scene.sun import Site, direction_from_angles, sun_beyond, sun_position
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -323,6 +324,84 @@ def test_sun_map_cache_recomputes_only_when_the_sun_moved():
     assert b != a and (cache.hits, cache.misses) == (1, 2)
     with pytest.raises(ValueError):
         SunMapCache(lambda l: 0, threshold_deg=-1)
+
+
+def test_sun_map_cache_takes_maps_made_ahead_only_within_its_threshold():
+    """Maps computed ahead (another thread) are what the next miss returns when its sun is
+    within the threshold of theirs; a miss elsewhere, or after a failed or refused computation,
+    computes its own; one computation at a time (the miss waits for the pending one)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    calls = []
+
+    def compute(l):
+        calls.append(l.copy())
+        if l[0] > 0.99:
+            raise RuntimeError("no maps here")
+        return len(calls)
+
+    cache = SunMapCache(compute, threshold_deg=0.5)
+    l0, ahead = direction_from_angles(30.0, 180.0), direction_from_angles(30.7, 180.0)
+    first = cache.get(l0)
+    with ThreadPoolExecutor(1) as pool:
+        fut = cache.prefetch(pool.submit, lambda l: ahead if l @ l0 > 1 - 1e-12 else None)
+        assert fut is not None and cache.pending
+        assert cache.prefetch(pool.submit, lambda l: ahead) is None  # one pending at a time
+        assert cache.get(direction_from_angles(30.2, 180.0)) == first  # a hit leaves it pending
+        got = cache.get(direction_from_angles(30.6, 180.0))  # 0.1° from the one made ahead
+        assert got == fut.result()[1] == 2 and cache.ahead_used == 1 and not cache.pending
+        assert cache.l @ ahead > 1 - 1e-12  # the maps' own sun, not the miss's
+        # made ahead for a sun the next miss is not near: computed again at the miss
+        cache.prefetch(pool.submit, lambda l: direction_from_angles(40.0, 180.0))
+        assert cache.get(direction_from_angles(31.5, 180.0)) == 4 and cache.ahead_used == 1
+        # a failed computation ahead is dropped; the miss's own error is the one raised
+        cache.prefetch(pool.submit, lambda l: np.array([1.0, 0.0, 0.0]))
+        with pytest.raises(RuntimeError, match="no maps"):
+            cache.get(np.array([1.0, 0.01, 0.0]))
+        assert cache.prefetch(lambda fn: None, lambda l: ahead) is None  # a closed worker
+        assert cache.get(direction_from_angles(33.0, 180.0)) == 7 and not cache.pending
+    assert len(calls) == 7
+
+
+def test_sun_beyond_is_the_first_frame_past_the_threshold():
+    """The predicted sun of the next miss is the first frame time, at the cadence, whose solar
+    position is past the threshold from the cached direction (checked against each frame)."""
+    site = Site(latitude_deg=55.7, longitude_deg=12.6, timezone="Europe/Copenhagen")
+    start, step = pd.Timestamp("2026-06-21T10:00:00Z"), pd.Timedelta(seconds=7)
+    l = sun_position(site, start).direction
+    s = sun_beyond(site, start, step, l, 0.5)
+    m = round((s.time_utc - start) / step)
+    assert m >= 2 and s.time_utc == start + m * step
+    ang = [np.degrees(np.arccos(np.clip(sun_position(site, start + k * step).direction @ l, -1, 1)))
+           for k in (m - 1, m)]  # fmt: skip
+    assert ang[0] <= 0.5 < ang[1]
+    np.testing.assert_array_equal(s.direction, sun_position(site, start + m * step).direction)
+    assert sun_beyond(site, start, step, l, 45.0, max_frames=10) is None  # not within 70 s
+    dusk = sun_position(site, "2026-06-21T19:40:00Z")  # 0.9° up; set (true elevation) by 19:50
+    assert dusk.above_horizon
+    assert sun_beyond(site, dusk.time_utc, pd.Timedelta(minutes=5), dusk.direction, 2.0) is None
+
+
+def test_look_ahead_predicts_only_at_a_steady_cadence():
+    """Maps are made ahead only for frames at a steady cadence with the sun up: scattered
+    times (an evaluation's states) or a repeated time make no prediction; the prediction is the
+    first frame past the threshold at that cadence."""
+    from ibl_dr.augment.lookahead import LookAhead
+
+    site = Site(latitude_deg=55.7, longitude_deg=12.6, timezone="Europe/Copenhagen")
+    t0 = pd.Timestamp("2026-06-21T10:00:00Z")
+    la = LookAhead(site)
+    try:
+        at = [sun_position(site, t0 + pd.Timedelta(seconds=s)) for s in (0, 10, 25, 40, 40, 55)]
+        assert [la.observe(s) for s in at] == [False, False, False, True, True, True]
+        guess = la.beyond(0.5)(at[-1].direction)
+        s = sun_beyond(site, at[-1].time_utc, pd.Timedelta(seconds=15), at[-1].direction, 0.5)
+        np.testing.assert_array_equal(guess, s.direction)
+        assert la.beyond(0.5)(None) is None
+        la.wait()
+    finally:
+        la.close()
+    assert la.submit(print) is None and not la.observe(at[-1])
 
 
 @pytest.mark.mitsuba

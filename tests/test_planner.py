@@ -102,3 +102,33 @@ def test_overcast_frame_gives_a_plan_without_the_sun(offline_quick_parking):
     # no sun shadow: the real scene is darkened only by the objects' sky occlusion, 1 − ao
     real = ~a.layer.coverage
     np.testing.assert_allclose(a.layer.darkening[real], (1 - ao)[real], atol=1e-6)
+
+
+def test_maps_made_ahead_give_the_frames_made_without_them(offline_quick_parking):
+    """A sequence at a steady cadence, the sun crossing the sharp maps' threshold three times:
+    with the look-ahead (the per-sun maps of each switch made on the worker while the frames
+    before it render) every frame is the one made without it, and the switches took the maps
+    made ahead (bit for bit: the predicted sun is the frame's own)."""
+    import pandas as pd
+
+    from ibl_dr.cli.bench import _model_frame
+
+    scene = load_scene(ROOT / "scenes" / "parking")
+    t0 = pd.Timestamp(scene.capture.time)
+    suns = [sun_position(scene.site, (t0 + pd.Timedelta(seconds=30 * k)).isoformat())
+            for k in range(11)]  # fmt: skip
+    out = {}
+    for ahead in (True, False):
+        with Augmenter(scene, offline_quick_parking, look_ahead=ahead) as aug:
+            frame = _model_frame(aug.estimator, suns[0])
+            out[ahead] = [aug.frame(frame, s).hdr for s in suns]
+            used = [c.ahead_used for c in (aug.estimator.cache, aug.relighter.cache)]
+            misses = aug.estimator.cache.misses
+            fill = aug.renderer.fill_cache
+        if ahead:
+            assert misses >= 3 and used[0] == used[1] == misses - 1  # all but the first
+            assert fill is not None and fill.ahead_used >= 2
+        else:
+            assert used == [0, 0]
+    for a, b in zip(out[True], out[False], strict=True):
+        np.testing.assert_array_equal(a, b)

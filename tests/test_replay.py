@@ -217,22 +217,28 @@ def test_memory_stays_flat_over_a_long_sequence(parking_sequence, offline_quick_
     # a fresh Augmenter, made while traced: maps it replaces were traced too
     import tracemalloc
 
+    from ibl_dr.augment.augmenter import Augmenter
+    from ibl_dr.scene.spec import load_scene
+
     seq = _long_copy(parking_sequence, tmp_path / "seq", 240)
     traced = {}
-
-    def on_frame(row):
-        traced[int(row["index"])] = tracemalloc.get_traced_memory()[0]
-
     tracemalloc.start()
     try:
-        replay(ROOT / "scenes" / "parking", seq, tmp_path / "out", ReplayOptions(every=50),
-               offline=offline_quick_parking, progress=False, on_frame=on_frame)  # fmt: skip
+        with Augmenter(load_scene(ROOT / "scenes" / "parking"), offline_quick_parking) as aug:
+
+            def on_frame(row):  # with the look-ahead idle: its scratch memory is not held
+                aug.ahead.wait()
+                traced[int(row["index"])] = tracemalloc.get_traced_memory()[0]
+
+            replay(ROOT / "scenes" / "parking", seq, tmp_path / "out", ReplayOptions(every=50),
+                   offline=offline_quick_parking, progress=False, on_frame=on_frame,
+                   augmenter=aug)  # fmt: skip
     finally:
         tracemalloc.stop()
     # frames 40…239, step by step: a few steps are one-time (the overcast sky made on the first
-    # frame that selects it, a sun-map rebuild and the release of the maps it replaced), each
-    # about two float64 RGB images of the 512×256 env map (6.3 MB); every other frame adds only
-    # what the summary keeps (a few floats)
+    # frame that selects it; at a switch of the sun maps, the maps it replaces released and the
+    # next sun's made ahead, augment/lookahead.py), each about two float64 RGB images of the
+    # 512×256 env map (6.3 MB); every other frame adds only what the summary keeps (a few floats)
     d = np.diff([traced[k] for k in range(40, 240)])
     one_time = np.argsort(np.abs(d))[-4:]
     assert np.abs(d[one_time]).max() < 2 * 6.3e6

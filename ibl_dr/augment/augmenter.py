@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ibl_dr.augment.lookahead import LookAhead
 from ibl_dr.augment.planner import EffectPlanner
 from ibl_dr.core.envmap import SH_Y00, sh9_irradiance
 from ibl_dr.lighting import occlusion as OC
@@ -30,7 +31,7 @@ from ibl_dr.offline.filters import EdgeAwareFilter
 from ibl_dr.perframe.estimator import FrameEstimator
 from ibl_dr.perframe.frame_io import Frame
 from ibl_dr.render.frame import Lighting
-from ibl_dr.render.realtime import RealtimeRenderer
+from ibl_dr.render.realtime import FILL_THRESHOLD_DEG, RealtimeRenderer
 from ibl_dr.scene.spec import ProbeRegion, virtual_mesh
 from ibl_dr.scene.sun import SunPosition
 
@@ -96,7 +97,9 @@ class AugmentOptions:
     maps, and their smooth path-traced terms, are rebuilt; ``supersample``: samples per side of a
     camera pixel; ``self_occlusion``: the objects' own occlusion of their ambient, one of
     :data:`SELF_OCCLUSIONS` (True: ``"radiance"``); ``sun_samples``: directions over the sun's
-    disc for the objects' shadows (penumbrae). Bools and numbers are normalised on creation."""
+    disc for the objects' shadows (penumbrae); ``look_ahead``: make the per-sun maps of the frames
+    to come beside the frame loop (:mod:`ibl_dr.augment.lookahead`). Bools and numbers are
+    normalised on creation."""
 
     model: str = "3term"
     lookup: str = "vertex"
@@ -113,6 +116,7 @@ class AugmentOptions:
     supersample: int = 1
     self_occlusion: str | bool | None = "radiance"
     sun_samples: int = 1
+    look_ahead: bool = True
 
     def __post_init__(self):
         norm = {
@@ -127,6 +131,7 @@ class AugmentOptions:
             norm[k] = int(getattr(self, k))
         for k in ("sun_threshold_deg", "smooth_threshold_deg"):
             norm[k] = float(getattr(self, k))
+        norm["look_ahead"] = bool(self.look_ahead)
         for k, v in norm.items():
             object.__setattr__(self, k, v)
 
@@ -191,6 +196,11 @@ class Augmenter:
         self._bounce_shown = None
         self._exchange_vertices = None
         self._exchange_terms = (None, None)  # (relight basis, its LightExchange.sun_terms)
+        self._derived = None  # Futures of a relight basis made ahead and of its derived terms
+        self.ahead = None
+        if o.look_ahead:  # one worker for every variant: they share the objects it computes on
+            self._owns_ahead = "look_ahead" not in self._share
+            self.ahead = self._part("look_ahead", (), lambda: LookAhead(scene.site))
         self.planner = None
         if o.plan:
             keys = ("env_scale", "M", "probe_spacing", "sun_threshold_deg")
@@ -397,6 +407,7 @@ class Augmenter:
         res = self.renderer.render(lit)
         hdr = res.composite(frame.I)
         ms["render"] = 1e3 * (time.perf_counter() - t)
+        self._look_ahead(sun)
         return Augmented(hdr=hdr, layer=res, result=r, casters=self.renderer.caster_log, ms=ms,
                          plan=plan, lighting=lit, raw_estimate=raw)  # fmt: skip
 
@@ -406,10 +417,13 @@ class Augmenter:
         returns the basis."""
         if r.sky_source.get("selected", "measured") != "measured":
             basis = self.relighter.overcast(basis)  # the sky the estimate found (sun hidden)
+        source = None
+        if self.volume is None or self.volume.basis is not basis:
+            source = self._take_derived(basis)
         if self.volume is None:
-            self.volume = V.IrradianceVolume(self.layout, basis)
+            self.volume = V.IrradianceVolume(self.layout, basis, source=source)
         elif self.volume.basis is not basis:
-            self.volume.set_basis(basis)
+            self.volume.set_basis(basis, source=source)
         if self.distant is not None:
             if self._distant_volume is None:
                 self._distant_volume = V.IrradianceVolume(self.distant, basis)
@@ -431,7 +445,11 @@ class Augmenter:
             if self._ground is None and self._self_so is not None:
                 self._ground = self.exchange.ground_link(self._self_so)
             if self._exchange_terms[0] is not basis:  # per sun: shadow rays from the hits
-                self._exchange_terms = (basis, self.exchange.sun_terms(basis, self.layout))
+                source = self.volume.source if self.volume.basis is basis else None
+                self._exchange_terms = (
+                    basis,
+                    self.exchange.sun_terms(basis, self.layout, source=source),
+                )
             a = self.exchange.occlusion(
                 e.Pa, Pd, basis, self.layout,
                 [E[u] for E, u in zip(E_objects, self.exchange.used, strict=True)],
@@ -515,7 +533,57 @@ class Augmenter:
         full[m] = b
         return self._gfilter(full)
 
+    def _look_ahead(self, sun: SunPosition) -> None:
+        """After a frame: start the per-sun maps of the next frames' first sun past each cache's
+        threshold (the estimate's samples, the relight basis and what the volume and the light
+        exchange derive from it, the objects' sun fill, the camera bounce) on the look-ahead
+        worker."""
+        la = self.ahead
+        if la is None or not la.observe(sun):
+            return
+        T = self.options.sun_threshold_deg
+        self.estimator.cache.prefetch(la.submit, la.beyond(T))
+        fut = self.relighter.cache.prefetch(la.submit, la.beyond(T))
+        if fut is not None:
+            self._derived = (fut, la.submit(self._derive, fut))
+        if self.renderer.fill_cache is not None:
+            self.renderer.fill_cache.prefetch(la.submit, la.beyond(FILL_THRESHOLD_DEG))
+        if self.model == "3term":  # the camera bounce: smooth, path-traced
+            self.bounce.prefetch(la.submit, la.beyond(self.options.smooth_threshold_deg))
+
+    def _derive(self, fut):
+        """``(basis, source vector, light-exchange sun terms)`` of the relight basis made ahead
+        (``fut``'s), or None."""
+        got = O.ahead_result(fut)
+        if got is None:
+            return None
+        basis = got[1]
+        source = V.lighting_source(self.layout, basis)
+        terms = None if self.exchange is None else self.exchange.sun_terms(
+            basis, self.layout, source=source
+        )  # fmt: skip
+        return basis, source, terms
+
+    def _take_derived(self, basis):
+        """The source vector of ``basis`` when it was made ahead (its light-exchange terms set
+        too), else None; a derivation for a later basis is kept."""
+        if self._derived is None:
+            return None
+        if self.relighter.cache.pending:
+            return None  # for a sun still to come
+        got = O.ahead_result(self._derived[1])
+        if got is None or got[0] is not basis:
+            if not self.relighter.cache.pending:
+                self._derived = None
+            return None
+        self._derived = None
+        if got[2] is not None:
+            self._exchange_terms = (basis, got[2])
+        return got[1]
+
     def close(self) -> None:
+        if self.ahead is not None and self._owns_ahead:
+            self.ahead.close()
         self.renderer.close()
 
     def __enter__(self) -> Augmenter:

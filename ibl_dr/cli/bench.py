@@ -270,43 +270,56 @@ def sun_move(scene, off: Path) -> list[Figure]:
     ]
 
 
-def sun_step(scene, off: Path, *, steps: int = 6, step_s: float = 150.0) -> list[Figure]:
-    """The per-sun update of an :class:`~ibl_dr.augment.augmenter.Augmenter` when the sun steps
-    ``step_s`` seconds of its path (~0.6°: past the sharp maps' 0.5° threshold, inside the smooth
-    terms' 2°): the estimate's inputs, the relight and probe bases, the light exchange's sun terms,
-    the planner's shadow tests, the shadow volumes. Each frame at a new sun is timed against the
-    same frame again at that sun (nothing to update), paired; steps that rebuilt the smooth
-    terms are left out and counted. Goal ≤ 50 ms (median)."""
-    aug = Augmenter(scene, off)
-    t0 = pd.Timestamp(scene.capture.time) + pd.Timedelta(hours=1)
-    sun = sun_position(scene.site, t0.isoformat())
-    frame = _model_frame(aug.estimator, sun)
-    aug.frame(frame, sun)  # the smooth terms of this sun, and every first-use cost
+def _sun_switches(aug: Augmenter, t0, frame_s: float, switches: int):
+    """Frames every ``frame_s`` seconds of the sun's path from ``t0`` until ``switches`` frames
+    switched the sharp per-sun maps without a smooth rebuild: ``(frame times at a switch, the
+    frame before each, smooth rebuilds left out, switches the look-ahead made)``."""
+    scene = aug.scene
     smooth = (aug.estimator.smooth_cache, aug.relighter.smooth_cache)
-    moved, still, rebuilt = [], [], 0
-    for k in range(1, steps + 1):
-        s = sun_position(scene.site, (t0 + pd.Timedelta(seconds=k * step_s)).isoformat())
-        misses = [c.misses for c in smooth]
+    sharp = aug.estimator.cache
+    k, moved, before, rebuilt, prev = 0, [], [], 0, None
+    frame = None
+    while len(moved) < switches and k < 100_000:
+        s = sun_position(scene.site, (t0 + pd.Timedelta(seconds=k * frame_s)).isoformat())
+        frame = _model_frame(aug.estimator, s) if frame is None else frame
+        misses = [c.misses for c in smooth], sharp.misses
         t = time.perf_counter()
         aug.frame(frame, s)
-        t_moved = time.perf_counter() - t
-        if [c.misses for c in smooth] != misses:
-            rebuilt += 1
-            continue
-        t = time.perf_counter()
-        aug.frame(frame, s)
-        still.append(time.perf_counter() - t)
-        moved.append(t_moved)
-    aug.close()
-    ta, tb = np.array(moved), np.array(still)
-    step_deg = float(np.degrees(np.arccos(np.clip(s.direction @ sun.direction, -1, 1)))) / steps
-    update = float(np.median(ta - tb)) * 1e3 if len(ta) else float("nan")
-    detail = {"steps": len(ta), "step_deg": round(step_deg, 3), "smooth_rebuilds_left_out": rebuilt}
-    return [
-        Figure("sun_step_update", update, "ms", "≤ 50 ms", update <= 50.0, detail=detail),
-        Figure("sun_step_frame_moved", float(np.median(ta)) * 1e3, "ms"),
-        Figure("sun_step_frame_still", float(np.median(tb)) * 1e3, "ms"),
-    ]
+        dt = time.perf_counter() - t
+        k += 1
+        if k > 1 and sharp.misses > misses[1]:
+            if [c.misses for c in smooth] != misses[0]:
+                rebuilt += 1
+            else:
+                moved.append(dt)
+                before.append(prev)
+        prev = dt
+    return np.array(moved), np.array(before), rebuilt, sharp.ahead_used
+
+
+def sun_step(scene, off: Path, *, switches: int = 6, frame_s: float = 5.0) -> list[Figure]:
+    """The per-sun update an :class:`~ibl_dr.augment.augmenter.Augmenter` pays in a sequence:
+    frames ``frame_s`` seconds of the sun's path apart, back to back; at each frame that
+    switches the sharp per-sun maps (the sun ~0.5° past the last ones': the estimate's inputs,
+    the relight and probe bases, the light exchange's sun terms, the sun fill, the planner's
+    shadow tests, the shadow volumes) its time less the frame before's, paired; switches that
+    rebuilt the smooth terms are left out and counted. With the look-ahead (default) against
+    without it, side by side. Goal ≤ 50 ms (median)."""
+    t0 = pd.Timestamp(scene.capture.time) + pd.Timedelta(hours=1)
+    out, detail = [], {}
+    for name, ahead in (("", True), ("_no_look_ahead", False)):
+        with Augmenter(scene, off, look_ahead=ahead) as aug:
+            moved, before, rebuilt, used = _sun_switches(aug, t0, frame_s, switches)
+        update = float(np.median(moved - before)) * 1e3 if len(moved) else float("nan")
+        detail = {"switches": len(moved), "frame_s": frame_s, "smooth_rebuilds_left_out": rebuilt,
+                  "made_ahead": used}  # fmt: skip
+        goal = ("≤ 50 ms", update <= 50.0) if ahead else ("", None)
+        out += [
+            Figure(f"sun_step_update{name}", update, "ms", *goal, detail=detail),
+            Figure(f"sun_step_frame_switched{name}", float(np.median(moved)) * 1e3, "ms"),
+            Figure(f"sun_step_frame_before{name}", float(np.median(before)) * 1e3, "ms"),
+        ]
+    return out
 
 
 def wrapper_overhead(scene, *, spp: int = 8, repeats: int = 7) -> list[Figure]:
@@ -538,7 +551,7 @@ def run(*, quick: bool = False, scenes=("courtyard", "parking")) -> list[Figure]
         extra += realtime_render(scene, off, repeats=10 if quick else 30)
         if not quick:
             extra += sun_move(scene, off) + wrapper_overhead(scene) + offline_figures(off)
-        extra += sun_step(scene, off, steps=3 if quick else 6)
+        extra += sun_step(scene, off, switches=3 if quick else 6)
         extra += sequence_frame(scene, repeats=1 if quick else 3)
         figs += [dataclasses.replace(f, name=f"{name}.{f.name}") for f in extra]
     figs += env_relight(repeats=5 if quick else 20)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ibl_dr.core.envmap import sh9_basis
-from ibl_dr.lighting.volume import source_index, source_vector, surface_remap
+from ibl_dr.lighting.volume import lighting_source, source_index, surface_remap
 from ibl_dr.mitsuba import build as MS
 from ibl_dr.mitsuba import wrappers as R
 from ibl_dr.offline import transport as O
@@ -208,16 +208,15 @@ class LightExchange:
         aE = self.lost_irradiance
         return [-np.stack([C[c] @ aE[:, c] for c in range(3)], axis=1) for C, _ in ground]
 
-    def sun_terms(self, basis, layout) -> dict:
+    def sun_terms(self, basis, layout, *, source: np.ndarray | None = None) -> dict:
         """Per relight ``basis`` (the caller keeps them while its sun stays: shadow rays):
         ``E_amb`` and ``lost`` per unit
         ``Pa`` and per unit ``Pd`` (``"seen_a"``, ``"seen_d"``, ``"lost_a"``, ``"lost_d"``, each
-        ``(N, 3)``) and, per object, ``g`` ``(N,)`` = 1/M·Σ max(n_i·l, 0)·s(h_i)."""
+        ``(N, 3)``) and, per object, ``g`` ``(N,)`` = 1/M·Σ max(n_i·l, 0)·s(h_i). ``source``:
+        the basis's :func:`ibl_dr.lighting.volume.lighting_source` when the caller has it."""
 
-        ad = np.concatenate(  # per unit Pa and per unit Pd side by side: one product each
-            [source_vector(layout, basis.a, basis.sky),
-             source_vector(layout, basis.d, np.zeros_like(basis.sky))], axis=1,
-        )  # fmt: skip
+        # per unit Pa and per unit Pd side by side: one product each
+        ad = lighting_source(layout, basis) if source is None else source
         seen, lost = self.seen @ ad, self.hidden @ ad
         out = {
             "seen_a": seen[:, :3], "seen_d": seen[:, 3:],

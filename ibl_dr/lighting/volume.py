@@ -206,16 +206,13 @@ def gather(layout: ProbeLayout, source: np.ndarray, probes: np.ndarray | None = 
     return np.matmul(layout.Yw.T, source[idx])
 
 
-def lighting_basis(layout: ProbeLayout, basis: RelightBasis) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, B)``, each ``(P, 9, 3)``: the probes' SH coefficients per unit ``Pa`` and per unit
-    ``Pd`` for the sun of ``basis`` (one gather of its ``a`` and ``d`` maps side by side; the sky
-    texels belong to ``A``)."""
+def lighting_source(layout: ProbeLayout, basis: RelightBasis) -> np.ndarray:
+    """The source vector ``(n_source, 6)`` of ``basis``: its ``a`` map (with the sky texels) in
+    the first three columns, its ``d`` map in the last three (:func:`source_vector`)."""
     zero = np.zeros_like(basis.sky)
-    source = np.concatenate(
+    return np.concatenate(
         [source_vector(layout, basis.a, basis.sky), source_vector(layout, basis.d, zero)], axis=1
     )
-    AB = gather(layout, source)
-    return AB[..., :3], AB[..., 3:]
 
 
 # --------------------------------------------------------------------------- the volume
@@ -228,23 +225,55 @@ class IrradianceVolume:
     ``regather(Pa, Pd)`` — the paper's path: relight the env map and re-gather every probe
     (``O(P·M)``); ``probes`` restricts either to a subset (the neighbourhood of the virtual
     objects, :func:`probes_near`). ``set_basis`` installs the relight basis of a new sun
-    direction (and recomputes ``A``, ``B``)."""
+    direction; a probe's ``A``, ``B`` are gathered from it when an update first reads the probe
+    (a new sun costs the probes in use, not the whole volume)."""
 
-    def __init__(self, layout: ProbeLayout, basis: RelightBasis):
+    def __init__(self, layout: ProbeLayout, basis: RelightBasis, *, source=None):
         self.layout = layout
         self.coeffs = np.zeros((layout.n_probes, 9, 3))
-        self.set_basis(basis)
+        self.set_basis(basis, source=source)
 
-    def set_basis(self, basis: RelightBasis) -> None:
+    def set_basis(self, basis: RelightBasis, *, source: np.ndarray | None = None) -> None:
+        """Install ``basis``; ``source``: its :func:`lighting_source` when the caller has it."""
         if basis.shape != self.layout.env_shape:
             raise ValueError(
                 f"relight basis is {basis.shape}, the probe layout was built for "
                 f"{self.layout.env_shape}"
             )
         self.basis = basis
-        self.A, self.B = lighting_basis(self.layout, basis)
+        self._source = source
         # [A_r A_g A_b B_r B_g B_b] per (probe, lm): one small matrix product per frame
-        self._AB = np.ascontiguousarray(np.concatenate([self.A, self.B], axis=2))
+        self._AB = np.zeros((self.layout.n_probes, 9, 6))
+        self._gathered = np.zeros(self.layout.n_probes, dtype=bool)
+
+    @property
+    def source(self) -> np.ndarray:
+        """The basis's source vector ``(n_source, 6)`` (:func:`lighting_source`), made once."""
+        if self._source is None:
+            self._source = lighting_source(self.layout, self.basis)
+        return self._source
+
+    def _basis_of(self, probes: np.ndarray | None) -> np.ndarray:
+        """``_AB`` with the probes ``probes`` (all by default) gathered for the current basis."""
+        if probes is None:
+            todo = np.flatnonzero(~self._gathered)
+        else:
+            p = np.asarray(probes)
+            todo = p[~self._gathered[p]]
+        if len(todo):
+            self._AB[todo] = gather(self.layout, self.source, todo)
+            self._gathered[todo] = True
+        return self._AB
+
+    @property
+    def A(self) -> np.ndarray:
+        """``(P, 9, 3)`` SH coefficients per unit ``Pa`` (every probe gathered)."""
+        return self._basis_of(None)[..., :3]
+
+    @property
+    def B(self) -> np.ndarray:
+        """``(P, 9, 3)`` SH coefficients per unit ``Pd`` (every probe gathered)."""
+        return self._basis_of(None)[..., 3:]
 
     @staticmethod
     def _lighting_matrix(Pa, Pd) -> np.ndarray:
@@ -256,10 +285,11 @@ class IrradianceVolume:
         """Linear-basis update of ``coeffs`` (in place; ``L = A·Pa + B·Pd``) and return it."""
         D = self._lighting_matrix(Pa, Pd)
         P = self.layout.n_probes
+        AB = self._basis_of(probes)
         if probes is None:
-            np.matmul(self._AB.reshape(P * 9, 6), D, out=self.coeffs.reshape(P * 9, 3))
+            np.matmul(AB.reshape(P * 9, 6), D, out=self.coeffs.reshape(P * 9, 3))
         else:
-            self.coeffs[probes] = self._AB[probes] @ D
+            self.coeffs[probes] = AB[probes] @ D
         return self.coeffs
 
     def regather(self, Pa, Pd, probes: np.ndarray | None = None) -> np.ndarray:

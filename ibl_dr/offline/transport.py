@@ -8,6 +8,7 @@ is the same per camera pixel (ray through the pixel centre). Both are ray cast b
 
 from __future__ import annotations
 
+from concurrent.futures import CancelledError
 from dataclasses import dataclass
 
 import numpy as np
@@ -542,12 +543,26 @@ def sky_weight_fast(
 # --------------------------------------------------------------------------- sun-dependent cache
 
 
+def ahead_result(fut):
+    """The result of a computation run ahead (a Future, or None), waiting for it; None when
+    there is none, it failed or it was cancelled (what needs it then computes it itself)."""
+    if fut is None:
+        return None
+    try:
+        return fut.result()
+    except (Exception, CancelledError):
+        return None
+
+
 class SunMapCache:
     """Maps that depend on the sun direction — shadow maps s(l) and the bounce basis b(l) —
     recomputed only when the sun has moved more than ``threshold_deg`` (default 0.5°) since
     they were last computed; ``compute(l)`` returns the maps for direction ``l``.
 
-    ``hits``/``misses`` count reuses and recomputations."""
+    ``hits``/``misses`` count reuses and recomputations. :meth:`prefetch` computes the maps of
+    a later sun in the background (an executor's ``submit``); the next miss takes them when its
+    sun is within the threshold of theirs (``ahead_used`` counts those), else computes its own.
+    At most one computation runs at a time: a miss waits for a pending one first."""
 
     def __init__(self, compute, *, threshold_deg: float = 0.5):
         if not threshold_deg >= 0:
@@ -559,6 +574,46 @@ class SunMapCache:
         self.maps = None
         self.hits = 0
         self.misses = 0
+        self.ahead_used = 0
+        self._ahead = None  # Future of (l, maps) for a later sun (prefetch)
+
+    @property
+    def pending(self) -> bool:
+        """Whether maps computed ahead (:meth:`prefetch`) wait for a later miss."""
+        return self._ahead is not None
+
+    def prefetch(self, submit, sun_ahead):
+        """Compute ahead of need: ``submit(fn)`` (an executor's; it may return None, refusing)
+        runs ``sun_ahead(l)`` — the unit sun direction ``(3,)`` the next miss will have, given
+        the cached one ``l`` (None: no guess, nothing computed) — then :attr:`compute` for it,
+        off the caller's thread. Returns the Future of ``(l, maps)`` (or of None), or None when
+        one is pending already."""
+        if self._ahead is not None:
+            return None
+        l_now = None if self.l is None else self.l.copy()
+
+        def task():
+            l = sun_ahead(l_now)
+            if l is None:
+                return None
+            l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+            return l, self.compute(l)
+
+        self._ahead = submit(task)
+        return self._ahead
+
+    def _take_ahead(self, l: np.ndarray):
+        """``(l, maps)`` computed ahead when their sun is within the threshold of ``l``, else
+        None. Waits for a pending computation either way; one that failed is dropped (the miss
+        computes its own, and raises its own error)."""
+        fut, self._ahead = self._ahead, None
+        got = ahead_result(fut)
+        if got is None:
+            return None
+        la, maps = got
+        if l @ la < self._cos_threshold * np.sqrt(l @ l):
+            return None
+        return la, maps
 
     def moved_deg(self, l) -> float:
         """Angle (°) between ``l`` and the direction the cached maps were made for (inf if none)."""
@@ -576,7 +631,13 @@ class SunMapCache:
                 self.hits += 1
                 return self.maps
         self.misses += 1
-        self.l = np.asarray(l, dtype=np.float64) / np.linalg.norm(l)
+        l = np.asarray(l, dtype=np.float64)
+        ahead = self._take_ahead(l)
+        if ahead is not None:
+            self.ahead_used += 1
+            self.l, self.maps = ahead
+            return self.maps
+        self.l = l / np.linalg.norm(l)
         self.maps = self.compute(self.l)
         return self.maps
 

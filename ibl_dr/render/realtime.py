@@ -23,6 +23,7 @@ import numpy as np
 
 from ibl_dr.core import gl as G
 from ibl_dr.core.gl_draw import MeshBuffers
+from ibl_dr.offline.transport import SunMapCache
 from ibl_dr.render.composite import RenderResult, resolve_supersampled
 from ibl_dr.render.darkening import DarkeningPasses
 from ibl_dr.render.frame import Lighting, clip_from_camera, sun_disc_directions
@@ -91,7 +92,8 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
     added to the ambient (the objects' own sunlit parts, less the real surfaces the objects
     shade)
     (:meth:`ibl_dr.lighting.occlusion.SelfOcclusion.sun_fill`; called when the sun has moved more
-    than :data:`FILL_THRESHOLD_DEG`), or None.
+    than :data:`FILL_THRESHOLD_DEG`, through :attr:`fill_cache`, which can compute it ahead), or
+    None.
     ``supersample``: samples per side of a pixel (docs/RENDER.md). ``sun_samples``: sun
     directions spread over the sun's disc (:data:`~ibl_dr.core.conventions.SUN_RADIUS_DEG`)
     for the virtual objects' shadows on the real scene, each with its own shadow volumes, the
@@ -217,7 +219,11 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
         fill and ambient offset (vertex attributes 2–4)."""
         self.real_buf = [MeshBuffers.from_mesh(m) for _, m in self.real]
         self.self_sun_fill = self_sun_fill
-        self._fill_l = None
+        self.fill_cache = (
+            None if self_sun_fill is None
+            else SunMapCache(self_sun_fill, threshold_deg=FILL_THRESHOLD_DEG)
+        )  # fmt: skip
+        self._fill_shown = None  # the fills uploaded last
         self.fill = [np.zeros((len(v), 3), np.float32) for v in self._vis]
         self.ambient_offset = [np.zeros((len(v), 3), np.float32) for v in self._vis]
         self.virtual_buf = [
@@ -308,16 +314,15 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
         """Per object the sun fill ``(n_vertices, 3)`` for sun ``l`` (``self_sun_fill``),
         recomputed and uploaded only when the sun has moved more than
         :data:`FILL_THRESHOLD_DEG` since it last was (it is smooth in ``l``; shadow rays)."""
-        l = np.asarray(l, np.float64) / np.linalg.norm(l)
-        moved = self._fill_l is None or float(l @ self._fill_l) < np.cos(
-            np.radians(FILL_THRESHOLD_DEG)
-        )
-        if self.self_sun_fill is not None and moved:
-            self.fill = [np.asarray(f, np.float32).reshape(-1, 3) for f in self.self_sun_fill(l)]
+        if self.fill_cache is None:
+            return self.fill
+        fills = self.fill_cache.get(np.asarray(l, np.float64))
+        if fills is not self._fill_shown:
+            self.fill = [np.asarray(f, np.float32).reshape(-1, 3) for f in fills]
             self.ctx.make_current()
             for k, buf in enumerate(self.virtual_buf):
                 buf.update_extra(self._vertex_extra(k))
-            self._fill_l = l.copy()
+            self._fill_shown = fills
         return self.fill
 
     def _check_region(self) -> None:

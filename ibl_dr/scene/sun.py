@@ -44,6 +44,7 @@ __all__ = [
     "direction_from_angles",
     "mitsuba_time_mode_sun_to_world",
     "parse_time",
+    "sun_beyond",
     "sun_direction",
     "sun_position",
     "sun_positions",
@@ -430,6 +431,28 @@ def sun_position(site: Site, time: TimeLike, **kwargs) -> SunPosition:
     """Solar position at one site and time (see :func:`sun_positions` for the keyword options
     and :func:`parse_time` for how ``time`` is read)."""
     return sun_positions(site, [parse_time(time, site)], **kwargs)[0]
+
+
+def sun_beyond(
+    site: Site,
+    start: pd.Timestamp,
+    step: pd.Timedelta,
+    l,
+    threshold_deg: float,
+    *,
+    max_frames: int = 4096,
+) -> SunPosition | None:
+    """The sun of the first frame ``start + m·step`` (``m = 1 … max_frames``) more than
+    ``threshold_deg`` from the unit direction ``l`` ``(3,)``: where maps cached for ``l`` will
+    next be recomputed in a sequence at that cadence. None when no frame in that span leaves,
+    or the first that does has the sun below the horizon."""
+    m = np.arange(1, int(max_frames) + 1)
+    pos = sun_positions(site, pd.DatetimeIndex(start + step * m))
+    cos_t = np.cos(np.radians(threshold_deg))
+    out = np.flatnonzero(pos.direction @ np.asarray(l, np.float64) < cos_t)
+    if len(out) == 0 or not pos.above_horizon[out[0]]:
+        return None
+    return pos[int(out[0])]
 
 
 def sun_direction(site: Site, time: TimeLike, **kwargs) -> np.ndarray:

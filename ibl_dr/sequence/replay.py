@@ -4,7 +4,10 @@ Per frame (Jensen, Andersen & Madsen 2006, the per-frame loop): read the frame; 
 ``Pd`` (folded into a :class:`~ibl_dr.perframe.temporal.TemporalFilter` unless
 :attr:`ReplayOptions.filter` is off); the effect planner decides what runs; the per-sun maps are
 rebuilt only when the sun moved; the probes near the objects are updated; the objects are
-rendered and composited (:class:`ibl_dr.augment.augmenter.Augmenter`).
+rendered and composited (:class:`ibl_dr.augment.augmenter.Augmenter`). The per-sun maps of the
+next switch are made beside the frame loop at the sequence's cadence
+(:mod:`ibl_dr.augment.lookahead`); each row records the sun its sharp maps were made for
+(``maps_l_*``) and whether they were made ahead.
 
 Outputs in ``OUT``, streamed so a sequence of any length runs in flat memory: ``replay.csv`` (one
 flushed row per frame, :data:`CSV_COLUMNS`), ``replay.mp4`` (fragmented H.264, playable up to its
@@ -50,6 +53,7 @@ CSV_COLUMNS = (
     ["index", "time_utc", "status", "l_x", "l_y", "l_z", "sun_elevation_deg"]
     + [f"{q}_{c}" for q in ("Pa", "Pa_sigma", "Pd", "Pd_sigma") for c in "rgb"]
     + ["sun_visible", "reason", "effects", "sun_maps_rebuilt", "smooth_maps_rebuilt"]
+    + ["maps_l_x", "maps_l_y", "maps_l_z", "sun_maps_made_ahead"]
     + ["probes_updated"]
     + [f"ms_{s}" for s in ("read", "estimate", "sun_maps", "plan", "probes", "render", "total")]
     + [f"{q}_true_{c}" for q in ("Pa", "Pd") for c in "rgb"]
@@ -180,6 +184,8 @@ def _row_for(entry, a, truth, ms_read: float, cloud_threshold: float) -> dict:
            "l_x": l[0], "l_y": l[1], "l_z": l[2],
            "sun_elevation_deg": r.sun.elevation_deg, "sun_visible": e.sun_visible,
            "reason": e.reason, "sun_maps_rebuilt": r.basis_recomputed}  # fmt: skip
+    if r.l is not None:  # the sun the frame's sharp maps were made for
+        row.update(maps_l_x=r.l[0], maps_l_y=r.l[1], maps_l_z=r.l[2])
     for q, v in (("Pa", e.Pa), ("Pa_sigma", e.Pa_sigma), ("Pd", e.Pd), ("Pd_sigma", e.Pd_sigma)):
         for c, x in zip("rgb", v, strict=True):
             row[f"{q}_{c}"] = float(x)
@@ -439,7 +445,7 @@ class _Replay:
         """Augment a read frame, write its row, video frame and PNG, evaluate it if asked."""
         o = self.o
         dt = 0.0 if self.prev_t is None else (entry.time - self.prev_t).total_seconds()
-        smooth0 = _smooth_misses(aug)
+        smooth0, ahead0 = _smooth_misses(aug), aug.estimator.cache.ahead_used
         a = aug.frame(frame, entry.time, temporal=self.temporal, dt_s=dt)
         smooth = _smooth_misses(aug)
         self.prev_t = entry.time
@@ -449,6 +455,7 @@ class _Replay:
         rgb8 = to_display(a.hdr, exposure=self.exposure) if shown else None  # only if used
         row = _row_for(entry, a, truth_of(self.seq, entry.index), ms_read, o.cloud_threshold)
         row["smooth_maps_rebuilt"] = smooth > smooth0
+        row["sun_maps_made_ahead"] = aug.estimator.cache.ahead_used > ahead0
         self.rows.write(row)
         self.stats.add(row, o.cloud_threshold)
         if self.on_frame is not None:
