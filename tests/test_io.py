@@ -548,3 +548,23 @@ def test_io_does_not_import_renderers() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_compiled_display_transform_is_the_reference_to_the_code():
+    """``to_display`` (one compiled pass) gives the 8-bit codes of the numpy + colour-science
+    reference for every pixel: a wide HDR range, values about the sRGB knee and the ends of the
+    tone curve, non-finite and negative values (shown as 0), float32 and float64, with a given
+    and with the automatic exposure."""
+    from ibl_dr.core.display import to_display, to_display_reference
+
+    rng = np.random.default_rng(3)
+    x = np.exp(rng.normal(-1.0, 2.5, (96, 128, 3)))
+    x[0, :6, 0] = [np.nan, np.inf, -np.inf, -1.0, 0.0, 1e30]
+    x[1, :, :] = rng.uniform(0.0025, 0.0040, (128, 3))  # about the knee at exposure 1
+    for dtype in (np.float64, np.float32):
+        for exposure in (None, 1.0, 0.37):
+            a = to_display(x.astype(dtype), exposure=exposure)
+            b = to_display_reference(x.astype(dtype), exposure=exposure)
+            assert a.dtype == np.uint8 and a.shape == x.shape
+            np.testing.assert_array_equal(a, b)
+    assert to_display(x)[0, 0, 0] == 0 and to_display(x)[0, 5, 0] == 255

@@ -270,10 +270,11 @@ def sun_move(scene, off: Path) -> list[Figure]:
     ]
 
 
-def _sun_switches(aug: Augmenter, t0, frame_s: float, switches: int):
+def _sun_switches(aug: Augmenter, t0, frame_s: float, switches: int, *, paced: bool):
     """Frames every ``frame_s`` seconds of the sun's path from ``t0`` until ``switches`` frames
     switched the sharp per-sun maps without a smooth rebuild: ``(frame times at a switch, the
-    frame before each, smooth rebuilds left out, switches the look-ahead made)``."""
+    frame before each, smooth rebuilds left out, switches the look-ahead made)``. ``paced``:
+    each frame starts with the look-ahead worker idle (what a live camera's pace leaves it)."""
     scene = aug.scene
     smooth = (aug.estimator.smooth_cache, aug.relighter.smooth_cache)
     sharp = aug.estimator.cache
@@ -282,6 +283,8 @@ def _sun_switches(aug: Augmenter, t0, frame_s: float, switches: int):
     while len(moved) < switches and k < 100_000:
         s = sun_position(scene.site, (t0 + pd.Timedelta(seconds=k * frame_s)).isoformat())
         frame = _model_frame(aug.estimator, s) if frame is None else frame
+        if paced and aug.ahead is not None:
+            aug.ahead.wait()
         misses = [c.misses for c in smooth], sharp.misses
         t = time.perf_counter()
         aug.frame(frame, s)
@@ -299,21 +302,23 @@ def _sun_switches(aug: Augmenter, t0, frame_s: float, switches: int):
 
 def sun_step(scene, off: Path, *, switches: int = 6, frame_s: float = 5.0) -> list[Figure]:
     """The per-sun update an :class:`~ibl_dr.augment.augmenter.Augmenter` pays in a sequence:
-    frames ``frame_s`` seconds of the sun's path apart, back to back; at each frame that
-    switches the sharp per-sun maps (the sun ~0.5° past the last ones': the estimate's inputs,
-    the relight and probe bases, the light exchange's sun terms, the sun fill, the planner's
-    shadow tests, the shadow volumes) its time less the frame before's, paired; switches that
-    rebuilt the smooth terms are left out and counted. With the look-ahead (default) against
-    without it, side by side. Goal ≤ 50 ms (median)."""
+    frames ``frame_s`` seconds of the sun's path apart; at each frame that switches the sharp
+    per-sun maps (the sun ~0.5° past the last ones': the estimate's inputs, the relight and
+    probe bases, the light exchange's sun terms, the sun fill, the planner's shadow tests, the
+    shadow volumes) its time less the frame before's, paired; switches that rebuilt the smooth
+    terms are left out and counted. With the look-ahead, each frame started with its worker idle
+    (a live camera at 1 fps leaves it ~10 s between switches; goal ≤ 50 ms median) and back to
+    back (~1 s: it may still be on the smooth terms), against no look-ahead, side by side."""
     t0 = pd.Timestamp(scene.capture.time) + pd.Timedelta(hours=1)
-    out, detail = [], {}
-    for name, ahead in (("", True), ("_no_look_ahead", False)):
+    out = []
+    runs = (("", True, True), ("_back_to_back", True, False), ("_no_look_ahead", False, False))
+    for name, ahead, paced in runs:
         with Augmenter(scene, off, look_ahead=ahead) as aug:
-            moved, before, rebuilt, used = _sun_switches(aug, t0, frame_s, switches)
+            moved, before, rebuilt, used = _sun_switches(aug, t0, frame_s, switches, paced=paced)
         update = float(np.median(moved - before)) * 1e3 if len(moved) else float("nan")
         detail = {"switches": len(moved), "frame_s": frame_s, "smooth_rebuilds_left_out": rebuilt,
                   "made_ahead": used}  # fmt: skip
-        goal = ("≤ 50 ms", update <= 50.0) if ahead else ("", None)
+        goal = ("≤ 50 ms", update <= 50.0) if name == "" else ("", None)
         out += [
             Figure(f"sun_step_update{name}", update, "ms", *goal, detail=detail),
             Figure(f"sun_step_frame_switched{name}", float(np.median(moved)) * 1e3, "ms"),

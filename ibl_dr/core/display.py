@@ -35,7 +35,23 @@ def auto_exposure(rgb: np.ndarray, *, key: float = 0.18, mask: np.ndarray | None
 
 
 def to_display(rgb: np.ndarray, *, exposure: float | None = None, white: float = 4.0) -> np.ndarray:
-    """Linear radiance ``(H, W, 3)`` → 8-bit sRGB ``(H, W, 3)`` uint8 for viewing."""
+    """Linear radiance ``(H, W, 3)`` → 8-bit sRGB ``(H, W, 3)`` uint8 for viewing (compiled,
+    :func:`ibl_dr.core.kernels.display_srgb8`; :func:`to_display_reference` is the same in
+    numpy and colour-science, which ``tests/test_io.py`` checks it against)."""
+    from ibl_dr.core import kernels  # deferred: numba, off the CLI's --help path
+
+    a = np.asarray(rgb)
+    if a.dtype not in (np.float32, np.float64):
+        a = a.astype(np.float64)
+    k = auto_exposure(np.where(np.isfinite(a), a, 0.0)) if exposure is None else exposure
+    out = np.empty(a.shape, np.uint8)
+    kernels.display_srgb8(np.ascontiguousarray(a).reshape(-1), float(k), float(white),
+                          out.reshape(-1))  # fmt: skip
+    return out
+
+
+def to_display_reference(rgb: np.ndarray, *, exposure: float | None = None, white: float = 4.0):
+    """:func:`to_display` in numpy, the sRGB encoding colour-science's."""
     a = np.asarray(rgb, dtype=np.float64)
     a = np.where(np.isfinite(a), a, 0.0)
     x = np.maximum(a, 0.0) * (auto_exposure(a) if exposure is None else exposure)

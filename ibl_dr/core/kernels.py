@@ -442,3 +442,19 @@ def texel_of_points(p, c, far, out):
             t = _texel(x, y, z, n, H, W)
             if n <= far[t // W, t % W] * 1.01 + 0.01:
                 out[i] = t
+
+
+@njit(cache=True, error_model="numpy")
+def display_srgb8(rgb, exposure, white, out):
+    """``out`` (uint8, shape of ``rgb``) ``= round(255·sRGB(t))`` (half to even, as numpy) with
+    ``t = x(1 + x/white²)/(1 + x)`` clipped to [0, 1], ``x = max(rgb, 0)·exposure``
+    (non-finite values as 0): the display transform of :func:`ibl_dr.core.display.to_display`
+    (Reinhard et al. 2002; sRGB, IEC 61966-2-1) in one pass over the flat channels ``rgb``
+    (float32 or float64)."""
+    w2 = white * white
+    for i in range(rgb.shape[0]):
+        a = np.float64(rgb[i])
+        x = a * exposure if a > 0.0 and np.isfinite(a) else 0.0
+        t = min(max(x * (1.0 + x / w2) / (1.0 + x), 0.0), 1.0)
+        e = t * 12.92 if t <= 0.0031308 else 1.055 * t ** (1.0 / 2.4) - 0.055
+        out[i] = np.uint8(np.rint(e * 255.0))

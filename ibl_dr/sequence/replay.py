@@ -45,6 +45,7 @@ from ibl_dr.evaluate.score import score_frame, write_score_images
 from ibl_dr.evaluate.skies import sky_state
 from ibl_dr.perframe.temporal import TemporalFilter
 from ibl_dr.scene.spec import load_scene
+from ibl_dr.scene.sun import sun_positions
 from ibl_dr.sequence.folder import read_or_error, read_sequence, truth_of
 
 log = logging.getLogger(__name__)
@@ -361,6 +362,8 @@ class _Replay:
         self.t_seq0 = seq.frames[0].time
         self.t_clock0 = None  # the pacing clock: moved on by the evaluations' time
         self.rows = self.vid = self.win = None
+        # the solar positions of every frame, in one call (per frame it costs a few ms)
+        self.suns = sun_positions(scene.site, [f.time for f in seq.frames[: self.n_total]])
 
     def run(self, offline: Path, progress: bool, *, sequence: str, augmenter=None) -> dict:
         """Replay every frame (Ctrl-C stops between two frames); returns the summary."""
@@ -445,16 +448,16 @@ class _Replay:
         """Augment a read frame, write its row, video frame and PNG, evaluate it if asked."""
         o = self.o
         dt = 0.0 if self.prev_t is None else (entry.time - self.prev_t).total_seconds()
-        smooth0, ahead0 = _smooth_misses(aug), aug.estimator.cache.ahead_used
-        a = aug.frame(frame, entry.time, temporal=self.temporal, dt_s=dt)
-        smooth = _smooth_misses(aug)
+        smooth0, ahead0 = _smooth_in_use(aug), aug.estimator.cache.ahead_used
+        a = aug.frame(frame, self.suns[k], temporal=self.temporal, dt_s=dt)
+        smooth = _smooth_in_use(aug)
         self.prev_t = entry.time
         if self.exposure is None:
             self.exposure = auto_exposure(frame.I)
         shown = self.vid is not None or self.win is not None or k % o.every == 0
         rgb8 = to_display(a.hdr, exposure=self.exposure) if shown else None  # only if used
         row = _row_for(entry, a, truth_of(self.seq, entry.index), ms_read, o.cloud_threshold)
-        row["smooth_maps_rebuilt"] = smooth > smooth0
+        row["smooth_maps_rebuilt"] = any(x is not y for x, y in zip(smooth, smooth0, strict=True))
         row["sun_maps_made_ahead"] = aug.estimator.cache.ahead_used > ahead0
         self.rows.write(row)
         self.stats.add(row, o.cloud_threshold)
@@ -511,10 +514,12 @@ class _Replay:
         }
 
 
-def _smooth_misses(aug) -> int:
-    """How often the smooth per-sun terms were traced so far (estimator, relighter, camera
-    bounce)."""
-    return aug.estimator.smooth_cache.misses + aug.relighter.smooth_cache.misses + aug.bounce.misses
+def _smooth_in_use(aug) -> tuple:
+    """The smooth per-sun terms the frame's maps hold (the estimator's ``b`` and ``c_shape`` at
+    its samples, the camera bounce): a frame after which they are other objects switched to new
+    ones, wherever they were traced (at the frame, or ahead on the look-ahead worker)."""
+    B = aug.estimator.cache.maps
+    return (None if B is None else B.b, None if B is None else B.c_shape, aug.bounce.maps)
 
 
 def _clear_outputs(out: Path) -> None:
