@@ -567,16 +567,11 @@ class Augmenter:
     def _take_derived(self, basis):
         """The source vector of ``basis`` when it was made ahead (its light-exchange terms set
         too), else None; a derivation for a later basis is kept."""
-        if self._derived is None:
-            return None
-        if self.relighter.cache.pending:
-            return None  # for a sun still to come
-        got = O.ahead_result(self._derived[1])
+        if self._derived is None or self.relighter.cache.pending:
+            return None  # none, or for a sun still to come
+        got, self._derived = O.ahead_result(self._derived[1]), None
         if got is None or got[0] is not basis:
-            if not self.relighter.cache.pending:
-                self._derived = None
             return None
-        self._derived = None
         if got[2] is not None:
             self._exchange_terms = (basis, got[2])
         return got[1]
