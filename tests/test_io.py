@@ -58,6 +58,12 @@ def test_exr_round_trip_float_is_exact(tmp_path: Path, shape: tuple[int, ...]) -
     assert (info["width"], info["height"], info["parts"]) == (9, 6, 1)
     assert set(info["pixel_types"].values()) == {"FLOAT"}
     assert info["compression"] == "ZIP_COMPRESSION"
+    exr.write_exr(path, img, compression="none")  # how a sequence's camera frames are stored
+    np.testing.assert_array_equal(exr.read_exr(path), img)
+    assert exr.exr_info(path)["compression"] == "NO_COMPRESSION"
+    with pytest.raises(ValueError, match="compression"):
+        exr.write_exr(tmp_path / "x.exr", img, compression="lzw")
+    assert not (tmp_path / "x.exr").exists()
 
 
 @pytest.mark.parametrize("shape", [(6, 9), (6, 9, 3), (6, 9, 4)])

@@ -293,7 +293,7 @@ def render_task(scene_path: str, spec: FrameSpec, *, spp: int, encoding: str, ex
     out.parent.mkdir(parents=True, exist_ok=True)
     scale = 1.0
     if encoding == "exr":
-        write_exr(out, I.astype(np.float32))
+        write_exr(out, I.astype(np.float32), compression="none")  # read every replayed frame
     else:
         write_png(out, srgb8(I, exposure))
         scale = exposure
