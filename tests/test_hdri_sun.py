@@ -445,6 +445,7 @@ def test_sun_command_prints_json_and_summary(capsys):
 @example(el=30.0, az=0.001, scale=1.0)
 @example(el=30.0, az=359.999, scale=1.0)
 @example(el=1.0, az=90.0, scale=1.0)
+@example(el=35.365892684308314, az=42.169921875, scale=163.0)  # peak 65496: near half max, float
 def test_random_sun_directions(el, az, scale):
     H, W = 128, 256
     L, c, E = sunny(H=H, W=W, el=el, az=az)

@@ -278,7 +278,9 @@ def _clipping(
                 f"B {kb:.3g} rises toward blue (a direct beam is never bluer than its sky)"
             )
     peak = float(np.where(core[..., None], L, -np.inf).max())
-    if abs(peak - HALF_MAX) <= 1e-3 * HALF_MAX:  # only a half file holds exactly this
+    # a half file's clipped texels read exactly 65504 (resampling keeps it to float rounding);
+    # a float map's peak merely near it is no evidence
+    if abs(peak - HALF_MAX) <= 1e-6 * HALF_MAX:
         ev.append(f"peak {peak:.6g} at the half-float maximum")
     return tuple(ev)
 
