@@ -16,7 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pandas as pd
 
-from ibl_dr.scene.sun import Site, SunPosition, sun_beyond
+from ibl_dr.scene.sun import Site, SunPosition, first_beyond, frame_suns
 
 __all__ = ["LookAhead"]
 
@@ -34,6 +34,7 @@ class LookAhead:
         self._t: pd.Timestamp | None = None
         self._step: pd.Timedelta | None = None
         self._steady = False
+        self._suns = (None, None)  # ((start, step), the next frames' suns): worker only
         self.closed = False
 
     def observe(self, sun: SunPosition) -> bool:
@@ -56,10 +57,17 @@ class LookAhead:
         def predict(l):
             if l is None:
                 return None
-            sun = sun_beyond(self.site, start, step, l, threshold_deg)
+            sun = first_beyond(self._frame_suns(start, step), l, threshold_deg)
             return None if sun is None else sun.direction
 
         return predict
+
+    def _frame_suns(self, start: pd.Timestamp, step: pd.Timedelta):
+        """The solar positions of the 4096 frames after ``start`` (made once per frame time for
+        every cache's prediction; called on the worker only)."""
+        if self._suns[0] != (start, step):
+            self._suns = ((start, step), frame_suns(self.site, start, step, 4096))
+        return self._suns[1]
 
     def submit(self, fn, *args):
         """``fn(*args)`` on the worker: its Future, or None once closed."""

@@ -279,10 +279,9 @@ def _sun_switches(aug: Augmenter, t0, frame_s: float, switches: int, *, paced: b
     smooth = (aug.estimator.smooth_cache, aug.relighter.smooth_cache)
     sharp = aug.estimator.cache
     k, moved, before, rebuilt, prev = 0, [], [], 0, None
-    frame = None
+    frame = _model_frame(aug.estimator, sun_position(scene.site, t0.isoformat()))
     while len(moved) < switches and k < 100_000:
         s = sun_position(scene.site, (t0 + pd.Timedelta(seconds=k * frame_s)).isoformat())
-        frame = _model_frame(aug.estimator, s) if frame is None else frame
         if paced and aug.ahead is not None:
             aug.ahead.wait()
         misses = [c.misses for c in smooth], sharp.misses

@@ -610,10 +610,12 @@ class SunMapCache:
         got = ahead_result(fut)
         if got is None:
             return None
-        la, maps = got
-        if l @ la < self._cos_threshold * np.sqrt(l @ l):
-            return None
-        return la, maps
+        return got if self._within(l, got[0]) else None
+
+    def _within(self, l: np.ndarray, ref: np.ndarray) -> bool:
+        """Whether ``l`` (any length) is within the threshold of the unit ``ref`` (the cosine
+        against the threshold's: no trigonometry per frame)."""
+        return bool(l @ ref >= self._cos_threshold * np.sqrt(l @ l))
 
     def moved_deg(self, l) -> float:
         """Angle (°) between ``l`` and the direction the cached maps were made for (inf if none)."""
@@ -626,8 +628,7 @@ class SunMapCache:
         """The maps for sun direction ``l``: cached ones when it moved ≤ the threshold."""
         if self.l is not None:
             l = np.asarray(l, dtype=np.float64)
-            # cos of the angle against cos of the threshold (per frame: no trigonometry)
-            if l @ self.l >= self._cos_threshold * np.sqrt(l @ l):
+            if self._within(l, self.l):
                 self.hits += 1
                 return self.maps
         self.misses += 1

@@ -42,6 +42,8 @@ __all__ = [
     "SunPositions",
     "angles_from_direction",
     "direction_from_angles",
+    "first_beyond",
+    "frame_suns",
     "mitsuba_time_mode_sun_to_world",
     "parse_time",
     "sun_beyond",
@@ -433,6 +435,22 @@ def sun_position(site: Site, time: TimeLike, **kwargs) -> SunPosition:
     return sun_positions(site, [parse_time(time, site)], **kwargs)[0]
 
 
+def first_beyond(positions: SunPositions, l, threshold_deg: float) -> SunPosition | None:
+    """The first of ``positions`` (in time order) more than ``threshold_deg`` from the unit
+    direction ``l`` ``(3,)``; None when none is, or the first that is has the sun below the
+    horizon."""
+    cos_t = np.cos(np.radians(threshold_deg))
+    out = np.flatnonzero(positions.direction @ np.asarray(l, np.float64) < cos_t)
+    if len(out) == 0 or not positions.above_horizon[out[0]]:
+        return None
+    return positions[int(out[0])]
+
+
+def frame_suns(site: Site, start: pd.Timestamp, step: pd.Timedelta, n: int) -> SunPositions:
+    """The solar positions of the frames ``start + m·step``, ``m = 1 … n``."""
+    return sun_positions(site, pd.DatetimeIndex(start + step * np.arange(1, int(n) + 1)))
+
+
 def sun_beyond(
     site: Site,
     start: pd.Timestamp,
@@ -446,13 +464,7 @@ def sun_beyond(
     ``threshold_deg`` from the unit direction ``l`` ``(3,)``: where maps cached for ``l`` will
     next be recomputed in a sequence at that cadence. None when no frame in that span leaves,
     or the first that does has the sun below the horizon."""
-    m = np.arange(1, int(max_frames) + 1)
-    pos = sun_positions(site, pd.DatetimeIndex(start + step * m))
-    cos_t = np.cos(np.radians(threshold_deg))
-    out = np.flatnonzero(pos.direction @ np.asarray(l, np.float64) < cos_t)
-    if len(out) == 0 or not pos.above_horizon[out[0]]:
-        return None
-    return pos[int(out[0])]
+    return first_beyond(frame_suns(site, start, step, max_frames), l, threshold_deg)
 
 
 def sun_direction(site: Site, time: TimeLike, **kwargs) -> np.ndarray:
