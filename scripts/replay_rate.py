@@ -63,6 +63,8 @@ def main() -> None:
     half = [m for k, m, _ in steady if k >= a.frames // 4]
     print(json.dumps({
         "frames": a.frames, "dt_s": a.dt, "fps": rep["fps"], "fps_steady": rep["fps_steady"],
+        "frame_ms_max_after_first": rep["frame_ms_max_after_first"],
+        "frames_over_150_ms": rep["frames_over_slow_ms"],
         "rebuilds": rep["sun_map_rebuilds"], "ms_median": rep["ms_median"],
         "rss_mib_first": rss[0][1] if rss else None,
         "rss_mib_range_after_first_quarter": [min(half), max(half)] if half else None,

@@ -574,3 +574,20 @@ def test_compiled_display_transform_is_the_reference_to_the_code():
             assert a.dtype == np.uint8 and a.shape == x.shape
             np.testing.assert_array_equal(a, b)
     assert to_display(x)[0, 0, 0] == 0 and to_display(x)[0, 5, 0] == 255
+
+
+def test_display_step_table_gives_the_codes_at_every_step():
+    """The compiled sRGB step (:func:`ibl_dr.core.display.srgb8_steps`) gives the reference's
+    code on both sides of every one of the 255 steps, to the last bit of ``t``: at the least
+    ``t`` of each code and at the float just below it, and on a dense grid of [0, 1]."""
+    from ibl_dr.core import kernels
+    from ibl_dr.core.display import _srgb8, srgb8_steps
+
+    tau, start = srgb8_steps()
+    steps = tau[:256]  # tau[256] is inf, past the last code
+    t = np.concatenate([steps, np.nextafter(steps[1:], -np.inf), np.linspace(0.0, 1.0, 100_001)])
+    out = np.empty(t.shape, np.uint8)
+    kernels.srgb8_codes(t, tau, start, out)
+    np.testing.assert_array_equal(out, _srgb8(t))
+    np.testing.assert_array_equal(out[:256], np.arange(256))  # every code has its step
+    np.testing.assert_array_equal(out[256:511], np.arange(255))

@@ -92,6 +92,58 @@ def test_light_exchange_reduces_to_the_uniform_occlusion_and_to_nothing(offline_
     np.testing.assert_allclose(ex.occlusion(Pa, zero, basis, lay, half, [rho]), 0.5 * a, atol=1e-9)
 
 
+def _sky_only_frame(fe, sun, Pa):
+    """A frame of the footprint groups lit by the sky alone: ``ρ/π·c·Pa``, 1 % noise."""
+    from ibl_dr.evaluate.frames import add_sensor_noise
+
+    B, _ = fe.basis(sun.direction)
+    I = np.zeros((*fe.hw, 3))
+    flat = I.reshape(-1, 3)
+    for k, px in enumerate(fe.groups.pixels):
+        flat[px[px >= 0]] = B.rho[k] / np.pi * B.c_shape[k] * Pa
+    return add_sensor_noise(I, rel_sigma=0.01, seed=2)
+
+
+@pytest.mark.gl
+@pytest.mark.mitsuba
+def test_exchange_response_is_the_direct_light_exchange(offline_quick_parking):
+    """Per sun the light exchange's response per unit ``Pa`` and ``Pd``
+    (:class:`~ibl_dr.lighting.occlusion.ExchangeResponse`) gives the renderer the sky occlusion
+    and ambient offsets of the direct computation at the same estimate to float32 rounding,
+    and so the same augmented frame — for frames of other colours and for one lit by the sky
+    alone; it is built once per sun and basis."""
+    from ibl_dr.cli.bench import _model_frame
+    from ibl_dr.scene.sun import sun_position
+
+    scene = load_scene(ROOT / "scenes" / "parking")
+    with Augmenter(scene, offline_quick_parking) as aug:
+        sun = sun_position(scene.site, scene.capture.time)
+        base = _model_frame(aug.estimator, sun)
+        sky = _sky_only_frame(aug.estimator, sun, np.array([0.3, 0.4, 0.6]))
+        built, r = [], aug.renderer
+        for f in (base, base * [0.5, 1.2, 2.0], sky):
+            aug.linear_exchange = True
+            aug.frame(f, sun)  # the first frame of a basis goes the direct way, the next builds
+            a = aug.frame(f, sun)
+            e, lit, basis = a.result.estimate, a.lighting, aug.volume.basis
+            assert aug._response[0] is basis
+            built.append(aug._response[2])
+            Pd = e.Pd if lit.sun else np.zeros(3)
+            assert built[-1].at(e.Pa, Pd) is not None  # the response, not the direct way
+            ao1, off1 = r.sky_occlusion.copy(), [o.copy() for o in r.ambient_offset]
+            aug.linear_exchange = False
+            aug._occlusion(e, lit, lit.coeffs, basis, sun.direction)
+            ao0, off0 = r.sky_occlusion.copy(), [o.copy() for o in r.ambient_offset]
+            assert np.abs(ao0).max() > 0.05
+            np.testing.assert_allclose(ao1, ao0, rtol=1e-5, atol=1e-7)
+            for o1, o0 in zip(off1, off0, strict=True):
+                np.testing.assert_allclose(o1, o0, rtol=1e-5, atol=1e-6 * np.abs(o0).max())
+            hdr0 = r.render(lit).composite(np.asarray(f, np.float64))
+            np.testing.assert_allclose(a.hdr, hdr0, rtol=1e-5, atol=1e-7)
+        assert not lit.sun or not e.sun_visible  # the last frame: no sun
+        assert built[0] is not None and built[1] is built[0]
+
+
 @pytest.mark.mitsuba
 def test_objects_self_exchange_reduces_to_visibility_under_uniform_light():
     """Under uniform radiance the probe light the objects hide from a vertex is ``(1 − V)·E0``

@@ -98,6 +98,47 @@ def test_bunny_volume_contains_its_shadow_and_suzanne_is_flagged():
         finite_volume_mesh(s, l, 1.0)
 
 
+def test_screen_window_holds_the_hull_in_front_of_the_camera():
+    """:func:`~ibl_dr.render.frame.screen_window` holds every point of the points' convex hull
+    that lies in front of ``w_min`` (random convex combinations, some of the points behind the
+    camera), and is none larger than the front points' own box where all are in front; the
+    shadow hull holds every box point a hull point shadows."""
+    from ibl_dr.render.frame import box_corners, screen_window, shadow_hull
+
+    rng = np.random.default_rng(5)
+    P = np.array([[1.2, 0, 0, 0], [0, 1.6, 0, 0], [0, 0, -1, -0.1], [0, 0, -1, 0]], float)
+    size = (640, 480)
+    for _ in range(20):
+        pts = rng.normal([0, 0, -3], [2, 2, 3], (12, 3))
+        box = screen_window(pts, P, size, 0.05)
+        q = rng.dirichlet(np.ones(len(pts)), 20000) @ np.c_[pts, np.ones(len(pts))] @ P.T
+        q = q[q[:, 3] >= 0.05]
+        px = (q[:, :2] / q[:, 3:] + 1) / 2 * size
+        px = px[(px >= 0).all(axis=1) & (px < size).all(axis=1)]
+        if box is None:
+            assert not len(px)
+            continue
+        x, y, w, h = box
+        assert np.all((px[:, 0] >= x) & (px[:, 0] <= x + w) & (px[:, 1] >= y) & (px[:, 1] <= y + h))
+    front = rng.normal([0, 0, -5], [1, 1, 0.5], (12, 3))
+    x, y, w, h = screen_window(front, P, size, 0.05)
+    q = np.c_[front, np.ones(12)] @ P.T
+    px = (q[:, :2] / q[:, 3:] + 1) / 2 * size
+    assert x >= np.floor(px[:, 0].min()) - 1 and x + w <= np.ceil(px[:, 0].max()) + 1
+    lo, hi = np.array([-5.0, 0, -5]), np.array([5.0, 4, 5])
+    corners = box_corners(rng.uniform([-1, 0.5, -1], [1, 2, 1], (20, 3)))
+    l = np.array([0.4, 0.5, -0.3])
+    hull = shadow_hull(corners, l, lo, hi)
+    from scipy.spatial import Delaunay
+
+    inside = Delaunay(hull)
+    p = rng.dirichlet(np.ones(8), 2000) @ corners
+    for t in np.linspace(0, 20, 41):
+        s = p - t * l / np.linalg.norm(l)
+        keep = np.all((s >= lo) & (s <= hi), axis=1)
+        assert np.all(inside.find_simplex(s[keep], tol=1e-9) >= 0)
+
+
 # --------------------------------------------------------------------------- rendering
 
 
@@ -720,6 +761,38 @@ def test_soft_shares_are_rebuilt_when_the_sun_moves_and_keep_the_occlusion(setup
     occluded_lit = far & (ao > 0) & ~sets[0] & ~sets[1]
     assert occluded_shadow.sum() > 30 and occluded_lit.sum() > 300
     np.testing.assert_allclose(a.darkening[far], hard.darkening[far], atol=1e-5)
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("case", [0, 1], ids=[c[0] for c in CASES])
+def test_frame_window_renders_the_whole_frame_bit_for_bit(setups, case):
+    """Drawing every pass in the renderer's frame window (the objects, their shadows over the
+    sun's disc inside the scene's box, the occlusion's window) gives the whole frame's layer
+    bit for bit — for suns high and low, hard and soft shadows, with and without the objects'
+    sky occlusion, each shadow set off in turn and the sun hidden — while the window is a
+    small part of the frame at the scene's own time."""
+
+    name, when = CASES[case]
+    scene, lay, coeffs, c = setups[name]
+    H, W = c.shape[:2]
+    ao = np.zeros((H, W), np.float32)
+    ao[H // 2 :, W // 3 : 2 * W // 3] = 0.2
+    day = when[:11]
+    states = [{}, {"real_shadows": False}, {"virtual_shadows": False}, {"sun": False}]
+    for kw in ({}, {"sky_occlusion": ao}, {"sun_samples": 8}):
+        with (
+            RealtimeRenderer(scene, lay, sky_weight=c, **kw) as fast,
+            RealtimeRenderer(scene, lay, sky_weight=c, frame_window=False, **kw) as whole,
+        ):
+            for t in (when, day + "13:00:00", day + "07:45:00"):
+                for state in states:
+                    lit = _lighting(scene, t, coeffs, **state)
+                    a, b = fast.render(lit, keep_stencil=True), whole.render(lit, keep_stencil=True)
+                    np.testing.assert_array_equal(a.layer, b.layer, err_msg=f"{t} {state} {kw}")
+                    np.testing.assert_array_equal(a.stencil[a.coverage], b.stencil[b.coverage])
+            assert whole.window is None
+            fast.render(_lighting(scene, when, coeffs))
+            assert fast.window[2] * fast.window[3] < 0.5 * W * H, fast.window
 
 
 # --------------------------------------------------------------------------- object materials

@@ -196,6 +196,9 @@ class Augmenter:
         self._bounce_shown = None
         self._exchange_vertices = None
         self._exchange_terms = (None, None)  # (relight basis, its LightExchange.sun_terms)
+        self._response = (None, None, None)  # (relight basis, sun fill, their ExchangeResponse)
+        self._response_due = None  # (relight basis, sun fill) whose response the next frame builds
+        self.linear_exchange = True
         self._derived = None  # Futures of a relight basis made ahead and of its derived terms
         self.ahead = None
         if o.look_ahead:  # one worker for every variant: they share the objects it computes on
@@ -438,29 +441,78 @@ class Augmenter:
 
     def _occlusion(self, e, lit, coeffs, basis, l) -> None:
         """The objects' light exchange with the real surfaces (the renderer's sky occlusion)
-        and with themselves (its ambient offset) for the frame's estimate ``e``."""
+        and with themselves (its ambient offset) for the frame's estimate ``e``: from the sun's
+        :class:`~ibl_dr.lighting.occlusion.ExchangeResponse` (built once per sun and basis),
+        or the direct way where it does not apply (another ambient than the volume's, a
+        frame the response does not cover, :attr:`linear_exchange` off)."""
         Pd = np.asarray(e.Pd, np.float64) if lit.sun else np.zeros(3)
-        E_objects, offset = self._objects_ambient(coeffs, Pd, l)
-        if self.exchange is not None:
-            if self._ground is None and self._self_so is not None:
-                self._ground = self.exchange.ground_link(self._self_so)
-            if self._exchange_terms[0] is not basis:  # per sun: shadow rays from the hits
-                source = self.volume.source if self.volume.basis is basis else None
-                self._exchange_terms = (
-                    basis,
-                    self.exchange.sun_terms(basis, self.layout, source=source),
-                )
-            a = self.exchange.occlusion(
-                e.Pa, Pd, basis, self.layout,
-                [E[u] for E, u in zip(E_objects, self.exchange.used, strict=True)],
-                [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
-                terms=self._exchange_terms[1],
-            )  # fmt: skip
+        resp = self._exchange_response(basis, l)
+        got = None if resp is None else resp.at(e.Pa, Pd)
+        if got is None:
+            net, E, offset = self._exchange_parts(e.Pa, Pd, coeffs, basis, l)
+            a = None if net is None else np.divide(net, E, out=np.zeros_like(net), where=E > 0)
+        else:
+            a, offset = got
+        if a is not None:
             self.renderer.set_sky_occlusion(a, self.exchange.pixels)
-            if self._ground is not None:
-                ground = self.exchange.ambient_offset(self._ground)
-                offset = [o + g for o, g in zip(offset, ground, strict=True)]
         self.renderer.set_ambient_offset(offset)
+
+    def _exchange_response(self, basis, l):
+        """The :class:`~ibl_dr.lighting.occlusion.ExchangeResponse` of relight ``basis`` and the
+        objects' sun fill at ``l`` (the probes' ``A``, ``B`` at the objects' vertices as the
+        coefficients per unit ``Pa`` and ``Pd``), kept while both are the same objects (they
+        change when the sun has moved past their thresholds) and built at the second frame
+        that has them (the first, often a switch of the per-sun maps, goes the direct way);
+        None where it does not apply."""
+        if (not self.linear_exchange or self.exchange is None or self.ambient != "volume"
+                or self.volume.basis is not basis):  # fmt: skip
+            return None
+        fills = self.renderer.sun_fill(l) if self.renderer.self_sun_fill is not None else None
+        if self._response[0] is not basis or self._response[1] is not fills:
+            due = self._response_due
+            if due is None or due[0] is not basis or due[1] is not fills:
+                self._response_due = (basis, fills)  # built at the next frame: a switch frame
+                return None  # pays the direct way, not the response's four evaluations
+            self._response_due = None
+            if self._exchange_vertices is None:
+                self._objects_ambient(self.volume.coeffs, np.zeros(3), l)  # the vertices' probes
+            used = np.unique(np.concatenate([f.ravel() for f, _, _ in self._exchange_vertices]))
+            AB = self.volume._basis_of(used)
+
+            def parts(Pa, Pd, lit):  # unit Pa (Pd = 0): the A columns; unit Pd: the B ones
+                unit = AB[..., 3:] if Pd[0] > 0 else AB[..., :3]
+                return self._exchange_parts(Pa, Pd, unit, basis, l, lit=lit)
+
+            self._response = (basis, fills, OC.ExchangeResponse.of(parts))
+        return self._response[2]
+
+    def _exchange_parts(self, Pa, Pd, coeffs, basis, l, *, lit=None):
+        """``(net, E, offsets)`` of the light exchange for ``Pa``, ``Pd`` (``Pd`` 0 without
+        sun) and the probes' ``coeffs``: the real surfaces' ``a = net/E``
+        (:meth:`~ibl_dr.lighting.occlusion.LightExchange.occlusion_parts`; ``net``, ``E``
+        None without the exchange) and per object its ambient offset; ``lit``: as there."""
+        E_objects, offset = self._objects_ambient(coeffs, Pd, l)
+        if self.exchange is None:
+            return None, None, offset
+        if self._ground is None and self._self_so is not None:
+            self._ground = self.exchange.ground_link(self._self_so)
+        if self._exchange_terms[0] is not basis:  # per sun: shadow rays from the hits
+            source = self.volume.source if self.volume.basis is basis else None
+            self._exchange_terms = (
+                basis,
+                self.exchange.sun_terms(basis, self.layout, source=source),
+            )
+        net, E = self.exchange.occlusion_parts(
+            Pa, Pd, basis, self.layout,
+            [E[u] for E, u in zip(E_objects, self.exchange.used, strict=True)],
+            [o.albedo for o in self.scene.virtual_objects], ground=self._ground,
+            terms=self._exchange_terms[1], lit=lit,
+        )  # fmt: skip
+        if self._ground is not None:
+            lost = np.where(E > 0 if lit is None else lit, net, 0.0)
+            ground = self.exchange.ambient_offset(self._ground, lost)
+            offset = [o + g for o, g in zip(offset, ground, strict=True)]
+        return net, E, offset
 
     def _objects_ambient(self, coeffs, Pd, l) -> tuple[list, list]:
         """Per object, the ambient irradiance ``(n_vertices, 3)`` of its vertices as the object
@@ -536,8 +588,8 @@ class Augmenter:
     def _look_ahead(self, sun: SunPosition) -> None:
         """After a frame: start the per-sun maps of the next frames' first sun past each cache's
         threshold (the estimate's samples, the relight basis and what the volume and the light
-        exchange derive from it, the objects' sun fill, the camera bounce) on the look-ahead
-        worker."""
+        exchange derive from it, the objects' sun fill, the camera bounce, the planner's shadow
+        tests) on the look-ahead worker."""
         la = self.ahead
         if la is None or not la.observe(sun):
             return
@@ -550,6 +602,9 @@ class Augmenter:
             self.renderer.fill_cache.prefetch(la.submit, la.beyond(FILL_THRESHOLD_DEG))
         if self.model == "3term":  # the camera bounce: smooth, path-traced
             self.bounce.prefetch(la.submit, la.beyond(self.options.smooth_threshold_deg))
+        if self.planner is not None:  # the planner's shadow tests: ray casts
+            g = self.planner.geometry
+            g.prefetch(la.submit, la.beyond(g.threshold_deg))
 
     def _derive(self, fut):
         """``(basis, source vector, light-exchange sun terms)`` of the relight basis made ahead

@@ -9,6 +9,8 @@ scale so the log-average luminance maps to ``key`` (0.18), then the global opera
 
 from __future__ import annotations
 
+import functools
+
 import colour
 import numpy as np
 
@@ -46,8 +48,40 @@ def to_display(rgb: np.ndarray, *, exposure: float | None = None, white: float =
     k = auto_exposure(np.where(np.isfinite(a), a, 0.0)) if exposure is None else exposure
     out = np.empty(a.shape, np.uint8)
     kernels.display_srgb8(np.ascontiguousarray(a).reshape(-1), float(k), float(white),
-                          out.reshape(-1))  # fmt: skip
+                          *srgb8_steps(), out.reshape(-1))  # fmt: skip
     return out
+
+
+def _srgb8(t: np.ndarray) -> np.ndarray:
+    """The 8-bit sRGB codes of ``t`` in [0, 1] (colour-science's encoding, rounded half to
+    even): what :func:`to_display_reference` does after the tone curve."""
+    return np.round(colour.cctf_encoding(t, function="sRGB") * 255)
+
+
+@functools.cache
+def srgb8_steps(bins: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+    """The step table of the 8-bit sRGB encoding on [0, 1]: ``tau`` ``(257,)`` float64, the
+    least ``t`` whose code (:func:`_srgb8`) is ``k`` (found by bisection to the last bit, so the
+    table gives the reference's codes exactly; ``tau[256] = inf``), and ``start`` ``(bins + 1,)``
+    uint8, the code of ``j/bins`` (``bins`` a power of two, so ``j/bins ≤ t`` exactly for
+    ``j = ⌊t·bins⌋``; fine enough that no bin holds two steps, else a ValueError)."""
+    k = np.arange(1, 256, dtype=np.float64)
+    lo, hi = np.zeros(255), np.ones(255)  # code(lo) < k ≤ code(hi)
+    while True:
+        mid = lo + (hi - lo) / 2
+        moving = (mid > lo) & (mid < hi)
+        if not moving.any():
+            break
+        up = _srgb8(mid) >= k
+        hi = np.where(moving & up, mid, hi)
+        lo = np.where(moving & ~up, mid, lo)
+    tau = np.concatenate([[0.0], hi, [np.inf]])
+    start = _srgb8(np.arange(bins + 1) / bins).astype(np.uint8)
+    if bins & (bins - 1) or np.diff(np.floor(hi * bins)).min() < 1:
+        raise ValueError(
+            f"srgb8_steps: {bins} bins is not a power of two fine enough for one step a bin"
+        )
+    return tau, start
 
 
 def to_display_reference(rgb: np.ndarray, *, exposure: float | None = None, white: float = 4.0):
@@ -56,8 +90,7 @@ def to_display_reference(rgb: np.ndarray, *, exposure: float | None = None, whit
     a = np.where(np.isfinite(a), a, 0.0)
     x = np.maximum(a, 0.0) * (auto_exposure(a) if exposure is None else exposure)
     t = x * (1 + x / white**2) / (1 + x)
-    srgb = colour.cctf_encoding(np.clip(t, 0.0, 1.0), function="sRGB")
-    return np.round(srgb * 255).astype(np.uint8)
+    return _srgb8(np.clip(t, 0.0, 1.0)).astype(np.uint8)
 
 
 def normals_to_display(n: np.ndarray) -> np.ndarray:

@@ -111,7 +111,8 @@ def _channel_order(names: Sequence[str], path: Path) -> tuple[str, ...]:
 
 
 def _channel_array(channel: Any, name: str, path: Path) -> np.ndarray:
-    """One channel's pixels as float32 ``(H, W)``, refusing UINT and subsampled channels."""
+    """One channel's pixels ``(H, W)`` as stored (float16 or float32, not copied), refusing
+    UINT and subsampled channels."""
     if channel.xSampling != 1 or channel.ySampling != 1:
         raise ExrError(
             f"{path}: channel {name!r} is subsampled "
@@ -120,7 +121,7 @@ def _channel_array(channel: Any, name: str, path: Path) -> np.ndarray:
     pixels = np.asarray(channel.pixels)
     if pixels.dtype not in (np.float16, np.float32):
         raise ExrError(f"{path}: channel {name!r} has pixel dtype {pixels.dtype}; need HALF/FLOAT")
-    return pixels.astype(np.float32)
+    return pixels
 
 
 def _rgb_layers(names: Sequence[str]) -> list[str]:
@@ -167,14 +168,14 @@ def read_exr_rgb_with_report(
     except Exception as exc:
         raise ExrError(f"{p}: cannot read channels ({type(exc).__name__}: {exc})") from exc
     order = tuple(prefix + c for c in "RGB")
-    image = np.stack([_channel_array(channels[n], n, p) for n in order], axis=-1)
+    image = np.stack([_channel_array(channels[n], n, p) for n in order], axis=-1, dtype=np.float32)
     report = checked_pixels(image, ("R", "G", "B"), p, nonfinite, negative)
     where = f"part {part}" if len(exr.parts) == 1 else f"part {part} {exr.parts[part].name()!r}"
     return image, report, where + (f", layer {prefix!r}" if prefix else "")
 
 
-def _read_exr_raw(path: Path) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Pixels of a single-part EXR as float32 (H, W[, C]) and their channel names."""
+def _read_exr_raw(path: Path, dtype=np.float32) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Pixels of a single-part EXR as ``dtype`` (H, W[, C]) and their channel names."""
     exr = _open_exr(path, header_only=False)
     if len(exr.parts) != 1:
         raise ExrError(
@@ -187,8 +188,9 @@ def _read_exr_raw(path: Path) -> tuple[np.ndarray, tuple[str, ...]]:
         raise ExrError(f"{path}: cannot read channels ({type(exc).__name__}: {exc})") from exc
     order = _channel_order(list(channels), path)
     planes = [_channel_array(channels[name], name, path) for name in order]
-    image = planes[0] if len(planes) == 1 else np.stack(planes, axis=-1)
-    return image, order
+    if len(planes) == 1:
+        return planes[0].astype(dtype), order
+    return np.stack(planes, axis=-1, dtype=dtype), order
 
 
 def _positions(mask: np.ndarray, channels: tuple[str, ...]) -> list[tuple[int, int, str]]:
@@ -252,6 +254,10 @@ def checked_pixels(image: np.ndarray, channels: tuple[str, ...], path: Path, non
     """Apply the ``nonfinite`` and ``negative`` policies to ``image`` (in place) and report."""
     _check_choice("nonfinite", nonfinite, ("raise", "repair"))
     _check_choice("negative", negative, ("raise", "repair", "keep"))
+    if image.size:  # min and max propagate NaN: finite, non-negative ends say all is clean
+        lo, hi = float(image.min()), float(image.max())
+        if np.isfinite(lo) and np.isfinite(hi) and lo >= 0:
+            return PixelReport(0, 0, 0, False, lo, hi, channels)
     lo, hi = _finite_range(image)
     n_nan, n_inf = _apply_nonfinite(image, nonfinite, channels, path)
     n_negative = _apply_negative(image, negative, channels, path)
@@ -264,15 +270,17 @@ def read_exr_with_report(
     *,
     nonfinite: NonfinitePolicy = "raise",
     negative: NegativePolicy = "raise",
+    dtype=np.float32,
 ) -> tuple[np.ndarray, PixelReport]:
     """Read a single-part EXR; return ``(image, report)``.
 
-    ``image`` is float32 ``(H, W, 3)`` (RGB), ``(H, W, 4)`` (RGBA) or ``(H, W)`` (one channel),
-    in the file's linear units. See the module docstring for the ``nonfinite`` and ``negative``
-    policies; :class:`ExrError` for unreadable files and for values a ``"raise"`` policy refuses.
+    ``image`` is ``(H, W, 3)`` (RGB), ``(H, W, 4)`` (RGBA) or ``(H, W)`` (one channel), in the
+    file's linear units, as ``dtype`` (float32, or float64 made in the same pass). See the
+    module docstring for the ``nonfinite`` and ``negative`` policies; :class:`ExrError` for
+    unreadable files and for values a ``"raise"`` policy refuses.
     """
     p = Path(path)
-    image, channels = _read_exr_raw(p)
+    image, channels = _read_exr_raw(p, dtype)
     return image, checked_pixels(image, channels, p, nonfinite, negative)
 
 
@@ -281,14 +289,16 @@ def read_exr(
     *,
     nonfinite: NonfinitePolicy = "raise",
     negative: NegativePolicy = "raise",
+    dtype=np.float32,
 ) -> np.ndarray:
-    """Read a single-part EXR as float32 ``(H, W, 3)``, ``(H, W, 4)`` or ``(H, W)``.
+    """Read a single-part EXR as ``dtype`` (float32 or float64) ``(H, W, 3)``, ``(H, W, 4)``
+    or ``(H, W)``.
 
     Same as :func:`read_exr_with_report` without the report. With the defaults, a file with any
     NaN/inf or negative value raises :class:`ExrError`; real DWAB-compressed HDRIs need
     ``negative="repair"`` or ``negative="keep"``.
     """
-    image, _ = read_exr_with_report(path, nonfinite=nonfinite, negative=negative)
+    image, _ = read_exr_with_report(path, nonfinite=nonfinite, negative=negative, dtype=dtype)
     return image
 
 

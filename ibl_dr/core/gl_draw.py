@@ -12,6 +12,7 @@ context current when they were made.
 from __future__ import annotations
 
 import ctypes
+import functools
 import re
 from dataclasses import dataclass
 
@@ -92,6 +93,7 @@ class ShaderProgram:
             self.uniforms[uname] = u
             if uname.endswith("[0]"):
                 self.uniforms[uname[:-3]] = u
+        self._values: dict[str, bytes] = {}  # what each uniform was last set to
 
     def _compile(self, stage: str, kind, source: str) -> int:
         s = int(GL.glCreateShader(kind))
@@ -113,7 +115,9 @@ class ShaderProgram:
     def set_uniform(self, name: str, value) -> None:
         """Set an active uniform of the program (which is made current): float/int/bool
         scalars, vec2–4 / ivec / uvec (arrays: ``(N, k)``), mat3/mat4 (row-major numpy, e.g. a
-        ``clip_from_world``; uploaded transposed), samplers (texture unit as int)."""
+        ``clip_from_world``; uploaded transposed), samplers (texture unit as int). A value equal
+        to the one the uniform holds is not uploaded again (a program keeps its uniforms; each
+        PyOpenGL upload costs ~0.1 ms)."""
         u = self.uniforms.get(name)
         if u is None:
             active = ", ".join(sorted(k for k in self.uniforms if not k.endswith("]"))) or "none"
@@ -121,7 +125,6 @@ class ShaderProgram:
                 f"{self.name}: no active uniform {name!r} (unused uniforms are removed by the "
                 f"compiler); active: {active}"
             )
-        self.use()
         setter, dtype, comps = _uniform_setter(u.gl_type)
         a = np.asarray(value, dtype=dtype)
         if setter is None:
@@ -132,10 +135,15 @@ class ShaderProgram:
         if count > u.size:
             raise ValueError(f"{self.name}: {count} values for uniform {name!r}[{u.size}]")
         flat = np.ascontiguousarray(a.reshape(count, comps))
+        key = flat.tobytes()
+        if self._values.get(name) == key:
+            return
+        self.use()
         if comps in (9, 16):
             setter(u.location, count, GL.GL_TRUE, flat)
         else:
             setter(u.location, count, flat)
+        self._values[name] = key
 
     def delete(self) -> None:
         if self.program is not None:
@@ -143,6 +151,7 @@ class ShaderProgram:
             self.program = None
 
 
+@functools.cache
 def _uniform_setter(gl_type: int):
     """(glUniform*v function, numpy dtype, components) for a GL uniform type."""
     table = {

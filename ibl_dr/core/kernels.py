@@ -330,6 +330,28 @@ def footprint_mean(X, pixels, weights, groups, out):
 
 
 @njit(cache=True, error_model="numpy")
+def composite_over(layer, B, out):
+    """``out = rgb·(B + α·(1 − B))`` ``(N, 3)`` float32 from a render ``layer`` ``(N, 4)``
+    (rgb, α) and the background ``B`` ``(N, 3)`` (float32 or float64), in float64 arithmetic:
+    :func:`ibl_dr.render.composite.composite` in one pass."""
+    for i in range(out.shape[0]):
+        a = np.float64(layer[i, 3])
+        for c in range(3):
+            b = np.float64(B[i, c])
+            out[i, c] = np.float64(layer[i, c]) * (b + a * (1.0 - b))
+
+
+@njit(cache=True, error_model="numpy")
+def composite_premultiplied(P, K, B, out):
+    """``out = P + K·B`` ``(N, 3)`` float32 from a resolved supersampled render's ``P``, ``K``
+    ``(N, 3)`` and the background ``B`` ``(N, 3)``, in float64 arithmetic
+    (:meth:`ibl_dr.render.composite.RenderResult.composite`)."""
+    for i in range(out.shape[0]):
+        for c in range(3):
+            out[i, c] = np.float64(P[i, c]) + np.float64(K[i, c]) * np.float64(B[i, c])
+
+
+@njit(cache=True, error_model="numpy")
 def resolve(samples, s, P, K, layer):
     """Average each camera pixel's ``s × s`` samples of a supersampled ``(s·H, s·W, 4)`` float32
     render target (rgb, α): ``P = mean(rgb·α)``, ``K = mean(rgb·(1 − α))`` ``(H, W, 3)``, and
@@ -444,17 +466,34 @@ def texel_of_points(p, c, far, out):
                 out[i] = t
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _srgb8_code(t, tau, start):
+    """The 8-bit sRGB code of ``t`` in [0, 1] from the step table of
+    :func:`ibl_dr.core.display.srgb8_steps` (``tau[k]``: the least ``t`` of code ``k``,
+    ``tau[256] = inf``; ``start[j]``: the code of ``j/(len(start) − 1)``, at most one step in a
+    bin): a bin lookup and one comparison, no branch."""
+    k = start[int(t * (start.shape[0] - 1))]
+    return k + (t >= tau[k + 1])
+
+
 @njit(cache=True, error_model="numpy")
-def display_srgb8(rgb, exposure, white, out):
+def srgb8_codes(t, tau, start, out):
+    """``out[i]`` (uint8) = the 8-bit sRGB code of ``t[i]`` in [0, 1] (:func:`_srgb8_code`)."""
+    for i in range(t.shape[0]):
+        out[i] = _srgb8_code(t[i], tau, start)
+
+
+@njit(cache=True, error_model="numpy")
+def display_srgb8(rgb, exposure, white, tau, start, out):
     """``out`` (uint8, shape of ``rgb``) ``= round(255·sRGB(t))`` (half to even, as numpy) with
     ``t = x(1 + x/white²)/(1 + x)`` clipped to [0, 1], ``x = max(rgb, 0)·exposure``
-    (non-finite values as 0): the display transform of :func:`ibl_dr.core.display.to_display`
-    (Reinhard et al. 2002; sRGB, IEC 61966-2-1) in one pass over the flat channels ``rgb``
-    (float32 or float64)."""
+    (non-finite values as 0, a tone curve overflowing to NaN as 1): the display transform of
+    :func:`ibl_dr.core.display.to_display` (Reinhard et al. 2002; sRGB, IEC 61966-2-1) in one
+    pass over the flat channels ``rgb`` (float32 or float64), the sRGB step by the table
+    ``tau``, ``start`` (:func:`ibl_dr.core.display.srgb8_steps`), not a power per value."""
     w2 = white * white
     for i in range(rgb.shape[0]):
         a = np.float64(rgb[i])
-        x = a * exposure if a > 0.0 and np.isfinite(a) else 0.0
-        t = min(max(x * (1.0 + x / w2) / (1.0 + x), 0.0), 1.0)
-        e = t * 12.92 if t <= 0.0031308 else 1.055 * t ** (1.0 / 2.4) - 0.055
-        out[i] = np.uint8(np.rint(e * 255.0))
+        x = a * exposure if a > 0.0 and a < math.inf else 0.0
+        t = x * (1.0 + x / w2) / (1.0 + x)
+        out[i] = _srgb8_code(t if t < 1.0 else 1.0, tau, start)  # an overflow's NaN as 1

@@ -202,10 +202,11 @@ class LightExchange:
             out.append((C, [m[u] for m in C]))
         return out
 
-    def ambient_offset(self, ground: list) -> list[np.ndarray]:
+    def ambient_offset(self, ground: list, lost: np.ndarray | None = None) -> list[np.ndarray]:
         """Per object ``(n_vertices, 3)``: minus the irradiance its vertices lose with the real
-        surfaces around them (:meth:`ground_link`'s, from the last :meth:`occlusion`)."""
-        aE = self.lost_irradiance
+        surfaces around them (:meth:`ground_link`'s) when the surfaces lose ``lost`` ``(N, 3)``
+        (default: as in the last :meth:`occlusion`)."""
+        aE = self.lost_irradiance if lost is None else lost
         return [-np.stack([C[c] @ aE[:, c] for c in range(3)], axis=1) for C, _ in ground]
 
     def sun_terms(self, basis, layout, *, source: np.ndarray | None = None) -> dict:
@@ -243,30 +244,91 @@ class LightExchange:
         (then a second round, the objects lit by the surfaces as the first left them), or None;
         ``terms``: :meth:`sun_terms` of ``basis`` when the caller has them. 0 where ``E_amb``
         is 0."""
+        net, E = self.occlusion_parts(Pa, Pd, basis, layout, E_objects, albedos, ground, terms)
+        a = np.divide(net, E, out=np.zeros_like(net), where=E > 0)
+        self.lost_irradiance = a * E
+        return a
+
+    def occlusion_parts(self, Pa, Pd, basis, layout, E_objects, albedos, ground=None,
+                        terms=None, lit=None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """``(net, E)`` ``(N, 3)`` each, :meth:`occlusion`'s ``a = net/E`` before the division
+        (``a·E``, the irradiance the surfaces lose, is ``net`` where ``E > 0``): both linear in
+        ``Pa``, ``Pd`` and the objects' irradiance, channel by channel, when ``lit`` (the pixels
+        and channels taken as receiving ambient light, for the second round; default
+        ``E > 0``) is given (:class:`ExchangeResponse`)."""
         Pa = np.asarray(Pa, np.float64).reshape(1, 3)
         Pd = np.asarray(Pd, np.float64).reshape(1, 3)
         t = self.sun_terms(basis, layout) if terms is None else terms
         E = t["seen_a"] * Pa + t["seen_d"] * Pd
         lost = t["lost_a"] * Pa + t["lost_d"] * Pd
 
-        def factor(E_obj):
+        def net_of(E_obj):
             net = lost.copy()
             for W, g, Eo, rho in zip(self.to_vertex, t["g"], E_obj, albedos, strict=True):
                 rho = np.asarray(rho, np.float64).reshape(1, 3)
                 net -= rho * (W @ np.asarray(Eo, np.float64) + g[:, None] * Pd)
-            return np.divide(net, E, out=np.zeros_like(net), where=E > 0)
+            return net
 
-        a = factor(E_objects)
+        net = net_of(E_objects)
         if ground is not None:
             # one more round: the objects lit by the surfaces as the first round left them
-            aE = a * E
-            a = factor([
+            aE = np.where(E > 0 if lit is None else lit, net, 0.0)
+            net = net_of([
                 np.asarray(Eo, np.float64)
                 - np.stack([Cu[c] @ aE[:, c] for c in range(3)], axis=1)
                 for Eo, (_, Cu) in zip(E_objects, ground, strict=True)
             ])  # fmt: skip
-        self.lost_irradiance = a * E
-        return a
+        return net, E
+
+
+@dataclass(frozen=True)
+class ExchangeResponse:
+    """The light exchange of one sun and relight basis per unit ``Pa`` and per unit ``Pd``:
+    ``E``, ``net`` ``(2, N, 3)`` (:meth:`LightExchange.occlusion_parts`) and per object the
+    ambient ``offset`` ``(2, n_vertices, 3)``; every term is linear in ``Pa``, ``Pd`` channel by
+    channel (the probes' ``L = A·Pa + B·Pd``, the sun fill ``∝ Pd``), so a frame's occlusion is
+    ``a = (net_a·Pa + net_d·Pd)/(E_a·Pa + E_d·Pd)`` — :meth:`LightExchange.occlusion` to
+    rounding, where the pixels receiving ambient light are those of the response
+    (:meth:`at`). ``lit``: ``E_a > 0 | E_d > 0``; ``sun_only``: some pixel lit by the sun
+    alone (``E_a = 0 < E_d``)."""
+
+    E: np.ndarray
+    net: np.ndarray
+    offset: list
+    lit: np.ndarray
+    sun_only: bool
+
+    @classmethod
+    def of(cls, parts) -> ExchangeResponse | None:
+        """From ``parts(Pa, Pd, lit)`` → ``(net, E, offsets)`` at unit lighting (two calls, four
+        where some pixels receive ambient light under one of them alone); None when some
+        ``E`` per unit is negative (then no ratio of the two is safe)."""
+        ones, zeros = np.ones(3), np.zeros(3)
+        na, Ea, oa = parts(ones, zeros, None)
+        nd, Ed, od = parts(zeros, ones, None)
+        if (Ea < 0).any() or (Ed < 0).any():
+            return None
+        lit = (Ea > 0) | (Ed > 0)
+        if not np.array_equal(Ea > 0, lit):  # again, with the response's lit pixels
+            na, _, oa = parts(ones, zeros, lit)
+        if not np.array_equal(Ed > 0, lit):
+            nd, _, od = parts(zeros, ones, lit)
+        sun_only = bool(((Ea == 0) & (Ed > 0)).any())
+        offset = [np.stack([a, d]) for a, d in zip(oa, od, strict=True)]
+        return cls(np.stack([Ea, Ed]), np.stack([na, nd]), offset, lit, sun_only)
+
+    def at(self, Pa, Pd) -> tuple[np.ndarray, list] | None:
+        """``(a, offsets)`` for the frame's ``Pa``, ``Pd`` (RGB), or None where the pixels
+        receiving ambient light differ from the response's (some ``Pa ≤ 0``, or ``Pd = 0`` with
+        :attr:`sun_only`): then the direct way."""
+        Pa = np.asarray(Pa, np.float64).reshape(3)
+        Pd = np.asarray(Pd, np.float64).reshape(3)
+        if not (np.all(Pa > 0) and np.all(Pd >= 0)) or (self.sun_only and not np.all(Pd > 0)):
+            return None
+        E = self.E[0] * Pa + self.E[1] * Pd
+        net = self.net[0] * Pa + self.net[1] * Pd
+        a = np.divide(net, E, out=np.zeros_like(net), where=E > 0)
+        return a, [o[0] * Pa + o[1] * Pd for o in self.offset]
 
 
 def object_light_exchange(

@@ -127,7 +127,7 @@ def _rgb_channels(a: np.ndarray, p: Path) -> np.ndarray:
 
 def _read_exr_frame(p: Path) -> tuple[np.ndarray, np.ndarray]:
 
-    I = _rgb_channels(read_exr(p), p).astype(np.float64)
+    I = np.ascontiguousarray(_rgb_channels(read_exr(p, dtype=np.float64), p))
     return I, np.zeros(I.shape[:2], bool)
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ibl_dr.core.kernels import resolve
+from ibl_dr.core import kernels
 
 #: Stencil bit flagging a pixel inside a real caster's shadow volume.
 REAL_FLAG = 0x80
@@ -50,8 +50,10 @@ class RenderResult:
                 f"composite: background is {background.shape}, the render is "
                 f"{self.premultiplied.shape}"
             )
-        out = np.multiply(self.background_factor, background, dtype=np.float32)
-        out += self.premultiplied
+        out = np.empty(background.shape, np.float32)
+        kernels.composite_premultiplied(
+            *(_rows(x) for x in (self.premultiplied, self.background_factor, background, out))
+        )
         return out
 
     @property
@@ -81,7 +83,7 @@ def resolve_supersampled(samples: np.ndarray, s: int) -> RenderResult:
     h, w = samples.shape[0] // s, samples.shape[1] // s
     P, K = np.empty((h, w, 3), np.float32), np.empty((h, w, 3), np.float32)
     layer = np.empty((h, w, 4), np.float32)
-    resolve(samples, s, P, K, layer)
+    kernels.resolve(samples, s, P, K, layer)
     return RenderResult(layer=layer, stencil=None, premultiplied=P, background_factor=K)
 
 
@@ -92,9 +94,11 @@ def composite(layer: np.ndarray, background: np.ndarray) -> np.ndarray:
         raise ValueError(
             f"composite: background is {background.shape}, the render is {layer.shape[:2]} × 3"
         )
-    a = layer[..., 3:4]
-    out = np.subtract(1.0, background, dtype=np.float32)  # α + (1 − α)·B = B + α·(1 − B)
-    out *= a
-    out += background
-    out *= layer[..., :3]
+    out = np.empty(background.shape, np.float32)  # α + (1 − α)·B = B + α·(1 − B)
+    kernels.composite_over(_rows(layer), _rows(background), out.reshape(-1, 3))
     return out
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """``(H, W, C)`` as ``(H·W, C)``, C-contiguous (a view when it already is)."""
+    return np.ascontiguousarray(a).reshape(-1, a.shape[-1])

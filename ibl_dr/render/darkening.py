@@ -18,6 +18,7 @@ import numpy as np
 from ibl_dr.core import gl as G
 from ibl_dr.core.gl_draw import ShaderProgram
 from ibl_dr.render.composite import REAL_FLAG, VIRTUAL_BITS
+from ibl_dr.render.frame import window_union
 
 
 class DarkeningPasses:
@@ -106,19 +107,17 @@ class DarkeningPasses:
         mean of the samples' own ``k`` (every term but ``f_v``'s is the same for all samples),
         so a point in a real caster's penumbra loses to the objects only the sun the real
         scene leaves it."""
-        if self._soft_stale:
+        if self._soft_stale:  # over the whole frame: its window is read from them
+            G.GL.glDisable(G.GL.GL_SCISSOR_TEST)
             self._soft_shares()
             self._soft_stale = False
-        boxes = [b for b in (self._soft_box, self.ao_box if self.occlusion else None) if b]
-        if not boxes:
+        box = window_union(self._soft_box, self.ao_box if self.occlusion else None)
+        if box is None:
+            self._frame_scissor()
             return
-        x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
-        x1 = max(b[0] + b[2] for b in boxes)
-        y1 = max(b[1] + b[3] for b in boxes)
-        G.GL.glEnable(G.GL.GL_SCISSOR_TEST)
-        G.GL.glScissor(x0, y0, x1 - x0, y1 - y0)
+        self._frame_scissor(box)
         self._darken(Pa, Pd, l, sun=True, soft=True)
-        G.GL.glDisable(G.GL.GL_SCISSOR_TEST)
+        self._frame_scissor()
 
     def _soft_shares(self) -> None:
         """The sun samples' shares into ``f_tex``, functions of the sun alone (the camera and
@@ -195,11 +194,7 @@ class DarkeningPasses:
 
     def _occlusion_window(self, on: bool) -> None:
         """Scissor the occlusion passes to the window of the occlusion's nonzero pixels."""
-        if on:
-            G.GL.glEnable(G.GL.GL_SCISSOR_TEST)
-            G.GL.glScissor(*self.ao_box)
-        else:
-            G.GL.glDisable(G.GL.GL_SCISSOR_TEST)
+        self._frame_scissor(self.ao_box if on else None)
 
     def _draw_darkening(self, *, state: int, shadow_map: bool) -> None:
         pdk = self.p_darken

@@ -73,3 +73,65 @@ def light_basis(l: np.ndarray) -> np.ndarray:
     u = np.cross(up, l)
     u /= np.linalg.norm(u)
     return np.stack([u, np.cross(l, u), l])
+
+
+def box_corners(points: np.ndarray) -> np.ndarray:
+    """The 8 corners ``(8, 3)`` of the axis-aligned box of ``points`` ``(N, 3)``."""
+    lo, hi = np.min(points, axis=0), np.max(points, axis=0)
+    pick = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], np.float64)
+    return lo + pick * (hi - lo)
+
+
+def shadow_hull(corners: np.ndarray, l: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Points ``(2N, 3)`` whose convex hull holds every point of the box ``lo``–``hi`` that the
+    convex hull of ``corners`` ``(N, 3)`` (inside the box) shadows from a sun at ``l``: the
+    corners and the corners moved ``T`` along ``−l``, ``T`` bounding how far any ray from the
+    hull along ``−l`` stays in the box (per slab the farthest corner's exit, the least over the
+    slabs: each slab's exit is affine in the start point, so its maximum is at a corner)."""
+    d = -np.asarray(l, np.float64) / np.linalg.norm(l)
+    T = np.inf
+    for k in range(3):
+        if abs(d[k]) > 1e-12:
+            bound = hi[k] if d[k] > 0 else lo[k]
+            T = min(T, float(np.max((bound - corners[:, k]) / d[k])))
+    if not np.isfinite(T):
+        T = float(np.linalg.norm(hi - lo))
+    return np.concatenate([corners, corners + max(T, 0.0) * d])
+
+
+def screen_window(points: np.ndarray, clip_from_world: np.ndarray, size: tuple[int, int],
+                  w_min: float) -> tuple[int, int, int, int] | None:  # fmt: skip
+    """The window ``(x, y, w, h)`` (pixels of a ``size = (width, height)`` target, GL rows
+    bottom-up, one pixel of margin) holding the projection of the convex hull of ``points``
+    ``(N, 3)`` (world) where it lies at ``w ≥ w_min`` in clip space (``w_min`` > 0 at most
+    the near plane's: nothing nearer is drawn but the shadow volumes, and they only count in
+    front of what is); the part behind is cut off at ``w = w_min`` along every segment between
+    the points (the cut hull's new vertices lie on such segments). None when nothing is in
+    front or the window misses the target."""
+    q = np.c_[np.asarray(points, np.float64), np.ones(len(points))] @ clip_from_world.T
+    front, back = q[q[:, 3] >= w_min], q[q[:, 3] < w_min]
+    if not len(front):
+        return None
+    if len(back):
+        t = (front[:, None, 3] - w_min) / (front[:, None, 3] - back[None, :, 3])
+        cut = front[:, None, :] + t[..., None] * (back[None, :, :] - front[:, None, :])
+        front = np.concatenate([front, cut.reshape(-1, 4)])
+    ndc = front[:, :2] / front[:, 3:4]
+    W, H = size
+    px = (ndc + 1.0) / 2.0 * np.array([W, H])
+    x0, y0 = np.maximum(np.floor(px.min(axis=0)).astype(np.int64) - 1, 0)
+    x1 = min(int(np.ceil(px[:, 0].max())) + 1, W)
+    y1 = min(int(np.ceil(px[:, 1].max())) + 1, H)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return int(x0), int(y0), int(x1 - x0), int(y1 - y0)
+
+
+def window_union(*boxes) -> tuple[int, int, int, int] | None:
+    """The least window ``(x, y, w, h)`` holding the given ones (None entries skipped)."""
+    boxes = [b for b in boxes if b is not None]
+    if not boxes:
+        return None
+    x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+    x1, y1 = max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes)
+    return x0, y0, x1 - x0, y1 - y0

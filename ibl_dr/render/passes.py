@@ -133,6 +133,7 @@ class ScenePasses:
         """1. The frame cleared, then the depth of the phantom real scene and the objects."""
         GL = G.GL
         self.fbo.clear(color=(1.0, 1.0, 1.0, 0.0))
+        self._frame_scissor()
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glDisable(GL.GL_CULL_FACE)
         GL.glDisable(GL.GL_BLEND)

@@ -26,7 +26,15 @@ from ibl_dr.core.gl_draw import MeshBuffers
 from ibl_dr.offline.transport import SunMapCache
 from ibl_dr.render.composite import RenderResult, resolve_supersampled
 from ibl_dr.render.darkening import DarkeningPasses
-from ibl_dr.render.frame import Lighting, clip_from_camera, sun_disc_directions
+from ibl_dr.render.frame import (
+    Lighting,
+    box_corners,
+    clip_from_camera,
+    screen_window,
+    shadow_hull,
+    sun_disc_directions,
+    window_union,
+)
 from ibl_dr.render.gpu_resources import (
     ProbeTextures,
     ShadowMap,
@@ -102,7 +110,10 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
     ``darkening``: ``"normal"`` (needs ``sky_weight``, the camera G-buffer's ``c``
     ``(H, W, 3)``; without it ``c = 1``) or ``"paper"``. ``shadow_map_size``: texels per side of
     the fallback shadow maps. Needs an OpenGL context (:class:`~ibl_dr.core.gl.GLContext`;
-    one is made and owned when ``context`` is None)."""
+    one is made and owned when ``context`` is None). ``frame_window``: draw every pass only in
+    :attr:`window`, the framebuffer window a frame can change (the objects, their shadows over
+    the sun's disc within the scene's box, the occlusion's window; the layer is ``(1, 1, 1, 0)``
+    elsewhere, bit for bit what the whole frame gives), False for the whole frame."""
 
     def __init__(
         self,
@@ -121,6 +132,7 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
         self_visibility: list | None = None,
         self_sun_fill=None,
         sun_samples: int = 1,
+        frame_window: bool = True,
     ):
         self._set_options(sun_samples, supersample, lookup, darkening, specular)
         self.scene, self.layout = scene, layout
@@ -149,6 +161,12 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
         self._make_casters(shadow_map_size)
         self.probes = ProbeTextures(layout)
         self._make_image_textures(c, ao)
+        self.near, self.frame_window = float(near), bool(frame_window)
+        self._objects_window = self._hull_window(
+            np.concatenate([box_corners(m.vertices) for _, m in self.virtual])
+            if self.virtual else np.zeros((0, 3))
+        )  # fmt: skip
+        self.window = self._frame_window_for(None)
         self._l = None
         self._soft_stale = True  # the sun samples' shares: rebuilt at the next soft darkening
         self._soft_box = None
@@ -357,6 +375,48 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
                 buf.upload(self._volume_vertices(kind, d))
         self._l = l.copy()
         self._soft_stale = True
+        self.window = self._frame_window_for(l)
+
+    def _hull_window(self, points: np.ndarray):
+        """The framebuffer window of the convex hull of ``points`` ``(N, 3)`` (world), or None."""
+        if not len(points):
+            return None
+        size = (self.fbo.width, self.fbo.height)
+        return screen_window(points, self.clip_from_world, size, 0.5 * self.near)
+
+    def _frame_window_for(self, l: np.ndarray | None):
+        """:attr:`window` for sun ``l`` (None: no sun yet): the objects', the occlusion's and the
+        objects' shadows' over the sun's disc (:func:`~ibl_dr.render.frame.shadow_hull` in the
+        box of the whole scene); None (the whole frame) when ``frame_window`` is off."""
+        if not self.frame_window:
+            return None
+        boxes = [self._objects_window, self.ao_box if self.occlusion else None]
+        if l is not None and self.virtual:
+            pts = [box_corners(m.vertices) for _, m in self.virtual]
+            every = np.concatenate(pts + [np.asarray(m.vertices) for _, m in self.real])
+            lo, hi = every.min(axis=0), every.max(axis=0)
+            for d in sun_disc_directions(l, self.sun_samples):
+                hull = np.concatenate([shadow_hull(c, d, lo, hi) for c in pts])
+                boxes.append(self._hull_window(hull))
+        return window_union(*boxes)
+
+    def _frame_scissor(self, box=None) -> None:
+        """Scissor the passes to ``box`` (framebuffer pixels) within :attr:`window`, or to the
+        window alone; no scissor when both are None (the whole frame)."""
+        GL = G.GL
+        win = self.window
+        if box is not None and win is not None:
+            x0, y0 = max(box[0], win[0]), max(box[1], win[1])
+            x1 = min(box[0] + box[2], win[0] + win[2])
+            y1 = min(box[1] + box[3], win[1] + win[3])
+            win = (x0, y0, max(x1 - x0, 0), max(y1 - y0, 0))
+        elif box is not None:
+            win = box
+        if win is None:
+            GL.glDisable(GL.GL_SCISSOR_TEST)
+        else:
+            GL.glEnable(GL.GL_SCISSOR_TEST)
+            GL.glScissor(*win)
 
     def _volume_vertices(self, kind: str, l: np.ndarray) -> np.ndarray:
         """The shadow volumes ``(N, 4)`` of the caster set ``kind`` for sun ``l``."""
@@ -367,7 +427,8 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
     # -- a frame
     def render(self, lighting: Lighting, *, keep_stencil: bool = False) -> RenderResult:
         """Render the virtual objects and their shadows for ``lighting``; returns the layer to
-        composite (:func:`~ibl_dr.render.composite.composite`)."""
+        composite (:func:`~ibl_dr.render.composite.composite`), with ``keep_stencil`` its
+        stencil too (counted within :attr:`window` alone: 0 outside it)."""
         GL = G.GL
         t0 = time.perf_counter()
         self.ctx.make_current()
@@ -392,6 +453,7 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
         elif self.occlusion:
             self._darken(Pa, Pd, l, sun=False)
         GL.glDepthMask(GL.GL_TRUE)
+        GL.glDisable(GL.GL_SCISSOR_TEST)
         GL.glFinish()
         ms["draw"] = 1e3 * (time.perf_counter() - t0) - ms["setup"]
         return self._read_back(ms, keep_stencil)
@@ -413,7 +475,7 @@ class RealtimeRenderer(ScenePasses, DarkeningPasses):
     def _read_back(self, ms: dict, keep_stencil: bool) -> RenderResult:
         """The framebuffer read back (and resolved to camera pixels when supersampled)."""
         t1 = time.perf_counter()
-        layer = self.fbo.read_rgba()
+        layer = self.fbo.read_rgba()  # (1, 1, 1, 0) outside the window: the clear
         stencil = self.fbo.read_stencil() if keep_stencil else None
         ms["readback"] = 1e3 * (time.perf_counter() - t1)
         if self.ss == 1:

@@ -50,13 +50,19 @@ from ibl_dr.sequence.folder import read_or_error, read_sequence, truth_of
 
 log = logging.getLogger(__name__)
 
+#: A live frame slower than this (ms) is counted in the summary (``frames_over_slow_ms``).
+SLOW_FRAME_MS = 150.0
+
+#: The timed stages of a frame (``ms_*`` columns; ``total`` their sum).
+STAGES = ("read", "estimate", "sun_maps", "plan", "probes", "occlusion", "render", "total")
+
 CSV_COLUMNS = (
     ["index", "time_utc", "status", "l_x", "l_y", "l_z", "sun_elevation_deg"]
     + [f"{q}_{c}" for q in ("Pa", "Pa_sigma", "Pd", "Pd_sigma") for c in "rgb"]
     + ["sun_visible", "reason", "effects", "sun_maps_rebuilt", "smooth_maps_rebuilt"]
     + ["maps_l_x", "maps_l_y", "maps_l_z", "sun_maps_made_ahead"]
     + ["probes_updated"]
-    + [f"ms_{s}" for s in ("read", "estimate", "sun_maps", "plan", "probes", "render", "total")]
+    + [f"ms_{s}" for s in STAGES]
     + [f"{q}_true_{c}" for q in ("Pa", "Pd") for c in "rgb"]
     + ["Pa_rel_error", "Pd_rel_error", "Pa_raw_rel_error", "Pd_raw_rel_error", "true_sun_scale"]
 )
@@ -95,7 +101,9 @@ def _cell(v):
 
 class _Video:
     """A fragmented H.264 MP4 fed one frame at a time (imageio-ffmpeg): a keyframe, and so a
-    fragment, every 8 frames, no encoder look-ahead — a killed run loses at most the last 8."""
+    fragment, every 8 frames, no encoder look-ahead — a killed run loses at most the last 8;
+    x264's ``ultrafast`` preset, so the encoder (a process beside the frame loop) takes a
+    twelfth of the CPU of its default preset at the same quality (docs/SEQUENCE.md)."""
 
     def __init__(self, path: Path, size: tuple[int, int], fps: float):
         import imageio_ffmpeg
@@ -103,7 +111,8 @@ class _Video:
         self.gen = imageio_ffmpeg.write_frames(
             str(path), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p", quality=8,
             macro_block_size=1, output_params=["-movflags", "frag_keyframe+empty_moov", "-g", "8",
-                                                "-tune", "zerolatency"],
+                                                "-tune", "zerolatency",
+                                                "-preset", "ultrafast"],
         )  # fmt: skip
         self.gen.send(None)
         self.frames = 0
@@ -234,17 +243,24 @@ class _Stats:
         self.cloud = {"truth_cloudy": 0, "flagged": 0, "agree": 0, "frames": 0}
         self.cloud.update(flagged_true_sun_scale_max=None, visible_true_sun_scale_min=None)
         self.steady_ms = []
+        self.walls_seen, self.wall_max, self.slow = 0, 0.0, 0
         self.rebuilds = {"sharp": 0, "smooth": 0}
 
     def frame_wall(self, row: dict, ms: float) -> None:
         """The whole loop body's ms of a processed frame (read to the last write): the
-        frames with no sun-map rebuild of any tier make the steady fps."""
+        frames with no sun-map rebuild of any tier make the steady fps; every frame after the
+        first (which builds the maps from nothing) the slowest frame and the count over
+        :data:`SLOW_FRAME_MS`."""
         if not row["sun_maps_rebuilt"] and not row.get("smooth_maps_rebuilt"):
             self.steady_ms.append(ms)
+        if self.walls_seen:
+            self.wall_max = max(self.wall_max, ms)
+            self.slow += ms > SLOW_FRAME_MS
+        self.walls_seen += 1
 
     def add(self, row: dict, cloud_threshold: float) -> None:
         self.processed += 1
-        for k in ("read", "estimate", "sun_maps", "plan", "probes", "render", "total"):
+        for k in STAGES:
             if row.get(f"ms_{k}") is not None:
                 self.ms.setdefault(k, []).append(row[f"ms_{k}"])
         self.rebuilds["sharp"] += bool(row["sun_maps_rebuilt"])
@@ -499,6 +515,9 @@ class _Replay:
             "setup_seconds": setup_s,
             "fps": stats.processed / wall if wall > 0 else None,
             "fps_steady": 1e3 / _median(stats.steady_ms) if stats.steady_ms else None,
+            "frame_ms_max_after_first": stats.wall_max if stats.walls_seen > 1 else None,
+            "frames_over_slow_ms": stats.slow,
+            "slow_ms": SLOW_FRAME_MS,
             "ms_median": {k: _median(v) for k, v in stats.ms.items()},
             "Pa_rel_error_median": _median(stats.err["Pa"]),
             "Pa_rel_error_p95": _percentile(stats.err["Pa"], 95),
