@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ibl_dr.augment.augmenter import AugmentOptions
 from ibl_dr.sequence.folder import read_sequence
 from ibl_dr.sequence.replay import ReplayOptions, replay
 
@@ -39,6 +40,9 @@ def main() -> None:
     ap.add_argument("--offline", help="offline maps (default results/offline/<scene>)")
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--dt", type=float, default=1.0, help="seconds between frames")
+    ap.add_argument("--wait", action="store_true",
+                    help="frames wait for the per-sun maps made ahead (default: as a live camera, "
+                         "they keep the last maps until the new ones are ready)")  # fmt: skip
     a = ap.parse_args()
     src = read_sequence(a.sequence)
     with tempfile.TemporaryDirectory() as tmp:
@@ -57,7 +61,8 @@ def main() -> None:
             rebuilt = row["sun_maps_rebuilt"] or row.get("smooth_maps_rebuilt")
             rss.append((int(row["index"]), round(_rss_mib()), bool(rebuilt)))
 
-        rep = replay(a.scene, seq, Path(tmp) / "out", ReplayOptions(every=10**9),
+        live = ReplayOptions(every=10**9, augment=AugmentOptions(wait_for_maps=not a.wait))
+        rep = replay(a.scene, seq, Path(tmp) / "out", live,
                      offline=a.offline, progress=True, on_frame=on_frame)  # fmt: skip
     steady = [r for r in rss if not r[2]]
     half = [m for k, m, _ in steady if k >= a.frames // 4]
@@ -65,6 +70,7 @@ def main() -> None:
         "frames": a.frames, "dt_s": a.dt, "fps": rep["fps"], "fps_steady": rep["fps_steady"],
         "frame_ms_max_after_first": rep["frame_ms_max_after_first"],
         "frames_over_150_ms": rep["frames_over_slow_ms"],
+        "slowest_frames": rep["slowest_frames"],
         "rebuilds": rep["sun_map_rebuilds"], "ms_median": rep["ms_median"],
         "rss_mib_first": rss[0][1] if rss else None,
         "rss_mib_range_after_first_quarter": [min(half), max(half)] if half else None,

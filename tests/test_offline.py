@@ -363,6 +363,38 @@ def test_sun_map_cache_takes_maps_made_ahead_only_within_its_threshold():
     assert len(calls) == 7
 
 
+def test_sun_map_cache_not_waiting_keeps_the_last_maps_until_those_ahead_are_ready():
+    """``wait=False`` (a live camera): a miss while the maps ahead are still being made returns
+    the last maps at once (counted in ``late``, the cached sun kept); once they are made the
+    next miss takes them; with nothing pending, or no maps yet, the miss computes its own."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    gate = threading.Event()
+    calls = []
+
+    def compute(l):
+        calls.append(l.copy())
+        if len(calls) == 2:  # the one made ahead: held until released
+            assert gate.wait(10)
+        return len(calls)
+
+    cache = SunMapCache(compute, threshold_deg=0.5, wait=False)
+    l0, ahead = direction_from_angles(30.0, 180.0), direction_from_angles(30.7, 180.0)
+    assert cache.get(l0) == 1  # no maps yet: computed, whatever wait says
+    with ThreadPoolExecutor(1) as pool:
+        fut = cache.prefetch(pool.submit, lambda l: ahead)
+        assert cache.making_ahead
+        assert cache.get(ahead) == 1 and cache.late == 1  # not waiting: the last maps
+        assert cache.l @ l0 > 1 - 1e-12
+        gate.set()
+        fut.result()
+        assert cache.get(ahead) == 2 and cache.ahead_used == 1 and cache.late == 1
+        assert cache.get(direction_from_angles(32.0, 180.0)) == 3  # nothing pending: computed
+    waiting = SunMapCache(lambda l: 0, threshold_deg=0.5)
+    assert waiting.wait and waiting.late == 0
+
+
 def test_sun_beyond_is_the_first_frame_past_the_threshold():
     """The predicted sun of the next miss is the first frame time, at the cadence, whose solar
     position is past the threshold from the cached direction (checked against each frame)."""

@@ -98,7 +98,10 @@ class AugmentOptions:
     camera pixel; ``self_occlusion``: the objects' own occlusion of their ambient, one of
     :data:`SELF_OCCLUSIONS` (True: ``"radiance"``); ``sun_samples``: directions over the sun's
     disc for the objects' shadows (penumbrae); ``look_ahead``: make the per-sun maps of the frames
-    to come beside the frame loop (:mod:`ibl_dr.augment.lookahead`). Bools and numbers are
+    to come beside the frame loop (:mod:`ibl_dr.augment.lookahead`); ``wait_for_maps``: a frame
+    past a threshold whose maps are still being made ahead waits for them (the same frames
+    whatever the machine's speed), False: it keeps the last maps until they are ready (a live
+    camera; ``replay.csv`` records the sun of each frame's maps). Bools and numbers are
     normalised on creation."""
 
     model: str = "3term"
@@ -117,6 +120,7 @@ class AugmentOptions:
     self_occlusion: str | bool | None = "radiance"
     sun_samples: int = 1
     look_ahead: bool = True
+    wait_for_maps: bool = True
 
     def __post_init__(self):
         norm = {
@@ -132,6 +136,7 @@ class AugmentOptions:
         for k in ("sun_threshold_deg", "smooth_threshold_deg"):
             norm[k] = float(getattr(self, k))
         norm["look_ahead"] = bool(self.look_ahead)
+        norm["wait_for_maps"] = bool(self.wait_for_maps)
         for k, v in norm.items():
             object.__setattr__(self, k, v)
 
@@ -208,7 +213,16 @@ class Augmenter:
         if o.plan:
             keys = ("env_scale", "M", "probe_spacing", "sun_threshold_deg")
             self.planner = self._part("planner", keys, self._make_planner)
+        for cache in self._sun_caches():
+            cache.wait = o.wait_for_maps
         del self._share
+
+    def _sun_caches(self) -> list:
+        """The per-sun caches a frame reads (:class:`~ibl_dr.offline.transport.SunMapCache`)."""
+        caches = [self.estimator.cache, self.relighter.cache, self.renderer.fill_cache]
+        caches += [self.bounce if self.model == "3term" else None]
+        caches += [None if self.planner is None else self.planner.geometry]
+        return [c for c in caches if c is not None]
 
     def _part(self, name, keys, make):
         """The part ``name``: the shared one (:meth:`variant`) if it was made with the same
@@ -379,7 +393,7 @@ class Augmenter:
         if sun.above_horizon:
             _, rebuilt = self.estimator.basis(sun.direction)
         l = sun.direction if sun.above_horizon else self.maps.l_capture
-        basis = self.relighter.basis(l)
+        basis = self.relighter.basis(self._relight_sun(l))
         t_maps = time.perf_counter() - t
         t = time.perf_counter()
         r = self.estimator.estimate(frame, sun)
@@ -413,6 +427,15 @@ class Augmenter:
         self._look_ahead(sun)
         return Augmented(hdr=hdr, layer=res, result=r, casters=self.renderer.caster_log, ms=ms,
                          plan=plan, lighting=lit, raw_estimate=raw)  # fmt: skip
+
+    def _relight_sun(self, l):
+        """The sun to take the relight basis at: ``l``, or — not waiting for maps, the basis
+        made ahead not yet derived (its source vector and light-exchange terms) — the cached
+        basis's, until it is."""
+        c, d = self.relighter.cache, self._derived
+        if self.options.wait_for_maps or c.l is None or d is None or d[1].done():
+            return l
+        return l if c._within(np.asarray(l, np.float64), c.l) else c.l
 
     def _sun_maps(self, r, sun, l, basis):
         """The relight basis the frame's estimate ``r`` calls for (overcast when it found the

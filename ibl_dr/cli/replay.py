@@ -15,7 +15,8 @@ def command(args) -> int:
     options = ReplayOptions(
         every=args.every, realtime=args.realtime, speed=args.speed, filter=not args.no_filter,
         video=not args.no_video, max_frames=args.max_frames, show=args.show,
-        augment=AugmentOptions(sun_threshold_deg=args.sun_threshold),
+        augment=AugmentOptions(sun_threshold_deg=args.sun_threshold,
+                               wait_for_maps=not args.realtime),  # live: never wait for maps
     )  # fmt: skip
     rep = replay(args.scene, args.sequence, args.out, options, offline=args.offline,
                  progress=not args.quiet)  # fmt: skip

@@ -562,9 +562,11 @@ class SunMapCache:
     ``hits``/``misses`` count reuses and recomputations. :meth:`prefetch` computes the maps of
     a later sun in the background (an executor's ``submit``); the next miss takes them when its
     sun is within the threshold of theirs (``ahead_used`` counts those), else computes its own.
-    At most one computation runs at a time: a miss waits for a pending one first."""
+    At most one computation runs at a time: a miss waits for a pending one first — unless
+    ``wait`` is False: then a miss while the maps ahead are still being made keeps the last
+    maps (``late`` counts those frames) until they are ready, as a live camera needs."""
 
-    def __init__(self, compute, *, threshold_deg: float = 0.5):
+    def __init__(self, compute, *, threshold_deg: float = 0.5, wait: bool = True):
         if not threshold_deg >= 0:
             raise ValueError(f"threshold_deg must be ≥ 0, got {threshold_deg}")
         self.compute = compute
@@ -575,12 +577,18 @@ class SunMapCache:
         self.hits = 0
         self.misses = 0
         self.ahead_used = 0
+        self.wait, self.late = bool(wait), 0
         self._ahead = None  # Future of (l, maps) for a later sun (prefetch)
 
     @property
     def pending(self) -> bool:
         """Whether maps computed ahead (:meth:`prefetch`) wait for a later miss."""
         return self._ahead is not None
+
+    @property
+    def making_ahead(self) -> bool:
+        """Whether maps ahead (:meth:`prefetch`) are still being made."""
+        return self._ahead is not None and not self._ahead.done()
 
     def prefetch(self, submit, sun_ahead):
         """Compute ahead of need: ``submit(fn)`` (an executor's; it may return None, refusing)
@@ -631,6 +639,9 @@ class SunMapCache:
             if self._within(l, self.l):
                 self.hits += 1
                 return self.maps
+        if not self.wait and self.maps is not None and self.making_ahead:
+            self.late += 1  # the last maps until the ones made ahead are ready
+            return self.maps
         self.misses += 1
         l = np.asarray(l, dtype=np.float64)
         ahead = self._take_ahead(l)

@@ -244,18 +244,22 @@ class _Stats:
         self.cloud.update(flagged_true_sun_scale_max=None, visible_true_sun_scale_min=None)
         self.steady_ms = []
         self.walls_seen, self.wall_max, self.slow = 0, 0.0, 0
+        self.slowest = []  # the five slowest frames after the first, with their stages
         self.rebuilds = {"sharp": 0, "smooth": 0}
 
     def frame_wall(self, row: dict, ms: float) -> None:
         """The whole loop body's ms of a processed frame (read to the last write): the
         frames with no sun-map rebuild of any tier make the steady fps; every frame after the
-        first (which builds the maps from nothing) the slowest frame and the count over
-        :data:`SLOW_FRAME_MS`."""
+        first (which builds the maps from nothing) the slowest frame, the count over
+        :data:`SLOW_FRAME_MS` and the five slowest with their stages."""
         if not row["sun_maps_rebuilt"] and not row.get("smooth_maps_rebuilt"):
             self.steady_ms.append(ms)
         if self.walls_seen:
             self.wall_max = max(self.wall_max, ms)
             self.slow += ms > SLOW_FRAME_MS
+            stages = {k: row[f"ms_{k}"] for k in STAGES if row.get(f"ms_{k}") is not None}
+            self.slowest.append({"index": row["index"], "ms": ms, "stages": stages})
+            self.slowest = sorted(self.slowest, key=lambda f: -f["ms"])[:5]
         self.walls_seen += 1
 
     def add(self, row: dict, cloud_threshold: float) -> None:
@@ -517,6 +521,7 @@ class _Replay:
             "fps_steady": 1e3 / _median(stats.steady_ms) if stats.steady_ms else None,
             "frame_ms_max_after_first": stats.wall_max if stats.walls_seen > 1 else None,
             "frames_over_slow_ms": stats.slow,
+            "slowest_frames": stats.slowest,
             "slow_ms": SLOW_FRAME_MS,
             "ms_median": {k: _median(v) for k, v in stats.ms.items()},
             "Pa_rel_error_median": _median(stats.err["Pa"]),
