@@ -611,8 +611,8 @@ class Augmenter:
     def _look_ahead(self, sun: SunPosition) -> None:
         """After a frame: start the per-sun maps of the next frames' first sun past each cache's
         threshold (the estimate's samples, the relight basis and what the volume and the light
-        exchange derive from it, the objects' sun fill, the camera bounce, the planner's shadow
-        tests) on the look-ahead worker."""
+        exchange derive from it, the objects' sun fill, the camera bounce) on the look-ahead
+        worker."""
         la = self.ahead
         if la is None or not la.observe(sun):
             return
@@ -625,9 +625,6 @@ class Augmenter:
             self.renderer.fill_cache.prefetch(la.submit, la.beyond(FILL_THRESHOLD_DEG))
         if self.model == "3term":  # the camera bounce: smooth, path-traced
             self.bounce.prefetch(la.submit, la.beyond(self.options.smooth_threshold_deg))
-        if self.planner is not None:  # the planner's shadow tests: ray casts
-            g = self.planner.geometry
-            g.prefetch(la.submit, la.beyond(g.threshold_deg))
 
     def _derive(self, fut):
         """``(basis, source vector, light-exchange sun terms)`` of the relight basis made ahead
