@@ -149,11 +149,8 @@ class EffectPlanner:
             else ("sun below the horizon" if not above else f"sun hidden ({e.reason})")
         )
         real = virt = False
-        # the shadow tests kept current while the sun is up, hidden or not: the frame it comes
-        # out does not wait for their rays (and the look-ahead can make the next ones)
-        geometry = self.geometry.get(l) if above else None
         if sun:
-            n_shade, n_facing, n_px = geometry
+            n_shade, n_facing, n_px = self.geometry.get(l)
             real = n_shade > 0
             why["real_shadows"] = (
                 f"{n_shade} of {n_facing} sunward object points in a real caster's shadow"
