@@ -489,6 +489,8 @@ class _Replay:
             write_png(self.out / "frames" / f"{entry.index:06d}.png", rgb8)
         if entry.index in o.evaluate_at:
             t_ev = time.perf_counter()
+            if aug.ahead is not None:  # no Mitsuba work on the worker beside the reference's
+                aug.ahead.wait()
             self.evaluations.append(
                 evaluate_frame(self.scene, self.seq, entry, frame, a, self.out / "eval",
                                spp=o.reference_spp, passes=o.reference_passes)
