@@ -473,7 +473,7 @@ class Augmenter:
         got = None if resp is None else resp.at(e.Pa, Pd)
         if got is None:
             net, E, offset = self._exchange_parts(e.Pa, Pd, coeffs, basis, l)
-            a = None if net is None else np.divide(net, E, out=np.zeros_like(net), where=E > 0)
+            a = None if net is None else OC.occlusion_factor(net, E)
         else:
             a, offset = got
         if a is not None:
@@ -495,7 +495,7 @@ class Augmenter:
             due = self._response_due
             if due is None or due[0] is not basis or due[1] is not fills:
                 self._response_due = (basis, fills)  # built at the next frame: a switch frame
-                return None  # pays the direct way, not the response's four evaluations
+                return None  # pays the direct way, not the response's evaluations
             self._response_due = None
             if self._exchange_vertices is None:
                 self._objects_ambient(self.volume.coeffs, np.zeros(3), l)  # the vertices' probes

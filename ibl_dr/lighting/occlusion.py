@@ -245,7 +245,7 @@ class LightExchange:
         ``terms``: :meth:`sun_terms` of ``basis`` when the caller has them. 0 where ``E_amb``
         is 0."""
         net, E = self.occlusion_parts(Pa, Pd, basis, layout, E_objects, albedos, ground, terms)
-        a = np.divide(net, E, out=np.zeros_like(net), where=E > 0)
+        a = occlusion_factor(net, E)
         self.lost_irradiance = a * E
         return a
 
@@ -279,6 +279,11 @@ class LightExchange:
                 for Eo, (_, Cu) in zip(E_objects, ground, strict=True)
             ])  # fmt: skip
         return net, E
+
+
+def occlusion_factor(net: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """``a = net/E`` ``(N, 3)`` where ``E > 0``, 0 where a pixel receives no ambient light."""
+    return np.divide(net, E, out=np.zeros_like(net), where=E > 0)
 
 
 @dataclass(frozen=True)
@@ -327,7 +332,7 @@ class ExchangeResponse:
             return None
         E = self.E[0] * Pa + self.E[1] * Pd
         net = self.net[0] * Pa + self.net[1] * Pd
-        a = np.divide(net, E, out=np.zeros_like(net), where=E > 0)
+        a = occlusion_factor(net, E)
         return a, [o[0] * Pa + o[1] * Pd for o in self.offset]
 
 
